@@ -1,0 +1,26 @@
+# Two entry points on a fresh machine (each creates .venv on first use):
+#   make demo   runs the main job on a small default configuration (CPU is fine)
+#   make test   runs the test suite on the CPU
+VENV ?= .venv
+PYTHON ?= python3
+PY := $(VENV)/bin/python
+OUT ?= out
+export JAX_PLATFORMS ?= cpu
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $@
+
+.PHONY: install demo test clean
+install: $(VENV)/.installed
+
+demo: $(VENV)/.installed
+	$(PY) experiments/make_scenes.py --split=val --num=5 --seed=0 --out=$(OUT)/scenes/val
+
+test: $(VENV)/.installed
+	$(PY) -m pytest -q -p no:cacheprovider
+
+clean:
+	rm -rf $(OUT)

@@ -1,0 +1,135 @@
+"""ResNet visual encoders (ResNet-18 / ResNet-50) with GroupNorm.
+
+BatchNorm keeps running statistics that drift with the policy's data and couple the samples of a
+batch, which is a poor fit for on-policy RL and for per-device batches in data-parallel training.
+These encoders use GroupNorm instead (as in DD-PPO's ResNets), so a module is a pure function of
+its parameters and one image.
+
+Shapes: input ``[B, H, W, C]`` float (channels last, any value range; normalise upstream),
+output ``[B, D]`` after global average pooling (``D = width * 8 * block.expansion``), or the
+last feature map ``[B, H / 32, W / 32, D]`` with ``pool=False``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Callable, Sequence
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+
+def _groups(features: int, num_groups: int) -> int:
+    """Largest group count <= ``num_groups`` that divides ``features``."""
+    groups = min(num_groups, features)
+    while features % groups:
+        groups -= 1
+    return groups
+
+
+def _group_norm(features: int, num_groups: int, zero_scale: bool = False) -> nn.GroupNorm:
+    """GroupNorm over ``features`` channels; ``zero_scale`` starts a residual branch at zero."""
+    scale_init = nn.initializers.zeros if zero_scale else nn.initializers.ones
+    return nn.GroupNorm(num_groups=_groups(features, num_groups), scale_init=scale_init)
+
+
+class BasicBlock(nn.Module):
+    """Two 3x3 convolutions with a residual connection (ResNet-18/34)."""
+
+    features: int
+    strides: int = 1
+    num_groups: int = 32
+    expansion = 1
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        residual = x
+        y = nn.Conv(self.features, (3, 3), (self.strides, self.strides), use_bias=False)(x)
+        y = nn.relu(_group_norm(self.features, self.num_groups)(y))
+        y = nn.Conv(self.features, (3, 3), use_bias=False)(y)
+        # A zero scale on the last norm starts each block as the identity map.
+        y = _group_norm(self.features, self.num_groups, zero_scale=True)(y)
+        if residual.shape != y.shape:
+            residual = nn.Conv(self.features, (1, 1), (self.strides, self.strides),
+                               use_bias=False, name="proj")(residual)
+            residual = _group_norm(self.features, self.num_groups)(residual)
+        return nn.relu(residual + y)
+
+
+class BottleneckBlock(nn.Module):
+    """1x1 -> 3x3 -> 1x1 bottleneck with 4x expansion (ResNet-50/101)."""
+
+    features: int
+    strides: int = 1
+    num_groups: int = 32
+    expansion = 4
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        out = self.features * self.expansion
+        residual = x
+        y = nn.Conv(self.features, (1, 1), use_bias=False)(x)
+        y = nn.relu(_group_norm(self.features, self.num_groups)(y))
+        y = nn.Conv(self.features, (3, 3), (self.strides, self.strides), use_bias=False)(y)
+        y = nn.relu(_group_norm(self.features, self.num_groups)(y))
+        y = nn.Conv(out, (1, 1), use_bias=False)(y)
+        y = _group_norm(out, self.num_groups, zero_scale=True)(y)
+        if residual.shape != y.shape:
+            residual = nn.Conv(out, (1, 1), (self.strides, self.strides), use_bias=False,
+                               name="proj")(residual)
+            residual = _group_norm(out, self.num_groups)(residual)
+        return nn.relu(residual + y)
+
+
+class ResNet(nn.Module):
+    """ResNet trunk with GroupNorm.
+
+    Attributes:
+        stage_sizes: blocks per stage, e.g. ``(2, 2, 2, 2)`` for ResNet-18.
+        block_cls: ``BasicBlock`` or ``BottleneckBlock``.
+        width: channels of the first stage (64 in the standard nets; smaller for RL or tests).
+        num_groups: GroupNorm groups (reduced automatically to a divisor of the channels).
+        small_stem: 3x3 stride-1 stem without max-pool, for small images (e.g. 32x32 in tests).
+        pool: global average pooling to ``[B, D]``; else the feature map is returned.
+    """
+
+    stage_sizes: Sequence[int]
+    block_cls: Callable[..., nn.Module] = BasicBlock
+    width: int = 64
+    num_groups: int = 32
+    small_stem: bool = False
+    pool: bool = True
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        """``x: [B, H, W, C]`` -> ``[B, D]`` (or ``[B, h, w, D]`` when ``pool=False``)."""
+        x = x.astype(jnp.float32)
+        if self.small_stem:
+            x = nn.Conv(self.width, (3, 3), use_bias=False, name="stem")(x)
+            x = nn.relu(_group_norm(self.width, self.num_groups)(x))
+        else:
+            x = nn.Conv(self.width, (7, 7), (2, 2), padding=[(3, 3), (3, 3)], use_bias=False,
+                        name="stem")(x)
+            x = nn.relu(_group_norm(self.width, self.num_groups)(x))
+            x = nn.max_pool(x, (3, 3), strides=(2, 2), padding="SAME")
+        for i, num_blocks in enumerate(self.stage_sizes):
+            for j in range(num_blocks):
+                strides = 2 if i > 0 and j == 0 else 1
+                x = self.block_cls(features=self.width * 2**i, strides=strides,
+                                   num_groups=self.num_groups)(x)
+        if self.pool:
+            x = jnp.mean(x, axis=(-3, -2))
+        return x
+
+
+ResNet18 = functools.partial(ResNet, stage_sizes=(2, 2, 2, 2), block_cls=BasicBlock)
+ResNet50 = functools.partial(ResNet, stage_sizes=(3, 4, 6, 3), block_cls=BottleneckBlock)
+
+RESNETS = {"resnet18": ResNet18, "resnet50": ResNet50}
+
+
+def make_resnet(name: str, **kwargs) -> ResNet:
+    """ResNet by name (``"resnet18"`` or ``"resnet50"``); other kwargs go to ``ResNet``."""
+    if name not in RESNETS:
+        raise ValueError(f"resnet name={name!r}: must be one of {tuple(RESNETS)}")
+    return RESNETS[name](**kwargs)

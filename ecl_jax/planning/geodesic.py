@@ -1,0 +1,75 @@
+"""Geodesic distance on an occupancy grid by solving the Eikonal equation on device.
+
+``|grad u| = 1`` in traversable cells, ``u = 0`` on source cells, with the
+first-order Godunov upwind scheme of the fast marching method (the same
+discretisation as scikit-fmm at ``order=1``). Fast marching orders cells with a
+heap, which does not map to an accelerator; instead all cells update in parallel
+(Jacobi iterations) until nothing changes, which converges to the same solution.
+Written by hand because no maintained JAX library solves Eikonal equations.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+_BIG = 1e9  # finite stand-in for infinity inside the iteration (keeps NaNs out)
+
+
+def _godunov_update(u: jax.Array, h: float) -> jax.Array:
+    """One Jacobi sweep of the upwind update for unit speed on an (H, W) grid."""
+    pad = jnp.pad(u, 1, constant_values=_BIG)
+    a = jnp.minimum(pad[:-2, 1:-1], pad[2:, 1:-1])  # neighbours along rows (y)
+    b = jnp.minimum(pad[1:-1, :-2], pad[1:-1, 2:])  # neighbours along columns (x)
+    lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
+    one_sided = lo + h
+    disc = 2.0 * h * h - (hi - lo) ** 2
+    two_sided = 0.5 * (lo + hi + jnp.sqrt(jnp.maximum(disc, 0.0)))
+    return jnp.where(hi - lo >= h, one_sided, two_sided)
+
+
+@functools.partial(jax.jit, static_argnames=("cell_size", "max_iters", "check_every"))
+def geodesic_distance(
+    traversable: jax.Array,
+    sources: jax.Array,
+    cell_size: float = 0.05,
+    max_iters: int = 4096,
+    check_every: int = 16,
+) -> jax.Array:
+    """Geodesic distance (metres) from ``sources`` through ``traversable`` cells.
+
+    Args:
+      traversable: (H, W) bool, cells the path may cross.
+      sources: (H, W) bool, cells at distance 0 (only traversable ones count).
+      cell_size: grid spacing in metres.
+      max_iters: upper bound on Jacobi sweeps (a path of n cells needs about n).
+      check_every: sweeps between convergence checks.
+
+    Returns:
+      (H, W) float32 metres; ``inf`` on non-traversable or unreachable cells.
+      Batch over leading axes with ``jax.vmap``.
+    """
+    traversable = traversable.astype(bool)
+    src = sources.astype(bool) & traversable
+    u0 = jnp.where(src, 0.0, _BIG).astype(jnp.float32)
+    h = jnp.float32(cell_size)
+
+    def sweep(u):
+        new = _godunov_update(u, h)
+        new = jnp.where(traversable & ~src, jnp.minimum(u, new), u)
+        return jnp.where(traversable, new, _BIG)
+
+    def block(carry):
+        u, _, it = carry
+        u_next = jax.lax.fori_loop(0, check_every, lambda _, v: sweep(v), u)
+        changed = jnp.any(u_next < u - 1e-6)
+        return u_next, changed, it + check_every
+
+    def cond(carry):
+        _, changed, it = carry
+        return changed & (it < max_iters)
+
+    u, _, _ = jax.lax.while_loop(cond, block, (u0, jnp.array(True), jnp.array(0)))
+    return jnp.where(u >= _BIG * 0.5, jnp.inf, u)

@@ -1,0 +1,131 @@
+"""Checkpoints of a ``TrainState`` and its config with orbax-checkpoint.
+
+Each checkpoint ``<dir>/<update>/`` holds ``state`` (the full ``TrainState``: parameters,
+optimiser state, PRNG keys as raw key data, counters and the per-env actor state, so a resumed
+run continues bitwise) and ``config`` (JSON of the trainer config plus any extra config, e.g.
+the environment's). Orbax writes to a temporary folder and renames it when complete, so a
+checkpoint is either whole or absent; the last ``max_to_keep`` are kept.
+
+Restoring checks the saved tree (paths, shapes, dtypes) and config against the current ones
+and raises ``ValueError`` listing every difference.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Mapping, Optional
+
+import jax
+import ml_collections
+import orbax.checkpoint as ocp
+
+from ecl_jax.rl.configs import RESUMABLE_FIELDS, config_diff
+
+
+def _is_key(x: Any) -> bool:
+    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def keys_to_data(tree: Any) -> Any:
+    """Replace typed PRNG keys by their raw ``uint32`` key data (``jax.random.key_data``)."""
+    return jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, tree)
+
+
+def data_to_keys(data: Any, like: Any) -> Any:
+    """Inverse of ``keys_to_data``: wrap key data back where ``like`` holds typed keys."""
+
+    def wrap(d, ref):
+        if _is_key(ref):
+            return jax.random.wrap_key_data(d, impl=jax.random.key_impl(ref))
+        return d
+
+    return jax.tree.map(wrap, data, like)
+
+
+def _path_name(entry: Any) -> str:
+    for attr in ("key", "name", "idx"):
+        if hasattr(entry, attr):
+            return str(getattr(entry, attr))
+    return str(entry)
+
+
+def _signature(tree: Any) -> dict:
+    """``{"a/b/c": (shape, dtype)}`` of the array leaves of ``tree``."""
+    out = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        name = "/".join(_path_name(p) for p in path)
+        out[name] = (tuple(leaf.shape), str(jax.numpy.dtype(leaf.dtype)))
+    return out
+
+
+def tree_diff(saved: Any, target: Any, limit: int = 20) -> list[str]:
+    """Differences between a saved tree's metadata and a target tree."""
+    a, b = _signature(saved), _signature(target)
+    diffs = [f"{k}: in checkpoint only" for k in sorted(set(a) - set(b))]
+    diffs += [f"{k}: missing from checkpoint" for k in sorted(set(b) - set(a))]
+    diffs += [f"{k}: checkpoint {a[k]} != expected {b[k]}" for k in sorted(set(a) & set(b))
+              if a[k] != b[k]]
+    return diffs[:limit] + ([f"... {len(diffs) - limit} more"] if len(diffs) > limit else [])
+
+
+class Checkpointer:
+    """Save and restore ``TrainState`` checkpoints in ``directory``.
+
+    Args:
+      directory: folder of the checkpoints (created).
+      config: the trainer config; saved with every checkpoint and compared on restore
+        (fields in ``configs.RESUMABLE_FIELDS`` may differ).
+      extra_config: more config to save and compare (e.g. ``{"env": env_cfg.to_dict()}``).
+      max_to_keep: number of most recent checkpoints kept.
+    """
+
+    def __init__(self, directory: str | os.PathLike, config: ml_collections.ConfigDict,
+                 extra_config: Optional[Mapping[str, Any]] = None, max_to_keep: int = 3):
+        self.directory = os.path.abspath(os.fspath(directory))
+        self.config_dict = {"trainer": config.to_dict(), **dict(extra_config or {})}
+        options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
+        self.manager = ocp.CheckpointManager(self.directory, options=options,
+                                             item_names=("state", "config"))
+
+    def latest_step(self) -> Optional[int]:
+        return self.manager.latest_step()
+
+    def all_steps(self) -> list[int]:
+        return list(self.manager.all_steps())
+
+    def save(self, step: int, state: Any) -> None:
+        """Write ``state`` as checkpoint ``step`` (asynchronously; see ``wait``)."""
+        self.manager.save(step, args=ocp.args.Composite(
+            state=ocp.args.StandardSave(keys_to_data(state)),
+            config=ocp.args.JsonSave(self.config_dict)))
+
+    def wait(self) -> None:
+        """Block until pending writes are on disk."""
+        self.manager.wait_until_finished()
+
+    def restore(self, step: int, target: Any) -> Any:
+        """Checkpoint ``step`` restored into the structure and shardings of ``target``.
+
+        Raises ``ValueError`` if its config or tree differs from the current ones.
+        """
+        saved_cfg = self.manager.restore(
+            step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))["config"]
+        ignore = {f"trainer.{f}" for f in RESUMABLE_FIELDS}
+        diffs = config_diff(saved_cfg, self.config_dict, ignore=ignore)
+        if diffs:
+            raise ValueError(f"checkpoint {self.directory}/{step}: config does not match the "
+                             "current config:\n  " + "\n  ".join(diffs))
+        target_data = keys_to_data(target)
+        metadata = self.manager.item_metadata(step)["state"]
+        diffs = tree_diff(metadata, target_data)
+        if diffs:
+            raise ValueError(f"checkpoint {self.directory}/{step}: state tree does not match "
+                             "the trainer's:\n  " + "\n  ".join(diffs))
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target_data)
+        restored = self.manager.restore(
+            step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))["state"]
+        return data_to_keys(restored, target)
+
+    def close(self) -> None:
+        self.manager.wait_until_finished()
+        self.manager.close()

@@ -1,0 +1,72 @@
+"""Metric logging: JSONL file, tensorboardX and a tqdm progress bar."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from typing import Mapping, Optional
+
+import tqdm
+
+
+class MetricLogger:
+    """Writes one JSON object per logged update to ``<workdir>/metrics.jsonl`` (appending, so a
+    resumed run continues the file), scalars to tensorboardX under ``<workdir>/tb`` (x axis:
+    environment steps) and shows a tqdm bar over updates with env steps/s.
+
+    Only the main process should construct one with ``enabled=True``.
+    """
+
+    def __init__(self, workdir: str, total_updates: int, initial_update: int = 0, *,
+                 tensorboard: bool = True, progress_bar: bool = True, enabled: bool = True):
+        self.enabled = enabled
+        self.jsonl = None
+        self.writer = None
+        self.bar = None
+        if not enabled:
+            return
+        os.makedirs(workdir, exist_ok=True)
+        self.jsonl = open(os.path.join(workdir, "metrics.jsonl"), "a", encoding="utf-8")
+        if tensorboard:
+            from tensorboardX import SummaryWriter
+            self.writer = SummaryWriter(os.path.join(workdir, "tb"))
+        self.bar = tqdm.tqdm(total=total_updates, initial=initial_update, unit="update",
+                             disable=not progress_bar, dynamic_ncols=True)
+        self._last_time = time.perf_counter()
+
+    def log(self, update: int, env_steps: int, metrics: Mapping[str, float],
+            steps_per_sec: Optional[float] = None) -> None:
+        """Log scalar ``metrics`` of ``update`` (1-based count of updates done)."""
+        if not self.enabled:
+            return
+        row = {"update": int(update), "env_steps": int(env_steps), "time": time.time()}
+        if steps_per_sec is not None:
+            row["perf/steps_per_sec"] = float(steps_per_sec)
+        row.update({k: float(v) for k, v in metrics.items()})
+        self.jsonl.write(json.dumps({k: (v if not isinstance(v, float) or math.isfinite(v)
+                                         else str(v)) for k, v in row.items()}) + "\n")
+        self.jsonl.flush()
+        if self.writer is not None:
+            for k, v in row.items():
+                if k not in ("update", "env_steps", "time"):
+                    self.writer.add_scalar(k, v, env_steps)
+        postfix = {}
+        if steps_per_sec is not None:
+            postfix["steps/s"] = f"{steps_per_sec:,.0f}"
+        if "episode/return" in row:
+            postfix["return"] = f"{row['episode/return']:.3f}"
+        self.bar.set_postfix(postfix, refresh=False)
+
+    def advance(self, n: int = 1) -> None:
+        if self.enabled:
+            self.bar.update(n)
+
+    def close(self) -> None:
+        if not self.enabled:
+            return
+        self.bar.close()
+        self.jsonl.close()
+        if self.writer is not None:
+            self.writer.close()

@@ -1,0 +1,419 @@
+"""Procedural houses: a floor plan by binary space partition, walls with doors,
+and furniture placed by room-type co-occurrence priors.
+
+Everything is drawn from one ``numpy.random.Generator`` seeded by ``seed``, so
+``generate_house(seed, config)`` is a pure function of its arguments.
+
+Connectivity: the plan is a BSP tree; at every split at least one door is cut
+through the split wall between a room on each side, so by induction every room
+reaches every other. Furniture keeps out of a clearance zone at each door, and a
+final check on the navigation grid removes any piece that would cut a room off.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ecl_jax.scenes import furniture
+from ecl_jax.scenes.classes import class_id
+from ecl_jax.scenes.config import HouseConfig
+from ecl_jax.scenes.house import Door, GeomBuilder, House, ObjectInstance, Room
+
+_MAX_PLAN_TRIES = 200
+_DOOR_END_CLEARANCE = 0.25  # metres between a door and the perpendicular wall
+_DOOR_ZONE_DEPTH = 0.9  # metres kept free of furniture on each side of a door
+_GAP = 0.06  # metres between pieces of furniture
+
+# Room-type priors: (category, probability, min count, max count, placement).
+# Placement: "wall" backs onto a wall, "corner" a wall near a corner, "free"
+# anywhere with a random heading, "center" near the room centre, "tv" on a low
+# cabinet against a wall, "dining" a table with chairs around it.
+ROOM_PRIORS: dict[str, list[tuple[str, float, int, int, str]]] = {
+    "living_room": [("couch", 1.0, 1, 2, "wall"), ("tv", 0.9, 1, 1, "tv"), ("table", 0.6, 1, 1, "center_low"),
+                    ("potted_plant", 0.8, 1, 2, "corner"), ("chair", 0.5, 1, 2, "free"),
+                    ("shelf", 0.5, 1, 1, "wall"), ("lamp", 0.5, 1, 1, "corner")],
+    "bedroom": [("bed", 1.0, 1, 1, "wall"), ("cabinet", 0.7, 1, 2, "wall"), ("tv", 0.3, 1, 1, "tv"),
+                ("potted_plant", 0.4, 1, 1, "corner"), ("chair", 0.4, 1, 1, "free"),
+                ("lamp", 0.4, 1, 1, "corner"), ("shelf", 0.3, 1, 1, "wall")],
+    "bathroom": [("toilet", 1.0, 1, 1, "wall"), ("sink", 0.9, 1, 1, "wall"), ("bathtub", 0.5, 1, 1, "wall"),
+                 ("cabinet", 0.3, 1, 1, "wall"), ("potted_plant", 0.2, 1, 1, "corner")],
+    "kitchen": [("dining", 1.0, 1, 1, "dining"), ("refrigerator", 0.9, 1, 1, "wall"),
+                ("cabinet", 0.9, 1, 3, "wall"), ("sink", 0.6, 1, 1, "wall"), ("potted_plant", 0.4, 1, 1, "corner")],
+    "office": [("table", 1.0, 1, 1, "desk"), ("shelf", 0.8, 1, 2, "wall"), ("cabinet", 0.4, 1, 1, "wall"),
+               ("potted_plant", 0.6, 1, 1, "corner"), ("lamp", 0.5, 1, 1, "corner"), ("couch", 0.2, 1, 1, "wall")],
+    "corridor": [("potted_plant", 0.7, 1, 2, "corner"), ("cabinet", 0.3, 1, 1, "wall"), ("shelf", 0.2, 1, 1, "wall")],
+}
+_ROOM_TYPE_ORDER = ("living_room", "bedroom", "bathroom", "kitchen", "bedroom", "office", "bathroom",
+                    "bedroom", "office", "bedroom", "bathroom", "office")
+
+
+@dataclasses.dataclass
+class _Rect:
+    xmin: float
+    ymin: float
+    xmax: float
+    ymax: float
+
+    @property
+    def w(self) -> float:
+        return self.xmax - self.xmin
+
+    @property
+    def d(self) -> float:
+        return self.ymax - self.ymin
+
+
+@dataclasses.dataclass
+class _Split:
+    axis: int  # 0: split line along x (constant y); 1: along y (constant x)
+    line: float
+    lo: float
+    hi: float
+    left: list[int]  # leaf indices on the low side
+    right: list[int]
+
+
+def _plan(rng: np.random.Generator, cfg: HouseConfig):
+    """Room rectangles and BSP split lines, or None if this draw failed."""
+    n = int(rng.integers(cfg.min_rooms, cfg.max_rooms + 1))
+    area = float(np.sum(rng.uniform(*cfg.room_area, size=n)))
+    aspect = rng.uniform(1.0, 1.7)
+    width = min(np.sqrt(area * aspect), cfg.max_extent)
+    depth = min(area / width, cfg.max_extent)
+    if rng.uniform() < 0.5:
+        width, depth = depth, width
+    leaves: list[_Rect] = []
+    splits: list[_Split] = []
+
+    def split(rect: _Rect, k: int) -> "list[int] | None":
+        if k == 1:
+            if min(rect.w, rect.d) < cfg.min_room_side:
+                return None
+            leaves.append(rect)
+            return [len(leaves) - 1]
+        axis = 1 if rect.w > rect.d * rng.uniform(0.8, 1.25) else 0
+        length = rect.w if axis == 1 else rect.d
+        k_low = int(rng.integers(1, k))
+        frac = np.clip(k_low / k + rng.uniform(-0.12, 0.12), 0.15, 0.85)
+        cut = (rect.xmin if axis == 1 else rect.ymin) + frac * length
+        if axis == 1:
+            low, high = _Rect(rect.xmin, rect.ymin, cut, rect.ymax), _Rect(cut, rect.ymin, rect.xmax, rect.ymax)
+        else:
+            low, high = _Rect(rect.xmin, rect.ymin, rect.xmax, cut), _Rect(rect.xmin, cut, rect.xmax, rect.ymax)
+        left = split(low, k_low)
+        right = split(high, k - k_low) if left is not None else None
+        if right is None:
+            return None
+        span = (rect.ymin, rect.ymax) if axis == 1 else (rect.xmin, rect.xmax)
+        splits.append(_Split(0 if axis == 0 else 1, cut, span[0], span[1], left, right))
+        return left + right
+
+    if split(_Rect(0.0, 0.0, float(width), float(depth)), n) is None:
+        return None
+    return leaves, splits
+
+
+def _touching_interval(rect: _Rect, split: _Split) -> "tuple[float, float] | None":
+    """The part of the split line that ``rect`` borders, or None."""
+    eps = 1e-6
+    if split.axis == 0:  # line y = const
+        if abs(rect.ymin - split.line) > eps and abs(rect.ymax - split.line) > eps:
+            return None
+        return rect.xmin, rect.xmax
+    if abs(rect.xmin - split.line) > eps and abs(rect.xmax - split.line) > eps:
+        return None
+    return rect.ymin, rect.ymax
+
+
+def _doors(rng, cfg: HouseConfig, leaves: list[_Rect], splits: list[_Split]) -> "list[Door] | None":
+    doors: list[Door] = []
+    for sp in splits:
+        candidates = []
+        for a in sp.left:
+            ia = _touching_interval(leaves[a], sp)
+            if ia is None:
+                continue
+            for b in sp.right:
+                ib = _touching_interval(leaves[b], sp)
+                if ib is None:
+                    continue
+                lo, hi = max(ia[0], ib[0]), min(ia[1], ib[1])
+                if hi - lo >= cfg.door_width[0] + 2 * _DOOR_END_CLEARANCE:
+                    candidates.append((a, b, lo, hi))
+        if not candidates:
+            return None
+        order = rng.permutation(len(candidates))
+        n_doors = 1 + int(len(candidates) > 1 and rng.uniform() < cfg.extra_door_prob)
+        for ci in order[:n_doors]:
+            a, b, lo, hi = candidates[ci]
+            width = min(rng.uniform(*cfg.door_width), hi - lo - 2 * _DOOR_END_CLEARANCE)
+            start = rng.uniform(lo + _DOOR_END_CLEARANCE, hi - _DOOR_END_CLEARANCE - width)
+            doors.append(Door(a, b, sp.axis, sp.line, float(start), float(start + width)))
+    return doors
+
+
+def _assign_room_types(rng, leaves: list[_Rect]) -> list[str]:
+    n = len(leaves)
+    types = [""] * n
+    remaining = list(range(n))
+    for i in remaining[:]:
+        r = leaves[i]
+        if n >= 4 and max(r.w, r.d) / min(r.w, r.d) >= 2.4 and min(r.w, r.d) <= 3.0 and "corridor" not in types:
+            types[i] = "corridor"
+            remaining.remove(i)
+    wanted = list(_ROOM_TYPE_ORDER[: len(remaining)])
+    by_area = sorted(remaining, key=lambda i: -leaves[i].w * leaves[i].d)
+    # Largest room: living room; smallest rooms: bathrooms; the rest shuffled.
+    if "living_room" in wanted:
+        types[by_area[0]] = "living_room"
+        wanted.remove("living_room")
+        by_area = by_area[1:]
+    n_bath = wanted.count("bathroom")
+    for i in by_area[len(by_area) - n_bath:]:
+        types[i] = "bathroom"
+    wanted = [t for t in wanted if t != "bathroom"]
+    rest = by_area[: len(by_area) - n_bath]
+    for i, t in zip(rest, rng.permutation(np.array(wanted, dtype=object)) if wanted else []):
+        types[i] = str(t)
+    return types
+
+
+def _wall_geoms(builder: GeomBuilder, cfg, bounds, splits, doors, height, wall_rgba, rng):
+    t = cfg.wall_thickness
+    wall = class_id("wall")
+    xmin, ymin, xmax, ymax = bounds
+    lines = [(0, ymin, xmin - t / 2, xmax + t / 2), (0, ymax, xmin - t / 2, xmax + t / 2),
+             (1, xmin, ymin - t / 2, ymax + t / 2), (1, xmax, ymin - t / 2, ymax + t / 2)]
+    lines += [(sp.axis, sp.line, sp.lo - t / 2, sp.hi + t / 2) for sp in splits]
+    for axis, line, lo, hi in lines:
+        holes = sorted((d.lo, d.hi) for d in doors if d.axis == axis and abs(d.line - line) < 1e-6 and lo < d.lo < hi)
+        cursor = lo
+        segments = []
+        for h_lo, h_hi in holes:
+            segments.append((cursor, h_lo))
+            cursor = h_hi
+        segments.append((cursor, hi))
+        for s_lo, s_hi in segments:
+            if s_hi - s_lo < 1e-3:
+                continue
+            mid, half = 0.5 * (s_lo + s_hi), 0.5 * (s_hi - s_lo)
+            pos = (mid, line, height / 2) if axis == 0 else (line, mid, height / 2)
+            size = (half, t / 2, height / 2) if axis == 0 else (t / 2, half, height / 2)
+            builder.add("box", size, pos, wall, 0, wall_rgba)
+        for h_lo, h_hi in holes:  # lintel above the opening
+            mid, half = 0.5 * (h_lo + h_hi), 0.5 * (h_hi - h_lo)
+            zc, zh = 0.5 * (cfg.door_height + height), 0.5 * (height - cfg.door_height)
+            pos = (mid, line, zc) if axis == 0 else (line, mid, zc)
+            size = (half, t / 2, zh) if axis == 0 else (t / 2, half, zh)
+            builder.add("box", size, pos, wall, 0, wall_rgba)
+
+
+class _Furnisher:
+    """Places furniture room by room, keeping footprints apart and doors clear."""
+
+    def __init__(self, rng, cfg: HouseConfig, rooms: list[Room], doors: list[Door]):
+        self.rng, self.cfg, self.rooms = rng, cfg, rooms
+        self.blocked: list[tuple[float, float, float, float]] = []  # axis-aligned boxes
+        t = cfg.wall_thickness
+        half_w = _DOOR_ZONE_DEPTH
+        for d in doors:
+            if d.axis == 0:
+                self.blocked.append((d.lo - 0.15, d.line - half_w, d.hi + 0.15, d.line + half_w))
+            else:
+                self.blocked.append((d.line - half_w, d.lo - 0.15, d.line + half_w, d.hi + 0.15))
+        self.inset = t / 2 + 0.02
+        self.placed: list[tuple[str, furniture.Template, float, float, float, int]] = []
+
+    def _aabb(self, tpl, x, y, yaw, gap=_GAP):
+        hx, hy = tpl.half_extents
+        c, s = abs(np.cos(yaw)), abs(np.sin(yaw))
+        ex, ey = c * hx + s * hy, s * hx + c * hy
+        return (x - ex - gap, y - ey - gap, x + ex + gap, y + ey + gap)
+
+    def _fits(self, room: Room, box) -> bool:
+        x0, y0, x1, y1 = box
+        r = (room.xmin + self.inset - _GAP, room.ymin + self.inset - _GAP, room.xmax - self.inset + _GAP, room.ymax - self.inset + _GAP)
+        if x0 < r[0] - 1e-9 or y0 < r[1] - 1e-9 or x1 > r[2] + 1e-9 or y1 > r[3] + 1e-9:
+            return False
+        return all(x1 <= b[0] or b[2] <= x0 or y1 <= b[1] or b[3] <= y0 for b in self.blocked)
+
+    def _commit(self, category, tpl, x, y, yaw, room_index):
+        self.blocked.append(self._aabb(tpl, x, y, yaw))
+        self.placed.append((category, tpl, x, y, yaw, room_index))
+
+    def _wall_pose(self, room: Room, tpl, corner: bool):
+        """A pose with the template's back against a random wall of ``room``."""
+        side = int(self.rng.integers(4))
+        hx, hy = tpl.half_extents
+        along_lo = (room.xmin if side in (0, 1) else room.ymin) + self.inset + hy
+        along_hi = (room.xmax if side in (0, 1) else room.ymax) - self.inset - hy
+        if along_hi < along_lo:
+            return None
+        if corner:
+            u = along_lo if self.rng.uniform() < 0.5 else along_hi
+        else:
+            u = self.rng.uniform(along_lo, along_hi)
+        if side == 0:  # south wall, facing +y
+            return u, room.ymin + self.inset + hx, np.pi / 2
+        if side == 1:  # north wall, facing -y
+            return u, room.ymax - self.inset - hx, -np.pi / 2
+        if side == 2:  # west wall, facing +x
+            return room.xmin + self.inset + hx, u, 0.0
+        return room.xmax - self.inset - hx, u, np.pi  # east wall, facing -x
+
+    def try_place(self, category: str, room_index: int, mode: str, tries: int = 40) -> bool:
+        room = self.rooms[room_index]
+        rng = self.rng
+        for _ in range(tries):
+            if mode == "tv":
+                stand = furniture.cabinet(rng, height=float(rng.uniform(0.45, 0.6)))
+                pose = self._wall_pose(room, stand, corner=False)
+                if pose is None:
+                    continue
+                x, y, yaw = pose
+                if not self._fits(room, self._aabb(stand, x, y, yaw)):
+                    continue
+                tpl = furniture.tv(rng, base_z=stand.height, max_width=2 * stand.half_extents[1] - 0.02)
+                back = stand.half_extents[0] - tpl.half_extents[0] - 0.02
+                tx, ty = x - back * np.cos(yaw), y - back * np.sin(yaw)
+                self._commit("cabinet", stand, x, y, yaw, room_index)
+                self.placed.append(("tv", tpl, tx, ty, yaw, room_index))
+                return True
+            if mode == "dining" or mode == "desk":
+                tpl = furniture.table(rng)
+                if mode == "desk":
+                    pose = self._wall_pose(room, tpl, corner=False)
+                    if pose is None:
+                        continue
+                    x, y, yaw = pose
+                else:
+                    cx, cy = room.center
+                    x, y = cx + rng.uniform(-0.5, 0.5), cy + rng.uniform(-0.5, 0.5)
+                    yaw = float(rng.choice([0.0, np.pi / 2]))
+                if not self._fits(room, self._aabb(tpl, x, y, yaw)):
+                    continue
+                self._commit("table", tpl, x, y, yaw, room_index)
+                self._chairs_around(tpl, x, y, yaw, room_index, desk=mode == "desk")
+                return True
+            tpl = furniture.TEMPLATES[category](rng) if mode != "center_low" else furniture.table(rng, low=True)
+            if mode in ("wall", "corner"):
+                pose = self._wall_pose(room, tpl, corner=mode == "corner")
+                if pose is None:
+                    continue
+                x, y, yaw = pose
+            elif mode == "center_low":
+                cx, cy = room.center
+                x, y = cx + rng.uniform(-0.8, 0.8), cy + rng.uniform(-0.8, 0.8)
+                yaw = float(rng.choice([0.0, np.pi / 2]))
+            else:  # free
+                m = self.inset + 0.3 + max(tpl.half_extents)
+                if room.xmax - room.xmin < 2 * m or room.ymax - room.ymin < 2 * m:
+                    return False
+                x, y = rng.uniform(room.xmin + m, room.xmax - m), rng.uniform(room.ymin + m, room.ymax - m)
+                yaw = float(rng.uniform(-np.pi, np.pi))
+            if self._fits(room, self._aabb(tpl, x, y, yaw)):
+                self._commit(category, tpl, x, y, yaw, room_index)
+                return True
+        return False
+
+    def _chairs_around(self, tpl, x, y, yaw, room_index, desk: bool):
+        """Chairs facing the table: along its long sides (and ends), or one at a desk."""
+        hx, hy = tpl.half_extents
+        c, s = np.cos(yaw), np.sin(yaw)
+        slots = [(hx, 0.0, np.pi)] if desk else []
+        if not desk:
+            n_side = 1 if hy < 0.6 else 2
+            for k in range(n_side):
+                off = 0.0 if n_side == 1 else (-0.5 + k) * hy
+                slots += [(hx, off, np.pi), (-hx, off, 0.0)]
+            slots += [(0.0, hy, -np.pi / 2), (0.0, -hy, np.pi / 2)]
+        for lx, ly, face in slots:
+            if not desk and self.rng.uniform() < 0.25:
+                continue
+            chair = furniture.chair(self.rng)
+            push = chair.half_extents[0] + 2 * _GAP + 0.01
+            dx, dy = (lx + np.sign(lx) * push, ly) if lx != 0 else (lx, ly + np.sign(ly) * push)
+            wx, wy = x + c * dx - s * dy, y + s * dx + c * dy
+            cyaw = yaw + face
+            if self._fits(self.rooms[room_index], self._aabb(chair, wx, wy, cyaw)):
+                self._commit("chair", chair, wx, wy, cyaw, room_index)
+
+    def furnish(self, room_types: list[str]) -> None:
+        allowed = set(self.cfg.categories)
+        for room_index, room_type in enumerate(room_types):
+            for category, prob, lo, hi, mode in ROOM_PRIORS[room_type]:
+                needed = {"dining": ("table",), "desk": ("table",), "tv": ("tv", "cabinet")}.get(mode, (category,))
+                if mode == "center_low":
+                    needed = ("table",)
+                if not all(c in allowed for c in needed):
+                    continue
+                if self.rng.uniform() >= min(1.0, prob * self.cfg.furniture_density):
+                    continue
+                count = int(self.rng.integers(lo, hi + 1))
+                if self.cfg.furniture_density > 1.0:
+                    count = int(round(count * self.cfg.furniture_density))
+                for _ in range(count):
+                    self.try_place(category, room_index, mode)
+        if "chair" not in allowed:
+            self.placed = [p for p in self.placed if p[0] != "chair"]
+
+
+def generate_house(seed: int, config: "HouseConfig | None" = None) -> House:
+    """Generates the house for ``seed`` under ``config`` (default ``HouseConfig()``)."""
+    from ecl_jax.scenes import navigation  # local import: navigation imports this module's types
+
+    cfg = HouseConfig() if config is None else config
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed={seed!r}: must be a non-negative integer")
+    rng = np.random.default_rng([int(seed), 0xEC1])
+    for _ in range(_MAX_PLAN_TRIES):
+        plan = _plan(rng, cfg)
+        if plan is None:
+            continue
+        leaves, splits = plan
+        doors = _doors(rng, cfg, leaves, splits)
+        if doors is not None:
+            break
+    else:
+        raise ValueError(f"could not lay out a floor plan for seed {seed} under {cfg}; relax room_area or min_room_side")
+    room_types = _assign_room_types(rng, leaves)
+    rooms = [Room(r.xmin, r.ymin, r.xmax, r.ymax, t) for r, t in zip(leaves, room_types)]
+    bounds = (0.0, 0.0, max(r.xmax for r in leaves), max(r.ymax for r in leaves))
+    height = float(rng.uniform(*cfg.wall_height))
+    wall_rgba = furniture.instance_color(rng)
+    wall_rgba[:3] = 0.55 + 0.45 * wall_rgba[:3]
+    floor_rgba = furniture.instance_color(rng)
+
+    furnisher = _Furnisher(rng, cfg, rooms, doors)
+    furnisher.furnish(room_types)
+
+    def assemble(placed) -> House:
+        builder = GeomBuilder()
+        margin = 0.5
+        half = (0.5 * (bounds[2] - bounds[0]) + margin, 0.5 * (bounds[3] - bounds[1]) + margin)
+        center = (0.5 * (bounds[0] + bounds[2]), 0.5 * (bounds[1] + bounds[3]))
+        builder.add("plane", (half[0], half[1], 0.5), (center[0], center[1], 0.0), class_id("floor"), 0, floor_rgba)
+        if cfg.ceiling:
+            t = cfg.wall_thickness
+            builder.add("box", (half[0] - margin + t, half[1] - margin + t, 0.05), (center[0], center[1], height + 0.05),
+                        class_id("ceiling"), 0, np.array([0.92, 0.92, 0.9, 1.0], np.float32))
+        _wall_geoms(builder, cfg, bounds, splits, doors, height, wall_rgba, rng)
+        objects = []
+        for k, (category, tpl, x, y, yaw, room_index) in enumerate(placed):
+            instance = k + 1
+            cid = class_id(category)
+            for type_name, size, pos, quat, rgba in furniture.place(tpl, x, y, yaw):
+                builder.add(type_name, size, pos, cid, instance, rgba, quat)
+            objects.append(ObjectInstance(instance, cid, room_index, float(x), float(y), float(yaw)))
+        return House(**builder.build(), rooms=rooms, doors=doors, objects=objects, bounds=bounds,
+                     wall_height=height, seed=int(seed))
+
+    placed = list(furnisher.placed)
+    house = assemble(placed)
+    # Drop furniture (newest first) until every room is reachable from every other.
+    while placed and not navigation.rooms_connected(house, cfg):
+        placed.pop()
+        house = assemble(placed)
+    return house

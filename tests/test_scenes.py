@@ -1,0 +1,271 @@
+"""Procedural houses, scene pools, splits, navigation ground truth, save/load."""
+
+from __future__ import annotations
+
+import itertools
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+import skfmm
+from scipy import ndimage
+
+from ecl_jax.scenes import classes
+from ecl_jax.scenes.classes import GOAL_CATEGORIES, class_id
+from ecl_jax.scenes.config import HouseConfig
+from ecl_jax.scenes.furniture import TEMPLATES
+from ecl_jax.scenes.generator import generate_house
+from ecl_jax.scenes.house import GEOM_TYPES, quat_to_mat
+from ecl_jax.scenes.io import load_pool, load_scenes, save_scenes
+from ecl_jax.scenes.mjcf import compile_house, house_to_mjcf, labels_from_model, layout_of
+from ecl_jax.scenes.navigation import local_half_extents, navigation_ground_truth, room_masks
+from ecl_jax.scenes.pool import make_pool
+from ecl_jax.scenes.splits import scene_seeds
+
+CFG = HouseConfig()
+SEEDS = list(range(12))
+
+
+@pytest.fixture(scope="module")
+def houses():
+    return [generate_house(s, CFG) for s in SEEDS]
+
+
+@pytest.fixture(scope="module")
+def navs(houses):
+    return [navigation_ground_truth(h, CFG) for h in houses[:4]]
+
+
+def test_same_seed_same_house(houses):
+    again = generate_house(SEEDS[3], CFG)
+    assert again == houses[3]
+    assert house_to_mjcf(again) == house_to_mjcf(houses[3])
+    assert generate_house(SEEDS[4], CFG) != houses[3]
+
+
+def test_floor_plan_follows_config(houses):
+    for house in houses:
+        assert CFG.min_rooms <= len(house.rooms) <= CFG.max_rooms
+        assert CFG.wall_height[0] <= house.wall_height <= CFG.wall_height[1]
+        for door in house.doors:
+            assert door.width >= 0.9 - 1e-9
+        walls = house.geom_class == class_id("wall")
+        thickness = np.min(house.geom_size[walls, :2], axis=1) * 2
+        assert np.allclose(thickness, CFG.wall_thickness)
+        xmin, ymin, xmax, ymax = house.bounds
+        assert xmax - xmin <= CFG.max_extent and ymax - ymin <= CFG.max_extent
+    few = HouseConfig(min_rooms=2, max_rooms=2)
+    assert all(len(generate_house(s, few).rooms) == 2 for s in range(4))
+    many = HouseConfig(min_rooms=8, max_rooms=8)
+    assert all(len(generate_house(s, many).rooms) == 8 for s in range(3))
+
+
+def test_classes_and_distractors():
+    assert len(classes.DISTRACTOR_CATEGORIES) >= 4
+    assert set(GOAL_CATEGORIES) == {"chair", "couch", "bed", "toilet", "tv", "potted_plant"}
+    assert classes.class_name(class_id("bed")) == "bed"
+    for name in classes.OBJECT_CATEGORIES:
+        assert name in TEMPLATES
+
+
+def test_every_goal_category_is_placed(houses, navs):
+    seen = {classes.CLASS_NAMES[o.class_id] for h in houses for o in h.objects}
+    assert set(GOAL_CATEGORIES) <= seen
+    present = np.any([n["goal_present"] for n in navs], axis=0)
+    assert present.all(), dict(zip(GOAL_CATEGORIES, present))
+
+
+def test_objects_are_several_labelled_primitives(houses):
+    for house in houses:
+        for obj in house.objects:
+            mine = house.geom_instance == obj.instance_id
+            assert np.all(house.geom_class[mine] == obj.class_id)
+            if classes.CLASS_NAMES[obj.class_id] != "tv":
+                assert mine.sum() >= 2
+        structural = house.geom_instance == 0
+        assert set(house.geom_class[structural]) <= {class_id(n) for n in classes.STRUCTURAL_CLASSES}
+
+
+def test_colour_does_not_give_the_category_away():
+    rgb, labels = [], []
+    for seed in range(40):
+        house = generate_house(1000 + seed, CFG)
+        for obj in house.objects:
+            mine = np.nonzero(house.geom_instance == obj.instance_id)[0]
+            biggest = mine[np.argmax(np.prod(house.geom_size[mine] + 1e-3, axis=1))]
+            rgb.append(house.geom_rgba[biggest, :3])
+            labels.append(obj.class_id)
+    rgb, labels = np.asarray(rgb), np.asarray(labels)
+    cats = np.unique(labels)
+    centroids = np.stack([rgb[labels == c].mean(0) for c in cats])
+    predicted = cats[np.argmin(((rgb[:, None] - centroids[None]) ** 2).sum(-1), axis=1)]
+    majority = np.max(np.bincount(labels)) / labels.size
+    assert np.mean(predicted == labels) < majority + 0.1
+
+
+def _obb(house, g):
+    rot = quat_to_mat(house.geom_quat[g])
+    return house.geom_pos[g], rot, local_half_extents(int(house.geom_type[g]), house.geom_size[g])
+
+
+def _obb_overlap(a, b, tol=1e-4):
+    """Separating-axis test of two oriented boxes (centre, rotation, half-extents)."""
+    (ca, ra, ea), (cb, rb, eb) = a, b
+    axes = [ra[:, i] for i in range(3)] + [rb[:, i] for i in range(3)]
+    axes += [np.cross(ra[:, i], rb[:, j]) for i in range(3) for j in range(3)]
+    d = cb - ca
+    for axis in axes:
+        n = np.linalg.norm(axis)
+        if n < 1e-9:
+            continue
+        axis = axis / n
+        reach = np.abs(ra.T @ axis) @ ea + np.abs(rb.T @ axis) @ eb
+        if abs(d @ axis) > reach - tol:
+            return False
+    return True
+
+
+def test_no_object_intersects_a_wall_or_another_object(houses):
+    for house in houses[:6]:
+        solid = [g for g in range(house.num_geoms)
+                 if house.geom_type[g] != GEOM_TYPES["plane"] and house.geom_class[g] != class_id("ceiling")]
+        boxes = {g: _obb(house, g) for g in solid}
+        for g, h in itertools.combinations(solid, 2):
+            ig, ih = house.geom_instance[g], house.geom_instance[h]
+            if ig == ih:  # parts of one object (or two wall pieces) may touch
+                continue
+            assert not _obb_overlap(boxes[g], boxes[h]), (house.seed, g, h)
+
+
+def test_every_room_reachable_from_every_other(houses, navs):
+    for house, nav in zip(houses, navs):
+        navigable = nav["navigable"]
+        labels, n = ndimage.label(navigable)
+        assert n == 1
+        for mask in room_masks(house, CFG):
+            assert np.any(navigable & mask)
+
+
+def test_distance_fields_match_scikit_fmm(houses, navs):
+    checked = 0
+    for house, nav in zip(houses[:2], navs[:2]):
+        navigable = nav["navigable"]
+        clearance = ndimage.distance_transform_edt(navigable) * CFG.cell_size
+        for k in np.nonzero(nav["goal_present"])[0][:3]:
+            ours = nav["goal_distance"][k]
+            source = np.isfinite(ours) & (ours == 0)
+            phi = np.where(source, -1.0, 1.0)
+            ref = skfmm.distance(np.ma.MaskedArray(phi, ~navigable), dx=CFG.cell_size)
+            ref = np.ma.filled(ref, np.inf) + CFG.cell_size / 2  # skfmm measures from the cell-boundary contour
+            away = np.isfinite(ours) & np.isfinite(ref) & (clearance > 0.3) & (ref > 1.0)
+            rel = np.abs(ours[away] - ref[away]) / ref[away]
+            assert away.sum() > 500
+            assert np.percentile(rel, 99) < 0.05 and np.median(rel) < 0.02, (house.seed, k, rel.max())
+            checked += 1
+    assert checked >= 3
+
+
+def test_geodesic_is_never_shorter_than_euclidean(houses, navs):
+    nav = navs[0]
+    ours = nav["goal_distance"][np.argmax(nav["goal_present"])]
+    source = np.argwhere(ours == 0)
+    cells = np.argwhere(np.isfinite(ours))
+    sample = cells[:: max(1, len(cells) // 200)]
+    euclid = np.min(np.linalg.norm(sample[:, None] - source[None], axis=-1), axis=1) * CFG.cell_size
+    assert np.all(ours[sample[:, 0], sample[:, 1]] >= euclid * 0.97 - CFG.cell_size)
+
+
+def test_pool_under_jit_vmap_matches_mujoco(houses):
+    chosen = houses[:3]
+    pool = make_pool(chosen, CFG)
+    assert pool.num_scenes == 3
+    layout = layout_of(chosen)
+    rng = np.random.default_rng(0)
+    env_scene = jnp.array([2, 0, 1, 2])
+    origins, dirs = [], []
+    for s in np.asarray(env_scene):
+        x0, y0, x1, y1 = chosen[s].bounds
+        origins.append([rng.uniform(x0 + 0.5, x1 - 0.5), rng.uniform(y0 + 0.5, y1 - 0.5), 0.88])
+        d = rng.normal(size=3)
+        dirs.append(d / np.linalg.norm(d))
+    origins, dirs = np.asarray(origins), np.asarray(dirs)
+
+    from mujoco import mjx
+
+    @jax.jit
+    @jax.vmap
+    def cast(scene, pnt, vec):
+        model = pool.scene(scene).model
+        data = mjx.kinematics(model, mjx.make_data(model))
+        dist, geom = mjx.ray(model, data, pnt, vec)
+        return dist, geom, pool.scene(scene).geometry.geom_class[geom]
+
+    dist, geom, cls = cast(env_scene, jnp.asarray(origins, jnp.float32), jnp.asarray(dirs, jnp.float32))
+    for e, s in enumerate(np.asarray(env_scene)):
+        model = compile_house(chosen[s], layout)
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        geomid = np.zeros(1, np.int32)
+        ref = mujoco.mj_ray(model, data, origins[e], dirs[e], None, 1, -1, geomid)
+        if model.geom_type[geomid[0]] == GEOM_TYPES["cylinder"]:
+            continue  # mjx.ray has no cylinders
+        assert abs(float(dist[e]) - ref) < 1e-3
+        assert int(geom[e]) == geomid[0]
+        assert int(cls[e]) == labels_from_model(model)[0][geomid[0]]
+
+
+def test_save_load_round_trip(tmp_path, houses, navs):
+    directory = str(tmp_path / "val")
+    save_scenes(directory, houses[:2], navs[:2], CFG, split="val", previews=True)
+    loaded, nav_loaded, cfg, meta = load_scenes(directory)
+    assert cfg == CFG and meta["split"] == "val"
+    assert loaded == houses[:2]
+    for a, b in zip(nav_loaded, navs[:2]):
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+    model = mujoco.MjModel.from_xml_path(os.path.join(directory, "scene_0000.xml"))
+    cls, inst = labels_from_model(model)
+    np.testing.assert_array_equal(cls, houses[0].geom_class)
+    np.testing.assert_array_equal(inst, houses[0].geom_instance)
+    assert os.path.getsize(os.path.join(directory, "scene_0001.png")) > 10_000
+    pool, _, _, _ = load_pool(directory)
+    np.testing.assert_array_equal(np.asarray(pool.navigation.navigable[1]), navs[1]["navigable"])
+
+
+def test_splits_never_overlap():
+    train = scene_seeds("train", 1000)
+    val = scene_seeds("val", 1000)
+    test = scene_seeds("test", 1000)
+    assert len(scene_seeds("train")) == 25 and len(scene_seeds("val")) == 5
+    assert not set(train) & set(val) and not set(train) & set(test) and not set(val) & set(test)
+    assert scene_seeds("val", 5, base_seed=1) != scene_seeds("val", 5, base_seed=0)
+
+
+@pytest.mark.parametrize("field, value", [
+    ("min_rooms", 0), ("max_rooms", 1), ("room_area", (-1.0, 5.0)), ("room_area", (20.0, 10.0)),
+    ("wall_thickness", -0.1), ("door_width", (0.5, 0.8)), ("categories", ("chair", "unicorn")),
+    ("categories", ()), ("cell_size", 0.0), ("agent_radius", -1.0), ("max_extent", 2.0),
+])
+def test_bad_config_raises(field, value):
+    with pytest.raises(ValueError, match=field):
+        HouseConfig(**{field: value})
+
+
+def test_bad_inputs_raise(tmp_path, houses):
+    with pytest.raises(ValueError, match="unicorn"):
+        class_id("unicorn")
+    with pytest.raises(ValueError, match="split"):
+        scene_seeds("holdout")
+    with pytest.raises(ValueError, match="seed"):
+        generate_house(-1)
+    with pytest.raises(ValueError, match="pool.json"):
+        load_scenes(str(tmp_path / "missing"))
+    with pytest.raises(ValueError, match="layout"):
+        compile_house(houses[0], {"plane": 1, "box": 1})
+    with pytest.raises(ValueError, match="at least one"):
+        make_pool([], CFG)
+    with pytest.raises(ValueError, match="no field"):
+        HouseConfig.from_dict({"rooms": 3})
