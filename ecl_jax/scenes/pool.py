@@ -79,6 +79,8 @@ class ScenePool:
     model: mjx.Model
     geometry: SceneGeometry
     navigation: SceneNavigation
+    # Identifies the scenes (seeds, layout, config): episode files check it.
+    fingerprint: str = struct.field(pytree_node=False, default="")
 
     @property
     def num_scenes(self) -> int:
@@ -163,4 +165,15 @@ def make_pool(houses: Sequence[House], cfg, layout: "dict[str, int] | None" = No
     nav = list(navigation) if navigation is not None else [navigation_ground_truth(h, cfg) for h in houses]
     stacked = {k: jnp.asarray(np.stack([n[k] for n in nav])) for k in nav[0]}
     return ScenePool(model=model, geometry=geometry,
-                     navigation=SceneNavigation(**stacked, cell_size=float(cfg.cell_size)))
+                     navigation=SceneNavigation(**stacked, cell_size=float(cfg.cell_size)),
+                     fingerprint=pool_fingerprint(houses, cfg, layout))
+
+
+def pool_fingerprint(houses: Sequence[House], cfg, layout) -> str:
+    """A short hash of the scenes' seeds, geom counts, layout and config."""
+    import hashlib
+    import json
+
+    payload = json.dumps({"seeds": [int(h.seed) for h in houses], "geoms": [h.num_geoms for h in houses],
+                          "layout": layout, "config": cfg.to_dict()}, sort_keys=True)
+    return hashlib.sha1(payload.encode()).hexdigest()[:16]

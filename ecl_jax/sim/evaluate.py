@@ -1,0 +1,87 @@
+"""Running an agent over a set of episodes in one jitted ``lax.scan``.
+
+Each environment of the batch plays exactly one episode; finished environments
+are frozen (their state stops changing) until the longest episode ends, and the
+metrics of the step where each one finished are kept.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ecl_jax.sim.metrics import PER_EPISODE_KEYS
+
+
+def make_rollout(env, agent, num_steps: int, record: bool = False):
+    """Returns ``rollout(episode_indices (B,), key) -> (metrics {k: (B,)}, invalid (B,), frames)``.
+
+    ``frames`` (with ``record``) holds the observations of environment 0 at every
+    step: ``rgb`` (T, H, W, 3), ``depth`` (T, H, W, 1), ``semantic`` (T, H, W),
+    ``xy`` (T, 2), ``done`` (T,); otherwise it is empty.
+    """
+    step = jax.vmap(env.step)
+
+    def rollout(episode_indices, key):
+        state = jax.vmap(env.reset_to)(episode_indices)
+        batch = episode_indices.shape[0]
+        key, init_key = jax.random.split(key)
+        carry = jax.vmap(agent.init)(jax.random.split(init_key, batch))
+        finished = jnp.zeros((batch,), bool)
+        final = {k: jnp.zeros((batch,), jnp.float32) for k in PER_EPISODE_KEYS}
+        invalid = jnp.zeros((batch,), bool)
+
+        def body(loop, key):
+            state, carry, finished, final, invalid = loop
+            keys = jax.random.split(key, batch)
+            carry_next, action = jax.vmap(agent.act)(carry, state.obs, keys)
+            new = step(state, action)
+            keep = lambda old, nxt: jnp.where(finished.reshape(finished.shape + (1,) * (nxt.ndim - 1)), old, nxt)
+            state_next = jax.tree.map(keep, state, new)
+            carry_next = jax.tree.map(keep, carry, carry_next)
+            ending = (new.done > 0) & ~finished
+            final = {k: jnp.where(ending, new.metrics[k], final[k]) for k in final}
+            invalid = invalid | (~finished & new.info["invalid_action"])
+            out = {}
+            if record:
+                out = {"rgb": state_next.obs["rgb"][0], "depth": state_next.obs["depth"][0],
+                       "semantic": state_next.obs["semantic"][0], "xy": state_next.pipeline_state.xy[0],
+                       "done": finished[0] | ending[0]}
+            return (state_next, carry_next, finished | ending, final, invalid), out
+
+        (state, _, finished, final, invalid), frames = jax.lax.scan(
+            body, (state, carry, finished, final, invalid), jax.random.split(key, num_steps))
+        return final, invalid, frames
+
+    return jax.jit(rollout)
+
+
+def evaluate(env, agent, episode_indices, key, batch_size: int = 64, record_first: bool = False, progress=None):
+    """Plays the given episodes in batches; returns (per-episode metrics as numpy, frames of episode 0).
+
+    Raises ``ValueError`` if the agent chose an action outside the action set.
+    """
+    episode_indices = np.asarray(episode_indices, np.int32)
+    if episode_indices.size == 0:
+        raise ValueError("evaluate needs at least one episode")
+    num_steps = env.config.max_steps
+    rollout = make_rollout(env, agent, num_steps, record=False)
+    recorder = make_rollout(env, agent, num_steps, record=True) if record_first else None
+    chunks = [episode_indices[i:i + batch_size] for i in range(0, episode_indices.size, batch_size)]
+    results = {k: [] for k in PER_EPISODE_KEYS}
+    frames = None
+    iterator = chunks if progress is None else progress(chunks)
+    for n, chunk in enumerate(iterator):
+        padded = np.concatenate([chunk, np.full(batch_size - chunk.size, chunk[0], np.int32)]) if chunk.size < batch_size else chunk
+        key, sub = jax.random.split(key)
+        fn = recorder if (n == 0 and recorder is not None) else rollout
+        final, invalid, out = fn(jnp.asarray(padded), sub)
+        if n == 0 and recorder is not None:
+            frames = jax.tree.map(np.asarray, out)
+        if np.any(np.asarray(invalid)[: chunk.size]):
+            raise ValueError(f"the agent chose an action outside 0..{env.action_size - 1} in episodes "
+                             f"{chunk[np.asarray(invalid)[: chunk.size]].tolist()}")
+        for k in results:
+            results[k].append(np.asarray(final[k])[: chunk.size])
+    return {k: np.concatenate(v) for k, v in results.items()}, frames

@@ -1,0 +1,99 @@
+"""Evaluates an agent on ObjectNav episodes: SR, SPL, DTS overall and per category.
+
+    python experiments/eval_objectnav.py --agent=random --split=val --episodes=20 --out=out/eval_random
+
+Without ``--scenes``, the split is generated with its defaults (5 val scenes).
+Writes ``results.json`` (the table's numbers), ``episodes.npz`` (per-episode
+metrics), ``episode_0.gif`` (RGB | depth | semantic of the first episode).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import jax
+import numpy as np
+from tqdm.auto import tqdm
+
+from ecl_jax.agents import get_agent, registered_agents
+from ecl_jax.scenes.build import generate_split
+from ecl_jax.scenes.config import HouseConfig
+from ecl_jax.scenes.io import load_pool
+from ecl_jax.scenes.pool import make_pool
+from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
+from ecl_jax.sim.episodes import generate_episodes, load_episodes, save_episodes
+from ecl_jax.sim.evaluate import evaluate
+from ecl_jax.sim.metrics import aggregate, format_table, to_json
+from ecl_jax.sim.video import episode_frames, write_video
+
+
+def parse_res(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--res={text!r}: expected HxW, e.g. 128x128") from None
+    return h, w
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--agent", default="random", choices=registered_agents())
+    parser.add_argument("--split", default="val", choices=("train", "val", "test"))
+    parser.add_argument("--scenes", default=None, help="scene directory from make_scenes.py (default: generate the split)")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--episode-file", default=None, help="load (or, if missing, save) the episode set here")
+    parser.add_argument("--episode-seed", type=int, default=0)
+    parser.add_argument("--min-start-distance", type=float, default=1.0)
+    parser.add_argument("--res", type=parse_res, default=(128, 128))
+    parser.add_argument("--max-steps", type=int, default=500)
+    parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--no-video", action="store_true")
+    args = parser.parse_args(argv)
+
+    os.makedirs(args.out, exist_ok=True)
+    if args.scenes:
+        pool, houses, cfg, _ = load_pool(args.scenes)
+    else:
+        cfg = HouseConfig()
+        houses, navigation, _ = generate_split(args.split, cfg=cfg)
+        pool = make_pool(houses, cfg, navigation=navigation)
+    if args.episode_file and os.path.exists(args.episode_file):
+        episodes = load_episodes(args.episode_file, pool)
+    else:
+        episodes = generate_episodes(pool.navigation, args.episodes, args.episode_seed, args.min_start_distance,
+                                     pool_fingerprint=pool.fingerprint)
+        if args.episode_file:
+            save_episodes(args.episode_file, episodes)
+    if args.episodes > episodes.num_episodes:
+        raise ValueError(f"--episodes={args.episodes}: the episode set holds only {episodes.num_episodes}")
+    env = ObjectNavEnv(pool, episodes, EnvConfig(height=args.res[0], width=args.res[1], max_steps=args.max_steps))
+    agent = get_agent(args.agent, env)
+    start = time.perf_counter()
+    per_episode, frames = evaluate(env, agent, np.arange(args.episodes), jax.random.PRNGKey(args.seed),
+                                   batch_size=min(args.batch, args.episodes), record_first=not args.no_video,
+                                   progress=lambda chunks: tqdm(chunks, desc=f"{args.agent} on {args.split}", unit="batch"))
+    seconds = time.perf_counter() - start
+    goals = np.asarray(episodes.goal)[: args.episodes]
+    results = aggregate(per_episode, goals)
+    title = (f"{args.agent} agent, {args.split} split, {args.episodes} episodes, "
+             f"{args.res[0]}x{args.res[1]}, {pool.num_scenes} scenes")
+    print(format_table(results, title))
+    to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, split=args.split,
+            episodes=args.episodes, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint)
+    np.savez(os.path.join(args.out, "episodes.npz"), goal=goals, **per_episode)
+    if frames is not None:
+        steps = int(np.argmax(frames["done"])) + 1 if frames["done"].any() else len(frames["done"])
+        steps = min(steps, 120)
+        video = episode_frames(frames["rgb"][:steps], frames["depth"][:steps], frames["semantic"][:steps])
+        write_video(os.path.join(args.out, "episode_0.gif"), video)
+    print(f"wrote {args.out}/results.json ({seconds:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

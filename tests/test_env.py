@@ -1,0 +1,246 @@
+"""ObjectNav environment: motion, collisions, success, metrics, episodes, auto-reset."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from ecl_jax.agents import get_agent
+from ecl_jax.scenes.classes import class_id, goal_index
+from ecl_jax.scenes.config import HouseConfig
+from ecl_jax.scenes.generator import generate_house
+from ecl_jax.scenes.house import GeomBuilder, House, ObjectInstance, Room, yaw_quat
+from ecl_jax.scenes.mjcf import house_to_mjcf
+from ecl_jax.scenes.pool import make_pool
+from ecl_jax.sim import motion
+from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
+from ecl_jax.sim.episodes import EpisodeSet, generate_episodes, load_episodes, save_episodes
+from ecl_jax.sim.evaluate import evaluate
+from ecl_jax.sim.metrics import aggregate, format_table
+from ecl_jax.sim.wrappers import wrap_for_training
+
+CFG = HouseConfig()
+SMALL = EnvConfig(height=16, width=16, max_steps=40, min_visible_pixels=4)
+
+
+def tiny_room() -> House:
+    """A 4 m x 3 m room, walls 0.1 m, a bed against the east wall, a box pillar mid-room."""
+    b = GeomBuilder()
+    grey = (0.6, 0.6, 0.6, 1.0)
+    b.add("plane", (3, 3, 0.5), (2, 1.5, 0), class_id("floor"), 0, grey)
+    for pos, size in [((2, 0, 1.25), (2.05, 0.05, 1.25)), ((2, 3, 1.25), (2.05, 0.05, 1.25)),
+                      ((0, 1.5, 1.25), (0.05, 1.55, 1.25)), ((4, 1.5, 1.25), (0.05, 1.55, 1.25))]:
+        b.add("box", size, pos, class_id("wall"), 0, grey)
+    b.add("box", (0.2, 0.2, 0.6), (2.0, 1.5, 0.6), class_id("cabinet"), 2, (0.2, 0.3, 0.8, 1.0))
+    b.add("box", (1.0, 0.5, 0.25), (3.0, 2.4, 0.25), class_id("bed"), 1, (0.8, 0.2, 0.2, 1.0))
+    b.add("box", (0.05, 0.5, 0.5), (3.95 - 0.05, 2.4, 0.6), class_id("bed"), 1, (0.7, 0.1, 0.1, 1.0))
+    objects = [ObjectInstance(1, class_id("bed"), 0, 3.0, 2.4, 0.0), ObjectInstance(2, class_id("cabinet"), 0, 2.0, 1.5, 0.0)]
+    return House(**b.build(), rooms=[Room(0, 0, 4, 3, "bedroom")], doors=[], objects=objects,
+                 bounds=(0.0, 0.0, 4.0, 3.0), wall_height=2.5, seed=0)
+
+
+@pytest.fixture(scope="module")
+def room_env():
+    pool = make_pool([tiny_room()], CFG)
+    episodes = EpisodeSet(scene=jnp.zeros(3, jnp.int32),
+                          start=jnp.asarray([[0.5, 0.5, 0.0], [3.0, 1.2, np.pi / 2], [0.5, 2.5, 0.0]], jnp.float32),
+                          goal=jnp.full(3, goal_index("bed"), jnp.int32),
+                          optimal_length=jnp.asarray([2.0, 0.1, 1.0], jnp.float32), pool_fingerprint=pool.fingerprint)
+    env = ObjectNavEnv(pool, episodes, SMALL)
+    return env
+
+
+@pytest.fixture(scope="module")
+def jitted(room_env):
+    return jax.jit(room_env.reset_to), jax.jit(room_env.step)
+
+
+def test_wall_blocks_forward_and_turns_are_30_degrees(room_env, jitted):
+    reset, step = jitted
+    state = reset(0)  # at (0.5, 0.5) facing +x
+    state = step(state, motion.TURN_RIGHT)
+    state = step(state, motion.TURN_RIGHT)
+    state = step(state, motion.TURN_RIGHT)  # facing -y, 0.5 m from the south wall centre line
+    np.testing.assert_allclose(float(state.pipeline_state.yaw), -np.pi / 2, atol=1e-5)
+    collided = []
+    for _ in range(3):
+        state = step(state, motion.MOVE_FORWARD)
+        collided.append(bool(state.info["collision"]))
+    y = float(state.pipeline_state.xy[1])
+    assert collided[-1] and y >= 0.05 + room_env.config.agent_radius - 1e-4
+    assert y < 0.5 - 0.2  # it did move until contact
+    for k in range(12):
+        before = float(state.pipeline_state.yaw)
+        state = step(state, motion.TURN_LEFT)
+        delta = (float(state.pipeline_state.yaw) - before + np.pi) % (2 * np.pi) - np.pi
+        np.testing.assert_allclose(delta, np.pi / 6, atol=1e-5)
+
+
+def test_forward_moves_exactly_a_quarter_metre(jitted):
+    reset, step = jitted
+    state = reset(0)
+    start = np.asarray(state.pipeline_state.xy)
+    state = step(state, motion.MOVE_FORWARD)
+    np.testing.assert_allclose(np.asarray(state.pipeline_state.xy) - start, [0.25, 0.0], atol=1e-5)
+    assert not bool(state.info["collision"])
+    np.testing.assert_allclose(float(state.metrics["path_length"]), 0.25, atol=1e-5)
+
+
+def test_success_needs_stop_range_and_visibility(jitted):
+    reset, step = jitted
+    # Episode 1 starts 0.65 m in front of the bed (in range), facing +y, towards the bed.
+    state = reset(1)
+    assert float(state.info["privileged_goal_distance"]) == pytest.approx(0.0, abs=0.04)
+    assert int(jnp.sum(state.obs["semantic"] == class_id("bed"))) >= SMALL.min_visible_pixels
+    moved = step(state, motion.TURN_LEFT)
+    assert not bool(moved.info["success"]) and float(moved.done) == 0.0  # no STOP, no success
+    stopped = step(state, motion.STOP)
+    assert bool(stopped.info["success"]) and float(stopped.done) == 1.0
+    assert float(stopped.metrics["success"]) == 1.0 and float(stopped.metrics["dts"]) < 0.05
+    # Turned away: in range but the bed is not in view.
+    away = state
+    for _ in range(6):
+        away = step(away, motion.TURN_LEFT)
+    assert int(jnp.sum(away.obs["semantic"] == class_id("bed"))) < SMALL.min_visible_pixels
+    assert not bool(step(away, motion.STOP).info["success"])
+    # Out of range: STOP at the start of episode 0 fails.
+    far = step(reset(0), motion.STOP)
+    assert not bool(far.info["success"]) and float(far.metrics["dts"]) > 1.0
+
+
+def test_spl_and_dts_on_a_hand_computed_trajectory(room_env, jitted):
+    reset, step = jitted
+    state = reset(2)  # (0.5, 2.5) facing +x; the bed's success region begins 1.0 m before x = 2.0
+    for _ in range(5):
+        state = step(state, motion.MOVE_FORWARD)
+    assert float(state.metrics["path_length"]) == pytest.approx(1.25, abs=1e-4)
+    x = float(state.pipeline_state.xy[0])
+    assert x == pytest.approx(1.75, abs=1e-4)
+    # Bed footprint starts at x = 2.0, so the region boundary is x = 1.0: inside now.
+    final = step(state, motion.STOP)
+    assert bool(final.info["success"])
+    l_opt = 1.0  # from the episode set
+    assert float(final.metrics["spl"]) == pytest.approx(l_opt / max(l_opt, 1.25), abs=1e-5)
+    assert float(final.metrics["dts"]) < 0.05
+    # A failed episode: DTS is the geodesic distance left; hand value from the start.
+    start = reset(2)
+    dts = float(step(start, motion.STOP).metrics["dts"])
+    assert dts == pytest.approx(1.0 - 0.5 + 0.0, abs=0.06)  # from x=0.5 to the region edge x=1.0
+    assert float(step(start, motion.STOP).metrics["spl"]) == 0.0
+
+
+def test_motion_never_ends_inside_geometry_vs_mujoco_collisions():
+    house = generate_house(4, CFG)
+    pool = make_pool([house], CFG)
+    footprints = motion.scene_footprints(pool.scene(0).geometry, agent_height=1.2)
+    radius = 0.18
+    # MuJoCo's own collision detection: the agent cylinder on free-moving slide joints.
+    xml = house_to_mjcf(house).replace(
+        '<joint name="agent_yaw" type="hinge" axis="0 0 1" />',
+        '<joint name="agent_yaw" type="hinge" axis="0 0 1" />\n'
+        f'      <geom name="agent_body" type="cylinder" size="{radius} 0.59" pos="0 0 0.61" contype="1" conaffinity="1" rgba="0 0 0 0" />')
+    assert "agent_body" in xml
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    clear = jax.jit(jax.vmap(lambda p: motion.clearance(footprints, p)))
+    points = np.stack([rng.uniform(house.bounds[0], house.bounds[2], 400), rng.uniform(house.bounds[1], house.bounds[3], 400)], 1)
+    ours = np.asarray(clear(jnp.asarray(points, jnp.float32)))
+    agent_geom = model.geom("agent_body").id
+    checked_free = checked_deep = 0
+    for (x, y), c in zip(points, ours):
+        data.qpos[:3] = (x, y, 0.0)
+        mujoco.mj_forward(model, data)
+        depth = max([-data.contact[k].dist for k in range(data.ncon)
+                     if agent_geom in (data.contact[k].geom1, data.contact[k].geom2)] + [0.0])
+        if c >= radius:  # we call it free: MuJoCo must find no penetration
+            assert depth < 2e-3, (x, y, c, depth)
+            checked_free += 1
+        if depth > 0.02:  # MuJoCo finds real penetration: we must block
+            assert c < radius, (x, y, c, depth)
+            checked_deep += 1
+    assert checked_free > 50 and checked_deep > 20
+
+
+def test_episodes_deterministic_and_file_checks(tmp_path):
+    pool = make_pool([generate_house(s, CFG) for s in (1, 4)], CFG)
+    a = generate_episodes(pool.navigation, 10, seed=3, min_start_distance=1.5, pool_fingerprint=pool.fingerprint)
+    b = generate_episodes(pool.navigation, 10, seed=3, min_start_distance=1.5, pool_fingerprint=pool.fingerprint)
+    chex.assert_trees_all_equal(a, b)
+    assert np.all(np.asarray(a.optimal_length) >= 1.5)
+    path = str(tmp_path / "val.npz")
+    save_episodes(path, a)
+    chex.assert_trees_all_equal(load_episodes(path, pool), a)
+    other = make_pool([generate_house(7, CFG)], CFG)
+    with pytest.raises(ValueError, match="made for pool"):
+        load_episodes(path, other)
+    with pytest.raises(ValueError, match="scene index"):
+        ObjectNavEnv(other, a.replace(pool_fingerprint=other.fingerprint), SMALL)
+
+
+def test_auto_reset_starts_a_fresh_episode(room_env):
+    env = wrap_for_training(room_env)
+    state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    step = jax.jit(env.step)
+    first = np.asarray(state.pipeline_state.episode)
+    state = step(state, jnp.zeros(4, jnp.int32))  # everyone STOPs: all done
+    assert np.all(np.asarray(state.done) == 1.0)
+    assert np.all(np.asarray(state.pipeline_state.steps) == 0)  # new episodes begin
+    starts = np.asarray(room_env.episodes.start)[np.asarray(state.pipeline_state.episode)]
+    np.testing.assert_allclose(np.asarray(state.pipeline_state.xy), starts[:, :2], atol=1e-6)
+    episodes_seen = {int(e) for e in first}
+    for _ in range(5):
+        state = step(state, jnp.zeros(4, jnp.int32))
+        episodes_seen |= {int(e) for e in np.asarray(state.pipeline_state.episode)}
+    assert len(episodes_seen) == 3  # fresh draws, not a replay of the first state
+
+
+def test_step_compiles_once(room_env):
+    step = jax.jit(chex.assert_max_traces(room_env.step, n=1))
+    state = jax.jit(room_env.reset_to)(0)
+    for action in [1, 2, 1, 3, 1, 0]:
+        state = step(state, jnp.asarray(action, jnp.int32))
+    chex.clear_trace_counter()
+
+
+def test_full_episodes_in_every_val_scene_have_no_nans():
+    from ecl_jax.scenes.build import generate_split
+
+    houses, nav, _ = generate_split("val", progress=False)
+    pool = make_pool(houses, CFG, navigation=nav)
+    episodes = generate_episodes(pool.navigation, 10, seed=0, pool_fingerprint=pool.fingerprint)
+    assert set(np.asarray(episodes.scene).tolist()) == set(range(len(houses)))
+    env = ObjectNavEnv(pool, episodes, EnvConfig(height=12, width=12, max_steps=30))
+    agent = get_agent("random", env, stop_prob=0.0)
+    per_episode, frames = evaluate(env, agent, np.arange(10), jax.random.PRNGKey(0), batch_size=10, record_first=True)
+    for key, values in per_episode.items():
+        assert np.all(np.isfinite(values)), key
+    assert np.all(per_episode["steps"] == 30)  # no STOP: every episode runs to the limit
+    assert np.all(per_episode["dts"] >= 0)
+    assert frames["rgb"].shape == (30, 12, 12, 3) and np.isfinite(frames["depth"]).all()
+    results = aggregate(per_episode, np.asarray(episodes.goal))
+    assert results["overall"]["episodes"] == 10 and results["overall"]["SR"] == 0.0
+    assert "overall" in format_table(results)
+
+
+def test_invalid_action_raises_at_the_boundary(room_env):
+    from ecl_jax.agents.registry import Agent
+
+    bad = Agent("bad", lambda key: (), lambda carry, obs, key: (carry, jnp.asarray(7, jnp.int32)))
+    with pytest.raises(ValueError, match="outside 0..3"):
+        evaluate(room_env, bad, np.arange(2), jax.random.PRNGKey(0), batch_size=2)
+    with pytest.raises(ValueError, match="episode index"):
+        room_env.reset_to(99)
+
+
+def test_bad_env_config_raises():
+    with pytest.raises(ValueError, match="forward_step"):
+        EnvConfig(forward_step=-1.0)
+    with pytest.raises(ValueError, match="collision_substeps"):
+        EnvConfig(collision_substeps=1)
+    with pytest.raises(ValueError, match="height"):
+        EnvConfig(height=0)
