@@ -25,12 +25,7 @@ downstream piece (MJCF, pools, rendering, navigation ground truth) runs on it:
    With no ``labels`` argument, ``X.semantic.txt`` is looked up next to
    ``X.semantic.glb`` and ``X.house`` next to ``X_semantic.ply``.
 
-2. **Orient**: rotate ``up_axis`` to +z (``'auto'``: ``'y'`` for glTF/GLB, which
-   HM3D and MP3D glb use, ``'z'`` otherwise), put the floor (the lowest upward-facing
-   surface holding at least a quarter of the largest one's area, preferring faces
-   labelled floor) at z = 0 and the scene's xy minimum at the origin.
-
-3. **Map names to classes** (:func:`category_to_class`): normalised names
+2. **Map names to classes** (:func:`category_to_class`): normalised names
    (lower case, ``_`` for separators) are looked up in :data:`NAME_TO_CLASS`
    (synonyms: sofa -> couch, plant -> potted_plant, tv_monitor -> tv, ...), then by
    the singular, then by the head noun (last word: "office chair" -> chair).
@@ -41,19 +36,28 @@ downstream piece (MJCF, pools, rendering, navigation ground truth) runs on it:
    ``name_map`` overrides the table (a ``None`` value drops that name). If no
    label resolves through the table, the import raises.
 
+3. **Orient**: rotate ``up_axis`` to +z (``'auto'``: ``'y'`` for glTF/GLB, which
+   HM3D and MP3D glb use, ``'z'`` otherwise); with ``align_walls``, turn about z so
+   the dominant wall direction (modulo 90 degrees) lies along x; put the floor (the
+   lowest upward-facing surface holding at least a quarter of the largest one's
+   area, preferring faces labelled floor) at z = 0 and the xy minimum at the origin.
+
 4. **Voxelise** each part at ``voxel_size`` (surface sampling finer than half a
    voxel), fill object interiors (closed cavities and, with ``solidify``, the gap
    between the lowest and highest voxel of every column), and merge voxels into
-   axis-aligned boxes greedily along x, then y, then z. Each box keeps the class
-   and instance id. Instances: every source object id (instance labels) or every
-   26-connected voxel component of a class (category labels); floor, wall and
-   ceiling are structure (instance 0). The floor layer becomes one plane geom at
-   z = 0; floor-labelled voxels above it (steps, stairs, upper storeys) stay boxes.
+   axis-aligned boxes greedily (runs along x, grown along y, then z; the y-first
+   cover is kept when it is smaller). Each box keeps the class and instance id.
+   With ``object_shape='box'`` every object is instead one box yawed to the
+   smallest rectangle around its footprint (one geom per object). Instances: every
+   source object id (instance labels) or every 26-connected voxel component of a
+   class (category labels); floor, wall and ceiling are structure (instance 0).
+   The floor layer becomes one plane geom at z = 0; floor-labelled voxels above it
+   (steps, stairs, upper storeys) stay boxes.
 
 The result has one room covering the bounds, no doors, and one
-:class:`ObjectInstance` per object (voxel centroid). Geometry below the floor
-plane is dropped; ``max_height`` crops upper storeys; ``max_geoms`` guards against
-scenes too large to render.
+:class:`ObjectInstance` per object (volume centroid; yaw 0 for voxel objects).
+Geometry below the floor plane is dropped; ``max_height`` crops upper storeys;
+``max_geoms`` guards against scenes too large to render.
 """
 
 from __future__ import annotations
@@ -72,13 +76,14 @@ from scipy import ndimage
 from ecl_jax.scenes.classes import CLASS_NAMES, STRUCTURAL_CLASSES, class_id
 from ecl_jax.scenes.config import ROOM_TYPES
 from ecl_jax.scenes.furniture import instance_color
-from ecl_jax.scenes.house import GeomBuilder, House, ObjectInstance, Room
+from ecl_jax.scenes.house import GeomBuilder, House, ObjectInstance, Room, yaw_quat
 
 MESH_SUFFIXES: tuple[str, ...] = (".ply", ".glb", ".gltf", ".obj")
 UP_AXES: tuple[str, ...] = ("auto", "x", "y", "z", "-x", "-y", "-z")
 INSTANCE_FIELDS: tuple[str, ...] = ("object_id", "objectid", "instance_id", "instance")
 CATEGORY_FIELDS: tuple[str, ...] = ("category_id", "category", "label", "class_id", "class")
 UNLABELLED = -1
+OBJECT_SHAPES: tuple[str, ...] = ("voxels", "box")
 
 # Raw category names (normalised) -> our class names. Goal categories first.
 NAME_TO_CLASS: dict[str, str] = {
@@ -156,8 +161,12 @@ class MeshImportConfig:
     raw name -> class name (or ``None`` to drop), over :data:`NAME_TO_CLASS`.
     ``max_geoms``: raise if the scene needs more geoms. ``max_height``: drop
     geometry above this height over the floor (``None`` keeps all). ``solidify``:
-    fill object columns between their lowest and highest voxel. ``room_type``: of
-    the single room. ``seed``: colours and ``House.seed``.
+    fill object columns between their lowest and highest voxel. ``object_shape``:
+    ``'voxels'`` (merged voxel boxes) or ``'box'`` (one box per object, yawed to
+    its smallest footprint rectangle: far fewer geoms, coarser shapes).
+    ``align_walls``: turn the scene about z so its dominant wall direction lies
+    along x (fewer boxes for scans taken at an angle). ``room_type``: of the
+    single room. ``seed``: colours and ``House.seed``.
     """
 
     voxel_size: float = 0.1
@@ -167,6 +176,8 @@ class MeshImportConfig:
     max_geoms: int = 4096
     max_height: "float | None" = None
     solidify: bool = True
+    object_shape: str = "voxels"
+    align_walls: bool = True
     room_type: str = "living_room"
     seed: int = 0
 
@@ -187,6 +198,8 @@ class MeshImportConfig:
             fail("max_geoms", self.max_geoms, "must be an integer >= 2")
         if self.max_height is not None and not float(self.max_height) > 0:
             fail("max_height", self.max_height, "must be None or > 0 m")
+        if self.object_shape not in OBJECT_SHAPES:
+            fail("object_shape", self.object_shape, f"must be one of {', '.join(OBJECT_SHAPES)}")
         if self.room_type not in ROOM_TYPES:
             fail("room_type", self.room_type, f"must be one of {', '.join(ROOM_TYPES)}")
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
@@ -211,7 +224,8 @@ class LabelledMesh:
     """A triangle mesh with one integer label per face, in the file's own frame.
 
     ``vertices`` (V, 3) float64; ``faces`` (F, 3) int64; ``face_label`` (F,) int64
-    (``UNLABELLED`` = -1 where a face has none); ``names`` maps a label to its
+    (``UNLABELLED`` = -1 where a face has none; ``from_arrays`` maps every negative
+    label to it); ``names`` maps a label to its
     candidate category names; ``kind`` is ``'instance'`` (a label is one object)
     or ``'category'`` (a label is a category; instances are found by
     connectivity); ``up_axis`` is the axis that points up in ``vertices``.
@@ -255,7 +269,8 @@ class LabelledMesh:
         if up_axis not in UP_AXES[1:]:
             raise ValueError(f"{source}: up_axis={up_axis!r}; must be one of {', '.join(UP_AXES[1:])}")
         names = {int(k): (v,) if isinstance(v, str) else tuple(v) for k, v in dict(names).items()}
-        return cls(vertices, faces, labels.astype(np.int64), names, kind, up_axis, source)
+        labels = labels.astype(np.int64)
+        return cls(vertices, faces, np.where(labels < 0, UNLABELLED, labels), names, kind, up_axis, source)
 
 
 # ----------------------------------------------------------------------------- label files
@@ -438,35 +453,51 @@ def _ply_labels(mesh, path: str):
     return None
 
 
+def _rgb_codes(colors) -> np.ndarray:
+    """0xRRGGBB codes (N,) of colours (N, 3 or 4): uint8, uint16 or floats in [0, 1]."""
+    rgb = np.asarray(colors)[:, :3]
+    if np.issubdtype(rgb.dtype, np.floating):
+        rgb = np.round(np.clip(rgb, 0.0, 1.0) * 255) if rgb.size and rgb.max() <= 1.0 else np.round(rgb)
+    elif rgb.dtype == np.uint16:
+        rgb = np.round(rgb / 257.0)
+    rgb = rgb.astype(np.int64)
+    return (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
+
+
 def _color_codes(geom) -> "np.ndarray | None":
-    """Per-face 0xRRGGBB codes from a trimesh geometry's visual, or None."""
+    """Per-face 0xRRGGBB codes from a trimesh geometry's visual, or None.
+
+    Order: glTF ``COLOR_0`` kept beside a material (trimesh stores it as the vertex
+    attribute ``color``), vertex colours, face colours, the base-colour texture at
+    each face's centroid UV, the material's single colour.
+    """
     visual = geom.visual
+    faces = np.asarray(geom.faces)
     kind = getattr(visual, "kind", None)
+    attributes = getattr(visual, "vertex_attributes", None) or {}
+    if "color" in attributes and len(attributes["color"]) == len(geom.vertices):
+        return _majority(_rgb_codes(attributes["color"])[faces])
     if kind == "vertex":
-        rgb = np.asarray(visual.vertex_colors)[:, :3].astype(np.int64)
-        codes = (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
-        return _majority(codes[np.asarray(geom.faces)])
+        return _majority(_rgb_codes(visual.vertex_colors)[faces])
     if kind == "face":
-        rgb = np.asarray(visual.face_colors)[:, :3].astype(np.int64)
-        return (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
-    if kind == "texture" or hasattr(visual, "material"):
-        material = getattr(visual, "material", None)
-        image = getattr(material, "baseColorTexture", None)
-        if image is None:
-            image = getattr(material, "image", None)
-        uv = getattr(visual, "uv", None)
-        if image is not None and uv is not None and len(uv) == len(geom.vertices):
-            pixels = np.asarray(image.convert("RGB"))
-            h, w = pixels.shape[:2]
-            centre = np.asarray(uv, np.float64)[np.asarray(geom.faces)].mean(axis=1) % 1.0
-            col = np.clip(np.floor(centre[:, 0] * w), 0, w - 1).astype(int)
-            row = np.clip(np.floor((1.0 - centre[:, 1]) * h), 0, h - 1).astype(int)
-            rgb = pixels[row, col].astype(np.int64)
-            return (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
-        main = getattr(material, "main_color", None)
-        if main is not None:
-            r, g, b = (int(v) for v in np.asarray(main)[:3])
-            return np.full(len(geom.faces), (r << 16) | (g << 8) | b, np.int64)
+        return _rgb_codes(visual.face_colors)
+    material = getattr(visual, "material", None)
+    if material is None:
+        return None
+    image = getattr(material, "baseColorTexture", None)
+    if image is None:
+        image = getattr(material, "image", None)
+    uv = getattr(visual, "uv", None)
+    if image is not None and uv is not None and len(uv) == len(geom.vertices):
+        pixels = np.asarray(image.convert("RGB"))
+        h, w = pixels.shape[:2]
+        centre = np.asarray(uv, np.float64)[faces].mean(axis=1) % 1.0
+        col = np.clip(np.floor(centre[:, 0] * w), 0, w - 1).astype(int)
+        row = np.clip(np.floor((1.0 - centre[:, 1]) * h), 0, h - 1).astype(int)
+        return _rgb_codes(pixels[row, col])
+    main = getattr(material, "main_color", None)
+    if main is not None:
+        return np.full(len(faces), _rgb_codes(np.asarray(main)[None])[0], np.int64)
     return None
 
 
@@ -514,7 +545,8 @@ def load_labelled_mesh(path, labels=None, up_axis: str = "auto") -> LabelledMesh
                     f"mesh file {path!r} has numeric PLY labels but no names for them: pass labels= an MP3D .house, "
                     f"HM3D semantic.txt, JSON {{id: name}} file, id,name lines, or a dict")
             vertices = trimesh.transformations.transform_points(vertices, geoms[0][1])
-            return LabelledMesh(vertices, faces, face_label, table.names, kind, up_axis, path)
+            return LabelledMesh.from_arrays(vertices, faces, table.names, face_labels=face_label, kind=kind,
+                                            up_axis=up_axis, source=f"mesh file {path!r}")
 
     # Colour-coded labels, matched against the label table's hex colours.
     codes, verts, faces, offset = [], [], [], 0
@@ -536,8 +568,8 @@ def load_labelled_mesh(path, labels=None, up_axis: str = "auto") -> LabelledMesh
     if np.all(face_label == UNLABELLED):
         raise ValueError(f"mesh file {path!r}: no face colour matches a colour of {table.source!r} "
                          f"(saw {len(unique)} distinct colours, the file lists {len(table.colors)})")
-    return LabelledMesh(np.concatenate(verts), np.concatenate(faces), face_label, table.names, "instance",
-                        up_axis, path)
+    return LabelledMesh.from_arrays(np.concatenate(verts), np.concatenate(faces), table.names, face_labels=face_label,
+                                    up_axis=up_axis, source=f"mesh file {path!r}")
 
 
 # ----------------------------------------------------------------------------- conversion
@@ -553,6 +585,8 @@ _UP_ROTATIONS = {  # rotation taking the named axis to +z (right-handed)
 _FLOOR_BIN = 0.05  # metres, height histogram of upward surfaces
 _FLOOR_SHARE = 0.25  # a floor candidate holds this share of the largest bin's area
 _SNAP = 1e-6  # voxels: relative tolerance of the boundary test
+_MERGED = -2  # part label of voxels merged over labels (named structure, category labels)
+_PART_STRIDE = 1 << 40  # part code = class id * stride + (label - _MERGED)
 
 
 def _floor_height(tri: np.ndarray, is_floor: np.ndarray) -> float:
@@ -577,12 +611,23 @@ def _floor_height(tri: np.ndarray, is_floor: np.ndarray) -> float:
     return float(zc[near][order][np.searchsorted(cum, 0.5 * cum[-1])])
 
 
-def _sample_surface(tri: np.ndarray, spacing: float, chunk: int = 2_000_000):
-    """Points on triangles (F, 3, 3) no farther than ``spacing`` apart along edges,
-    with the index of their triangle: (P, 3) float64, (P,) int64."""
+def _surface_voxels(tri: np.ndarray, face_part: np.ndarray, pitch: float, origin: np.ndarray,
+                    z_cells: "tuple[int, int]", chunk: int = 1 << 21) -> tuple[np.ndarray, np.ndarray]:
+    """Voxels touched by triangles (F, 3, 3), with the part of each triangle (F,).
+
+    Triangles are sampled on a barycentric grid no coarser than half a voxel along
+    every edge (plus the centroid). Voxel ``(i, j, k)`` spans ``origin + pitch *
+    [i, i + 1)`` on each axis; only layers ``z_cells[0] <= k < z_cells[1]`` are
+    kept. Returns the sorted unique (part (N,), cell (N, 3)) pairs.
+    """
     edges = np.stack([tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 0] - tri[:, 2]], axis=1)
-    n_div = np.maximum(1, np.ceil(np.linalg.norm(edges, axis=2).max(axis=1) / spacing)).astype(np.int64)
-    points, owners = [], []
+    n_div = np.maximum(1, np.ceil(np.linalg.norm(edges, axis=2).max(axis=1) / (0.5 * pitch))).astype(np.int64)
+    lo = np.floor((tri.reshape(-1, 3).min(axis=0) - origin) / pitch).astype(np.int64) - 1
+    dims = np.floor((tri.reshape(-1, 3).max(axis=0) - origin) / pitch).astype(np.int64) + 2 - lo
+    num_cells = int(np.prod(dims))
+    if (int(face_part.max()) + 1) * num_cells >= 2 ** 62:
+        raise ValueError(f"scene too large for voxel_size={pitch} m: {dims.tolist()} voxels; use a larger voxel_size")
+    keys = []
     for n in np.unique(n_div):
         (idx,) = np.nonzero(n_div == n)
         i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
@@ -594,9 +639,15 @@ def _sample_surface(tri: np.ndarray, spacing: float, chunk: int = 2_000_000):
             t = tri[idx[s: s + step]]
             p = (t[:, None, 0] + bary[None, :, :1] * (t[:, None, 1] - t[:, None, 0])
                  + bary[None, :, 1:] * (t[:, None, 2] - t[:, None, 0]))
-            points.append(p.reshape(-1, 3))
-            owners.append(np.repeat(idx[s: s + step], len(bary)))
-    return np.concatenate(points), np.concatenate(owners)
+            # A surface exactly on a voxel boundary goes to the upper voxel, whatever the rounding noise.
+            cell = np.floor((p.reshape(-1, 3) - origin) / pitch + _SNAP).astype(np.int64)
+            valid = (cell[:, 2] >= z_cells[0]) & (cell[:, 2] < z_cells[1])
+            lin = np.ravel_multi_index(tuple((cell[valid] - lo).T), tuple(dims))
+            part = np.repeat(face_part[idx[s: s + step]], len(bary))[valid]
+            keys.append(np.unique(part * num_cells + lin))
+    keys = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
+    cells = np.stack(np.unravel_index(keys % num_cells, tuple(dims)), axis=1) + lo
+    return keys // num_cells, cells
 
 
 def voxel_boxes(occupied: np.ndarray) -> np.ndarray:
@@ -626,6 +677,56 @@ def voxel_boxes(occupied: np.ndarray) -> np.ndarray:
     return np.asarray(boxes, np.int64).reshape(-1, 6)
 
 
+def _dominant_yaw(tri: np.ndarray, is_wall: np.ndarray) -> float:
+    """Yaw (radians, in [-pi/4, pi/4)) of the dominant direction of vertical faces,
+    modulo 90 degrees; 0 when no direction dominates."""
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(normal, axis=1)
+    vertical = np.abs(normal[:, 2]) < 0.3 * np.maximum(length, 1e-12)
+    use = vertical & is_wall if np.any(vertical & is_wall) else vertical
+    if not np.any(use):
+        return 0.0
+    phase = np.exp(4j * np.arctan2(normal[use, 1], normal[use, 0]))
+    resultant = np.sum(length[use] * phase) / np.sum(length[use])
+    return 0.25 * float(np.angle(resultant)) if abs(resultant) > 0.2 else 0.0
+
+
+def _oriented_box(part_cells: np.ndarray, pitch: float, origin: np.ndarray, xy: "np.ndarray | None" = None):
+    """(centre (3,), half extents (3,), yaw) of the yawed box around a part: its
+    height from the voxel cells (N, 3), its footprint the smallest rectangle around
+    ``xy`` (the part's source vertices) or, without them, the cell centres."""
+    import trimesh
+
+    if xy is None:
+        xy = (np.unique(part_cells[:, :2], axis=0) + 0.5) * pitch + origin[:2]
+    z0 = max(0.0, origin[2] + part_cells[:, 2].min() * pitch)
+    z1 = origin[2] + (part_cells[:, 2].max() + 1) * pitch
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    if len(xy) < 3 or np.linalg.matrix_rank(xy - xy[0], tol=1e-6) < 2:
+        half = np.maximum(0.5 * (hi - lo), 0.5 * pitch)
+        return np.r_[0.5 * (lo + hi), 0.5 * (z0 + z1)], np.r_[half, 0.5 * (z1 - z0)], 0.0
+    to_local, extents = trimesh.bounds.oriented_bounds_2D(xy)
+    yaw = float(np.arctan2(to_local[0, 1], to_local[0, 0]))
+    centre = -to_local[:2, :2].T @ to_local[:2, 2]
+    half = np.maximum(0.5 * np.asarray(extents), 0.5 * pitch)
+    return np.r_[centre, 0.5 * (z0 + z1)], np.r_[half, 0.5 * (z1 - z0)], yaw
+
+
+def _box_geoms(boxes: np.ndarray, pitch: float, origin: np.ndarray) -> np.ndarray:
+    """Voxel-index boxes (N, 6) as geoms (N, 7): centre, half extents, yaw 0; clipped to z >= 0."""
+    lo = origin + boxes[:, [0, 2, 4]] * pitch
+    hi = origin + boxes[:, [1, 3, 5]] * pitch
+    lo[:, 2] = np.maximum(lo[:, 2], 0.0)
+    return np.concatenate([0.5 * (lo + hi), 0.5 * (hi - lo), np.zeros((len(boxes), 1))], axis=1)
+
+
+def _fewest_boxes(occ: np.ndarray) -> np.ndarray:
+    """:func:`voxel_boxes` run along x first and along y first; the shorter cover."""
+    along_x = voxel_boxes(occ)
+    along_y = voxel_boxes(occ.transpose(1, 0, 2))[:, [2, 3, 0, 1, 4, 5]]
+    return along_x if len(along_x) <= len(along_y) else along_y
+
+
 def _solid(occ: np.ndarray, solidify: bool) -> np.ndarray:
     occ = ndimage.binary_fill_holes(occ)
     if solidify:
@@ -646,7 +747,7 @@ def mesh_to_house(mesh: LabelledMesh, config: "MeshImportConfig | None" = None) 
     # Label -> class name, or None (drop).
     structural = {class_id(n) for n in STRUCTURAL_CLASSES}
     labels = np.unique(mesh.face_label)
-    label_class, merged_labels = {}, []  # merged: named structure, voxelised as one part per class
+    label_class, resolved, named_structure = {}, 0, set()
     for lab in labels.tolist():
         cls = False
         for name in mesh.names.get(lab, ()):
@@ -655,12 +756,11 @@ def mesh_to_house(mesh: LabelledMesh, config: "MeshImportConfig | None" = None) 
                 break
         if cls is False:
             cls = cfg.unknown
-        elif cls in STRUCTURAL_CLASSES:
-            merged_labels.append(lab)
+        else:
+            resolved += 1
+            if cls in STRUCTURAL_CLASSES:
+                named_structure.add(lab)  # voxelised together: one part per structural class
         label_class[lab] = None if cls is None else class_id(cls)
-        if cls is not None and cls is not cfg.unknown and cls not in STRUCTURAL_CLASSES:
-            merged_labels.append(None)  # counts as resolved
-    resolved = len(merged_labels)
     if resolved == 0:
         seen = sorted({n for v in mesh.names.values() for n in v[:1]})[:12]
         raise ValueError(
@@ -671,14 +771,17 @@ def mesh_to_house(mesh: LabelledMesh, config: "MeshImportConfig | None" = None) 
         np.searchsorted(labels, mesh.face_label)]
 
     # Orientation and floor.
-    rot = _UP_ROTATIONS[up]
-    verts = mesh.vertices @ rot.T
+    verts = mesh.vertices @ _UP_ROTATIONS[up].T
     keep = face_class >= 0
     tri = verts[mesh.faces[keep]]
     fclass = face_class[keep]
     flabel = mesh.face_label[keep]
     if not len(tri):
         raise ValueError(f"{src}: every face was dropped by MeshImportConfig.unknown=None / name_map")
+    if cfg.align_walls:
+        yaw = _dominant_yaw(tri, fclass == class_id("wall"))
+        c, s = np.cos(-yaw), np.sin(-yaw)
+        tri = tri @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
     floor_z = _floor_height(tri, fclass == class_id("floor"))
     tri = tri - np.array([0.0, 0.0, floor_z])
     zmin = tri[:, :, 2].min(axis=1)
@@ -691,86 +794,94 @@ def mesh_to_house(mesh: LabelledMesh, config: "MeshImportConfig | None" = None) 
         raise ValueError(f"{src}: no geometry between the floor and max_height={cfg.max_height}")
     tri[:, :, :2] -= tri[:, :, :2].reshape(-1, 2).min(axis=0)
 
-    # Voxels per part: a part is a (class, label) pair for instance labels, a class otherwise.
-    points, owner = _sample_surface(tri, 0.5 * pitch)
+    # Parts, voxelised one by one: a structural class (all labels named floor, wall or
+    # ceiling merged), a class (category labels), or a single label (instance labels).
+    if int(flabel.min()) < UNLABELLED or int(flabel.max()) >= _PART_STRIDE + _MERGED:
+        raise ValueError(f"{src}: labels must lie in -1..{_PART_STRIDE + _MERGED - 1}, got {flabel.min()}..{flabel.max()}")
+    merged = np.isin(flabel, sorted(named_structure)) | (mesh.kind == "category")
+    part_codes, face_part = np.unique(fclass * _PART_STRIDE + (np.where(merged, _MERGED, flabel) - _MERGED),
+                                      return_inverse=True)
+    part_keys = np.stack([part_codes // _PART_STRIDE, part_codes % _PART_STRIDE + _MERGED], axis=1)
     origin = np.array([0.0, 0.0, -0.5 * pitch])
-    # A surface exactly on a voxel boundary goes to the upper voxel, whatever the rounding noise.
-    vox = np.floor((points - origin) / pitch + _SNAP).astype(np.int64)
-    valid = vox[:, 2] >= 0
-    if cfg.max_height is not None:
-        valid &= vox[:, 2] * pitch + origin[2] <= cfg.max_height
-    vox, owner = vox[valid], owner[valid]
-    pclass = fclass[owner]
-    is_struct = np.isin(pclass, list(structural))
-    part_label = np.where(is_struct | (mesh.kind == "category"), -2, flabel[owner])
-    parts = np.stack([pclass, part_label], axis=1)
-    part_keys, part_of = np.unique(parts, axis=0, return_inverse=True)
-    part_of = part_of.reshape(-1)
+    top = np.inf if cfg.max_height is None else np.floor((cfg.max_height - origin[2]) / pitch) + 1
+    face_part = face_part.reshape(-1)
+    part_of, cells = _surface_voxels(tri, face_part, pitch, origin, (0, top))
+    starts = np.searchsorted(part_of, np.arange(len(part_keys) + 1))
+    face_order = np.argsort(face_part, kind="stable")
+    face_starts = np.searchsorted(face_part[face_order], np.arange(len(part_keys) + 1))
 
     rng = np.random.default_rng([int(cfg.seed), 0x3E5])
-    structure_rgba = {class_id("floor"): instance_color(rng), class_id("ceiling"): np.array([0.92, 0.92, 0.9, 1.0], np.float32)}
     wall_rgba = instance_color(rng)
-    wall_rgba[:3] = 0.55 + 0.45 * wall_rgba[:3]
-    structure_rgba[class_id("wall")] = wall_rgba
+    wall_rgba[:3] = 0.55 + 0.45 * wall_rgba[:3]  # light walls, as the generator draws them
+    structure_rgba = {class_id("floor"): instance_color(rng), class_id("wall"): wall_rgba,
+                      class_id("ceiling"): np.array([0.92, 0.92, 0.9, 1.0], np.float32)}
 
-    solids = []  # (class id, instance key, boxes in voxel indices)
+    pieces = []  # (class id, geoms (N, 7): centre xyz, half extents xyz, yaw)
     for p, (cls, lab) in enumerate(part_keys.tolist()):
-        cells = np.unique(vox[part_of == p], axis=0)
-        lo = cells.min(axis=0)
-        grid = np.zeros(tuple(cells.max(axis=0) - lo + 1), bool)
-        grid[tuple((cells - lo).T)] = True
-        if cls == class_id("floor"):
-            if lo[2] == 0:
-                grid[:, :, 0] = False  # the floor layer is the plane at z = 0
-        if cls in structural:
-            solids.append((cls, 0, voxel_boxes(grid) + np.repeat(lo, 2)))
+        if starts[p] == starts[p + 1]:
             continue
-        if mesh.kind == "instance":
-            solids.append((cls, ("label", lab), voxel_boxes(_solid(grid, cfg.solidify)) + np.repeat(lo, 2)))
+        part_cells = cells[starts[p]: starts[p + 1]]
+        lo = part_cells.min(axis=0)
+        grid = np.zeros(tuple(part_cells.max(axis=0) - lo + 1), bool)
+        grid[tuple((part_cells - lo).T)] = True
+        if cls == class_id("floor") and lo[2] == 0:
+            grid[:, :, 0] = False  # the floor layer is the plane at z = 0
+        if cls in structural and lab == _MERGED:
+            pieces.append((cls, _box_geoms(_fewest_boxes(grid) + np.repeat(lo, 2), pitch, origin)))
             continue
-        components, n = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
-        for c in range(1, n + 1):
-            sub = components == c
-            solids.append((cls, ("component", cls, c), voxel_boxes(_solid(sub, cfg.solidify)) + np.repeat(lo, 2)))
+        if lab != _MERGED:  # one source object (structure by the `unknown` rule included)
+            grids = [grid]
+            corners = tri[face_order[face_starts[p]: face_starts[p + 1]]].reshape(-1, 3)
+            in_band = (corners[:, 2] >= origin[2]) & (corners[:, 2] <= top * pitch + origin[2])
+            xy = corners[in_band, :2] if in_band.any() else None
+        else:  # category labels: one instance per 26-connected component
+            components, n = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
+            grids, xy = [components == c for c in range(1, n + 1)], None
+        for sub in grids:
+            solid = _solid(sub, cfg.solidify)
+            if not solid.any():
+                continue
+            if cfg.object_shape == "box":
+                centre, half, yaw = _oriented_box(np.argwhere(solid) + lo, pitch, origin, xy)
+                pieces.append((cls, np.r_[centre, half, yaw][None]))
+            else:
+                pieces.append((cls, _box_geoms(_fewest_boxes(solid) + np.repeat(lo, 2), pitch, origin)))
 
-    num_geoms = 1 + sum(len(b) for _, _, b in solids)
+    num_geoms = 1 + sum(len(g) for _, g in pieces)
     if num_geoms > cfg.max_geoms:
         raise ValueError(
             f"{src}: the scene needs {num_geoms} geoms at voxel_size={pitch} m, more than MeshImportConfig.max_geoms="
-            f"{cfg.max_geoms}; raise max_geoms, use a larger voxel_size, crop with max_height, or drop classes "
-            f"(e.g. name_map={{'ceiling': None}})")
+            f"{cfg.max_geoms}; raise max_geoms, use a larger voxel_size, object_shape='box', crop with max_height, "
+            f"or drop classes (e.g. name_map={{'ceiling': None}})")
     if num_geoms == 1:
         raise ValueError(f"{src}: nothing but the floor survived voxelisation; the scene would be empty")
 
+    geoms = np.concatenate([g for _, g in pieces])
+    c, s = np.abs(np.cos(geoms[:, 6])), np.abs(np.sin(geoms[:, 6]))
+    reach = np.stack([c * geoms[:, 3] + s * geoms[:, 4], s * geoms[:, 3] + c * geoms[:, 4]], axis=1)
+    xmin, ymin = np.minimum(0.0, (geoms[:, :2] - reach).min(axis=0))
+    xmax, ymax = (geoms[:, :2] + reach).max(axis=0)
+    bounds = (float(xmin), float(ymin), float(xmax), float(ymax))
     builder = GeomBuilder()
-    all_boxes = np.concatenate([b for _, _, b in solids]).astype(np.float64)
-    lo_xyz = origin + all_boxes[:, [0, 2, 4]] * pitch
-    hi_xyz = origin + all_boxes[:, [1, 3, 5]] * pitch
-    lo_xyz[:, 2] = np.maximum(lo_xyz[:, 2], 0.0)
-    xmax, ymax = float(hi_xyz[:, 0].max()), float(hi_xyz[:, 1].max())
-    bounds = (0.0, 0.0, xmax, ymax)
     margin = 0.5
-    builder.add("plane", (0.5 * xmax + margin, 0.5 * ymax + margin, 0.5), (0.5 * xmax, 0.5 * ymax, 0.0),
-                class_id("floor"), 0, structure_rgba[class_id("floor")])
-    instance_ids, objects, row = {}, [], 0
-    for cls, key, boxes in solids:
-        lo_b, hi_b = lo_xyz[row: row + len(boxes)], hi_xyz[row: row + len(boxes)]
-        row += len(boxes)
+    builder.add("plane", (0.5 * (xmax - xmin) + margin, 0.5 * (ymax - ymin) + margin, 0.5),
+                (0.5 * (xmin + xmax), 0.5 * (ymin + ymax), 0.0), class_id("floor"), 0, structure_rgba[class_id("floor")])
+    objects = []
+    for cls, g in pieces:
         if cls in structural:
             inst, rgba = 0, structure_rgba[cls]
         else:
-            inst, rgba = len(instance_ids) + 1, instance_color(rng)
-            instance_ids[key] = inst
-            volume = np.prod(hi_b - lo_b, axis=1)
-            centre = (0.5 * (lo_b + hi_b) * volume[:, None]).sum(axis=0) / volume.sum()
-            objects.append(ObjectInstance(inst, int(cls), 0, float(centre[0]), float(centre[1]), 0.0))
-        for lo, hi in zip(lo_b, hi_b):
-            builder.add("box", 0.5 * (hi - lo), 0.5 * (hi + lo), cls, inst, rgba)
+            inst, rgba = len(objects) + 1, instance_color(rng)
+            volume = np.prod(g[:, 3:6], axis=1)
+            centre = (g[:, :3] * volume[:, None]).sum(axis=0) / volume.sum()
+            objects.append(ObjectInstance(inst, int(cls), 0, float(centre[0]), float(centre[1]), float(g[0, 6])))
+        for row in g:
+            builder.add("box", row[3:6], row[:3], cls, inst, rgba, yaw_quat(row[6]))
     arrays = builder.build()
     walls = np.isin(arrays["geom_class"], [class_id("wall"), class_id("ceiling")])
     tops = arrays["geom_pos"][:, 2] + arrays["geom_size"][:, 2]
     wall_height = float(tops[walls].max() if walls.any() else tops.max())
-    return House(**arrays, rooms=[Room(0.0, 0.0, xmax, ymax, cfg.room_type)], doors=[], objects=objects,
+    return House(**arrays, rooms=[Room(*bounds, cfg.room_type)], doors=[], objects=objects,
                  bounds=bounds, wall_height=wall_height, seed=int(cfg.seed))
 
 
