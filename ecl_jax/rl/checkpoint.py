@@ -84,8 +84,10 @@ class Checkpointer:
         self.directory = os.path.abspath(os.fspath(directory))
         self.config_dict = {"trainer": config.to_dict(), **dict(extra_config or {})}
         options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
+        handlers = {"state": ocp.StandardCheckpointHandler(),
+                    "config": ocp.JsonCheckpointHandler()}
         self.manager = ocp.CheckpointManager(self.directory, options=options,
-                                             item_names=("state", "config"))
+                                             item_handlers=handlers)
 
     def latest_step(self) -> Optional[int]:
         return self.manager.latest_step()

@@ -37,7 +37,7 @@ a run on ``n`` devices matches a run on one device with the same global batch.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Callable, Optional
 
 import flax.struct
 import jax
@@ -171,8 +171,11 @@ class Trainer:
     Attributes:
       init(key) -> TrainState, jitted.
       epoch(state) -> (state, metrics), jitted; donates ``state``. ``metrics`` are scalars:
-        ``loss/*``, ``grad_norm``, ``reward/*`` (mean per step), ``episode/*`` (means over the
-        episodes that ended in this update, and ``episode/count``), ``lr``.
+        ``loss/*`` (``loss/entropy`` is the mean policy entropy in nats), ``ppo/approx_kl``,
+        ``ppo/clip_fraction``, ``grad_norm`` (before clipping), ``reward/*`` (mean per step
+        and env), ``episode/*`` (return, length and each env metric summed over an episode,
+        averaged over the episodes that ended in this update; 0 if none did) with
+        ``episode/count``, and ``lr``. Means over all minibatch steps and devices.
     """
 
     def __init__(self, config: ml_collections.ConfigDict, env: Any, network: Any, *,
@@ -197,13 +200,18 @@ class Trainer:
         self.state_sharding = jax.tree.map(lambda s: NamedSharding(self.mesh, s), STATE_SPECS,
                                            is_leaf=lambda x: isinstance(x, P))
         self.init = jax.jit(jax.shard_map(self._init_local, mesh=self.mesh, in_specs=P(),
-                                          out_specs=STATE_SPECS))
+                                          out_specs=STATE_SPECS, check_vma=False))
         self.epoch = jax.jit(self.epoch_fn(), donate_argnums=0)
 
-    def epoch_fn(self) -> Callable:
-        """The un-jitted ``shard_map``'ed epoch (for wrappers such as ``chex.assert_max_traces``)."""
-        return jax.shard_map(self._epoch_local, mesh=self.mesh, in_specs=(STATE_SPECS,),
-                             out_specs=(STATE_SPECS, P()))
+    def epoch_fn(self, wrap: Optional[Callable[[Callable], Callable]] = None) -> Callable:
+        """The un-jitted ``shard_map``'ed epoch; ``wrap`` decorates the per-device function
+        first (e.g. ``chex.assert_max_traces(n=1)`` to prove one compile per epoch)."""
+        local = self._epoch_local if wrap is None else wrap(self._epoch_local)
+        # check_vma=False: env code (e.g. a scan over constants inside a brax wrapper) need
+        # not track which values vary over devices. Replicated outputs are replicated by
+        # construction (pmean'ed gradients and metrics, shared keys).
+        return jax.shard_map(local, mesh=self.mesh, in_specs=(STATE_SPECS,),
+                             out_specs=(STATE_SPECS, P()), check_vma=False)
 
     # ----------------------------------------------------------------------------------------
     # Per-device pieces (run inside shard_map).
@@ -262,17 +270,18 @@ class Trainer:
             ep_length = actor.episode_length + 1
             ep_metrics = jax.tree.map(lambda a, m: a + m.astype(jnp.float32),
                                       actor.episode_metrics, next_state.metrics)
+            keep = 1.0 - done
+            per_env = lambda x, m: x * jnp.reshape(m, m.shape + (1,) * (x.ndim - m.ndim))
             finished = {
                 "return": ep_return * done,
                 "length": ep_length.astype(jnp.float32) * done,
-                "metrics": jax.tree.map(lambda m: m * done, ep_metrics),
+                "metrics": jax.tree.map(lambda m: per_env(m, done), ep_metrics),
             }
-            keep = 1.0 - done
             new_actor = ActorState(
                 env_state=new_env_state, carry=carry, reset=done.astype(bool),
                 episode_return=ep_return * keep,
                 episode_length=(ep_length * keep.astype(jnp.int32)),
-                episode_metrics=jax.tree.map(lambda m: m * keep, ep_metrics))
+                episode_metrics=jax.tree.map(lambda m: per_env(m, keep), ep_metrics))
             transition = Transition(
                 obs=env_state.obs, action=action, log_prob=losses.log_prob(logits, action),
                 value=value, reward=next_state.reward.astype(jnp.float32), done=done,
@@ -372,10 +381,12 @@ class Trainer:
             }
             if cfg.normalize_advantages:
                 batch["advantages"] = losses.normalize_advantages(batch["advantages"], AXIS)
+            # Per-device gradients (shard_map runs with check_vma=False, so the backward pass
+            # inserts no reduction), averaged explicitly over devices.
             (_, metrics), grads = grad_fn(params, batch, update)
             grads = jax.lax.pmean(grads, AXIS)
             metrics = jax.lax.pmean(metrics, AXIS)
-            metrics["grad_norm"] = optax.global_norm(grads)
+            metrics["grad_norm"] = optax.tree.norm(grads)
             updates, opt_state = self.optimizer.update(grads, opt_state, params)
             params = optax.apply_updates(params, updates)
             return (params, opt_state), metrics

@@ -61,7 +61,7 @@ class TMaze:
     def reset(self, rng: jnp.ndarray) -> State:
         goal = jax.random.bernoulli(rng).astype(jnp.int32)      # 0: left, 1: right
         pos = jnp.zeros((), jnp.int32)
-        info = {"truncation": jnp.zeros(()), "steps": jnp.zeros((), jnp.int32)}
+        info = {"truncation": jnp.zeros(()), "elapsed": jnp.zeros((), jnp.int32)}
         if self.mask_in_info:
             info["action_mask"] = self._mask(pos)
         return State(pipeline_state={"pos": pos, "goal": goal},
@@ -77,10 +77,11 @@ class TMaze:
         correct = turned & (action == goal + 1)
         reward = jnp.where(turned, jnp.where(correct, 1.0, -1.0), 0.0)
         new_pos = jnp.where(~at_junction & valid, pos + 1, pos)
-        steps = state.info["steps"] + 1
-        truncated = (~turned) & (steps >= self.max_steps)
+        elapsed = state.info["elapsed"] + 1
+        truncated = (~turned) & (elapsed >= self.max_steps)
         done = (turned | truncated).astype(jnp.float32)
-        info = dict(state.info, truncation=truncated.astype(jnp.float32), steps=steps)
+        info = dict(state.info, truncation=truncated.astype(jnp.float32),
+                    elapsed=elapsed)
         if self.mask_in_info:
             info["action_mask"] = self._mask(new_pos)
         return state.replace(

@@ -1,0 +1,117 @@
+"""Flax modules: shapes, parameter counts, invariances, GRU resets."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ecl_jax import models
+
+KEY = jax.random.key(0)
+
+
+def _count(params):
+    return sum(x.size for x in jax.tree.leaves(params))
+
+
+@pytest.mark.parametrize("name, count", [("resnet18", 11_176_512), ("resnet50", 23_508_032)])
+def test_resnet_parameter_counts_match_reference(name, count):
+    # torchvision's ResNet-18/50 without the classifier have the same counts (GroupNorm has
+    # the same affine parameters as BatchNorm).
+    net = models.make_resnet(name)
+    params = jax.eval_shape(net.init, KEY, jnp.zeros((1, 224, 224, 3)))
+    assert _count(params) == count
+
+
+def test_resnet_small_forward_and_no_batch_coupling():
+    # Two stages of one basic block each keep the CPU compile short.
+    net = models.ResNet(stage_sizes=(1, 1), width=4, num_groups=2, small_stem=True)
+    x = jax.random.uniform(KEY, (3, 8, 8, 3))
+    params = jax.jit(net.init)(KEY, x)
+    apply = jax.jit(net.apply)
+    out = apply(params, x)
+    assert out.shape == (3, 8)
+    assert np.all(np.isfinite(out))
+    # GroupNorm: one image's features do not depend on the rest of the batch.
+    shuffled = apply(params, x[::-1])
+    np.testing.assert_allclose(shuffled[::-1], out, rtol=1e-5, atol=1e-6)
+    fmap = models.make_resnet("resnet50", width=4, num_groups=2, pool=False)
+    shape = jax.eval_shape(lambda: fmap.init_with_output(KEY, jnp.zeros((2, 64, 64, 3)))[0])
+    assert shape.shape == (2, 2, 2, 4 * 8 * 4)
+
+
+def test_make_resnet_unknown_name():
+    with pytest.raises(ValueError, match="resnet34"):
+        models.make_resnet("resnet34")
+
+
+def test_pointnet_permutation_invariance_and_mask():
+    net = models.PointNet(features=(16, 32))
+    pts = jax.random.normal(KEY, (2, 10, 3 + 6))
+    params = net.init(KEY, pts)
+    out = net.apply(params, pts)
+    assert out.shape == (2, 32)
+    perm = jax.random.permutation(jax.random.key(1), 10)
+    np.testing.assert_allclose(net.apply(params, pts[:, perm]), out, rtol=1e-6)
+    # Masked points do not count: padding with garbage changes nothing.
+    mask = jnp.arange(12)[None, :] < 10
+    padded = jnp.concatenate([pts, 1e3 * jnp.ones((2, 2, 9))], axis=1)
+    np.testing.assert_allclose(net.apply(params, padded, jnp.repeat(mask, 2, 0)), out, rtol=1e-6)
+    empty = net.apply(params, pts, jnp.zeros((2, 10), bool))
+    np.testing.assert_array_equal(empty, 0.0)
+
+
+def test_unet_encoder_four_downsamplings():
+    net = models.UNetEncoder(features=(2, 2, 4, 4), num_groups=2)
+    maps = jnp.zeros((1, 16, 16, 8))
+    feature, skips = jax.eval_shape(
+        lambda: net.init_with_output(KEY, maps, return_skips=True)[0])
+    assert [s.shape for s in skips] == [(1, 16, 16, 2), (1, 8, 8, 2), (1, 4, 4, 4), (1, 2, 2, 4)]
+    assert feature.shape == (1, 1 * 1 * 4)
+    pooled = models.UNetEncoder(features=(2, 2, 4, 4), num_groups=2, output="mean",
+                                out_features=5)
+    out, _ = jax.jit(pooled.init_with_output)(KEY, jax.random.normal(KEY, (2, 16, 16, 8)))
+    assert out.shape == (2, 5) and np.all(np.isfinite(out))
+
+
+def test_gru_core_resets_carry():
+    core = models.GRUCore(6)
+    x = jax.random.normal(KEY, (2, 3))
+    carry = core.initialize_carry(2)
+    params = core.init(KEY, carry, x, jnp.zeros(2, bool))
+    warm, _ = core.apply(params, carry, x, jnp.zeros(2, bool))
+    fresh, _ = core.apply(params, carry, x, jnp.zeros(2, bool))
+    # Row 0 reset: equals a step from the zero state; row 1 continues from ``warm``.
+    out, y = core.apply(params, warm, x, jnp.array([True, False]))
+    np.testing.assert_allclose(out[0], fresh[0], rtol=1e-6)
+    cont, _ = core.apply(params, warm, x, jnp.zeros(2, bool))
+    np.testing.assert_allclose(out[1], cont[1], rtol=1e-6)
+    np.testing.assert_allclose(y, out)
+    _, ys = models.unroll(core, params, carry, jnp.stack([x, x, x]), jnp.zeros((3, 2), bool))
+    assert ys.shape == (3, 2, 6)
+
+
+@pytest.mark.parametrize("core_size", [None, 8])
+def test_actor_critic_protocol(core_size):
+    net = models.ActorCritic(4, models.FlatEncoder((16,)), core_size=core_size,
+                             head_hidden=(16,))
+    obs = {"obs": jnp.ones((3, 5)), "action_mask": jnp.ones((3, 4), bool)}
+    carry = net.initialize_carry(3)
+    assert bool(jax.tree.leaves(carry)) == (core_size is not None)
+    params = net.init(KEY, carry, obs, jnp.ones(3, bool))
+    carry, (logits, value, aux) = net.apply(params, carry, obs, jnp.zeros(3, bool))
+    assert logits.shape == (3, 4) and value.shape == (3,) and aux == {}
+    # Small policy init: near-uniform at the start.
+    assert float(jnp.max(jnp.abs(logits))) < 0.1
+
+
+def test_heads():
+    z = models.ProjectionHead((8, 4)).init_with_output(KEY, jnp.ones((5, 3)))[0]
+    np.testing.assert_allclose(jnp.linalg.norm(z, axis=-1), 1.0, rtol=1e-5)
+    emb = models.ActionEmbedding(4, (8, 6))
+    e, _ = emb.init_with_output(KEY, jnp.array([0, 1, 3]))
+    assert e.shape == (3, 6)
+    v, _ = models.ValueHead((4,)).init_with_output(KEY, jnp.ones((2, 7, 3)))
+    assert v.shape == (2, 7)
+    mlp_out, _ = models.MLP((4, 2), activate_final=True).init_with_output(KEY, -jnp.ones((1, 3)))
+    assert mlp_out.shape == (1, 2) and float(jnp.min(mlp_out)) >= 0.0

@@ -1,0 +1,112 @@
+"""Training loop: exact resume, checkpoint checks, logs, NaN guard, multi-host start-up."""
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ecl_jax.models import ActorCritic, FlatEncoder
+from ecl_jax.rl import Trainer, default_config, maybe_initialize_distributed
+from ecl_jax.rl.checkpoint import Checkpointer, keys_to_data
+from ecl_jax.rl.train_loop import NonFiniteError, check_finite, run
+from ecl_jax.rl.toy_envs import TMaze
+
+
+def tiny_config(num_updates=6):
+    cfg = default_config()
+    cfg.ppo.num_envs = 8
+    cfg.ppo.rollout_length = 8
+    cfg.ppo.num_minibatches = 2
+    cfg.ppo.num_epochs = 2
+    cfg.ppo.num_updates = num_updates
+    cfg.ppo.lr = 1e-3
+    cfg.ppo.lr_schedule = "linear"
+    cfg.run.checkpoint_every = 2
+    cfg.run.max_to_keep = 2
+    cfg.run.progress_bar = False
+    return cfg
+
+
+def tiny_net(core_size=8):
+    return ActorCritic(TMaze.num_actions, FlatEncoder((16,)), core_size=core_size)
+
+
+def _leaves(state):
+    return [np.asarray(x) for x in jax.tree.leaves(keys_to_data(state))]
+
+
+def test_kill_and_resume_is_bitwise(tmp_path):
+    cfg, env, net = tiny_config(), TMaze(3), tiny_net()
+    full = run(cfg, tmp_path / "full", env, net)
+    first = run(cfg, tmp_path / "resumed", env, net, stop_at_update=3)
+    assert first.update == 3
+    assert sorted(os.listdir(tmp_path / "resumed" / "checkpoints")) == ["2", "3"]
+    resumed = run(cfg, tmp_path / "resumed", env, net)
+    assert resumed.update == full.update == 6 and int(resumed.state.update) == 6
+    a, b = _leaves(full.state), _leaves(resumed.state)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)          # params, optimiser, RNG, env states
+    assert full.metrics == resumed.metrics
+    # The last k = 2 checkpoints are kept; logs continue across the restart.
+    assert sorted(os.listdir(tmp_path / "resumed" / "checkpoints")) == ["4", "6"]
+    rows = [json.loads(line) for line in open(tmp_path / "resumed" / "metrics.jsonl")]
+    assert [r["update"] for r in rows] == [1, 2, 3, 4, 5, 6]
+    assert rows[-1]["env_steps"] == 6 * 8 * 8 and "perf/steps_per_sec" in rows[-1]
+    assert {"loss/policy", "loss/value", "loss/entropy", "reward/env", "grad_norm"} <= set(rows[0])
+    assert os.listdir(tmp_path / "resumed" / "tb")
+
+
+def test_mismatched_checkpoint_fails_loudly(tmp_path):
+    cfg, env = tiny_config(num_updates=2), TMaze(3)
+    run(cfg, tmp_path, env, tiny_net())
+    ckpt_dir = tmp_path / "checkpoints"
+    other = tiny_config(num_updates=2)
+    other.ppo.lr = 5e-4
+    with pytest.raises(ValueError, match=r"config does not match[\s\S]*ppo.lr: checkpoint=0.001"):
+        run(other, tmp_path, env, tiny_net())
+    # A different network: same config, another tree.
+    bigger = Trainer(cfg, env, tiny_net(core_size=16))
+    target = bigger.init(jax.random.key(0))
+    with pytest.raises(ValueError, match=r"state tree does not match[\s\S]*\(8, 16\)"):
+        Checkpointer(ckpt_dir, cfg).restore(2, target)
+    # Extra (e.g. env) config is saved and compared too.
+    with pytest.raises(ValueError, match=r"env.length: checkpoint='<missing>', config=3"):
+        Checkpointer(ckpt_dir, cfg, extra_config={"env": {"length": 3}}).restore(2, target)
+
+
+def test_nan_stops_run_after_last_good_checkpoint(tmp_path):
+    def poisoned(params, batch):
+        first = jax.tree.leaves(params)[0]
+        bad = jnp.where(batch["update"] >= 3, jnp.nan, 0.0) * jnp.sum(first)
+        return bad, {}
+
+    cfg = tiny_config(num_updates=6)
+    with pytest.raises(NonFiniteError) as err:
+        run(cfg, tmp_path, TMaze(3), tiny_net(), aux_loss_fn=poisoned)
+    msg = str(err.value)
+    assert msg.startswith("update 4: non-finite")
+    assert "loss/aux=nan" in msg and "grad_norm=nan" in msg
+    assert "last good checkpoint: update 2" in msg
+    ckpt = Checkpointer(tmp_path / "checkpoints", cfg)
+    assert ckpt.all_steps() == [2]
+    state = ckpt.restore(2, Trainer(cfg, TMaze(3), tiny_net()).init(jax.random.key(0)))
+    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(state.params))
+
+
+def test_check_finite():
+    check_finite({"loss/policy": 1.0, "episode/return": float("nan")}, 1)   # not guarded
+    with pytest.raises(NonFiniteError, match=r"update 7: non-finite reward/env=inf \(no chec"):
+        check_finite({"reward/env": float("inf")}, 7)
+
+
+def test_maybe_initialize_distributed(monkeypatch):
+    for var in ("JAX_COORDINATOR_ADDRESS", "SLURM_NTASKS", "OMPI_COMM_WORLD_SIZE", "PMI_SIZE"):
+        monkeypatch.delenv(var, raising=False)
+    assert maybe_initialize_distributed() is False
+    monkeypatch.setenv("JAX_COORDINATOR_ADDRESS", "localhost:1234")
+    with pytest.raises(ValueError, match="JAX_NUM_PROCESSES"):
+        maybe_initialize_distributed()
