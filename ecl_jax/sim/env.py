@@ -163,15 +163,25 @@ class ObjectNavEnv(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         """One action; the episode ends on STOP or after ``max_steps``."""
-        agent, reward, done, metrics, flags = self.transition(state.pipeline_state, action)
+        agent, reward, done, terms, flags = self.transition(state.pipeline_state, action)
         obs, frame = self.observe(agent)
-        # STOP does not move the agent, so the frame it stops on is the previous one.
+        return self.finish_step(state, agent, reward, done, terms, flags, agent, obs, frame)
+
+    def finish_step(self, state: State, agent: AgentState, reward, done, terms, flags, shown: AgentState,
+                    obs, frame) -> State:
+        """Judges success and assembles the next ``State``.
+
+        ``agent`` is the moved agent (whose episode may have ended), ``shown`` the one
+        whose frame ``obs`` is (the same, or a fresh episode's after an auto-reset).
+        STOP does not move the agent, so the frame it stops on is ``state.obs``.
+        """
         success = flags["stop"] & flags["in_region"] & self.goal_visible(agent, state.obs["semantic"])
         reward = reward + self.config.success_reward * success
-        metrics = self._episode_metrics(agent, success, done, reward, metrics)
-        info = self._info(agent, frame, success=success, collided=flags["collided"],
+        metrics = self._episode_metrics(agent, success, terms)
+        info = self._info(shown, frame, success=success, collided=flags["collided"],
                           invalid_action=flags["invalid_action"], truncation=flags["truncation"])
-        return state.replace(pipeline_state=agent, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+        info.update({k: v for k, v in state.info.items() if k not in info})
+        return state.replace(pipeline_state=shown, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
 
     # Pieces, reused by the auto-reset wrapper ------------------------------
     metric_names = ("success", "spl", "dts", "path_length", "steps", "collisions", "optimal_length",
@@ -239,7 +249,7 @@ class ObjectNavEnv(Env):
         pixels = jnp.sum(semantic == self._goal_class[agent.goal])
         return pixels >= self.config.min_visible_pixels
 
-    def _episode_metrics(self, agent, success, done, reward, terms):
+    def _episode_metrics(self, agent, success, terms):
         l_opt = agent.optimal_length
         spl = success * l_opt / jnp.maximum(jnp.maximum(l_opt, agent.path_length), 1e-6)
         out = {"success": success.astype(jnp.float32), "spl": spl.astype(jnp.float32),

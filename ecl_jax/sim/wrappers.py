@@ -42,13 +42,9 @@ class AutoResetWrapper(Wrapper):
         fresh = env.initial_agent(jax.random.randint(sub, (), 0, env.episodes.num_episodes))
         shown = jax.tree.map(lambda new, old: jnp.where(done > 0, new, old), fresh, agent)
         obs, frame = env.observe(shown)
-        success = flags["stop"] & flags["in_region"] & env.goal_visible(agent, state.obs["semantic"])
-        reward = reward + env.config.success_reward * success
-        metrics = env._episode_metrics(agent, success, done, reward, terms)
-        info = env._info(shown, frame, success=success, collided=flags["collided"],
-                         invalid_action=flags["invalid_action"], truncation=flags["truncation"])
-        info["reset_key"] = key
-        return state.replace(pipeline_state=shown, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+        state = env.finish_step(state, agent, reward, done, terms, flags, shown, obs, frame)
+        state.info["reset_key"] = key
+        return state
 
 
 def wrap_for_training(env: ObjectNavEnv) -> Wrapper:

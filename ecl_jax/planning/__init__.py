@@ -1,0 +1,1 @@
+"""Geodesic distance on grids, frontiers and the explorer's selection rules, the local policy."""
