@@ -62,7 +62,8 @@ class Camera:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.height, int) and isinstance(self.width, int)) or self.height < 1 or self.width < 1:
-            raise ValueError(f"Camera resolution {self.height}x{self.width}: height and width must be positive integers")
+            raise ValueError(f"Camera resolution {self.height}x{self.width}: height and width must be positive "
+                             "integers")
         if not 1.0 <= self.hfov_deg <= 170.0:
             raise ValueError(f"Camera.hfov_deg={self.hfov_deg}: must be in [1, 170] degrees")
         if not 0.0 <= self.min_depth < self.max_depth:

@@ -1,0 +1,323 @@
+"""The project's benchmark: one suite per subsystem, each against a reference measured in
+the same run, printed as a Markdown table ready for BENCHMARKS.md.
+
+    python experiments/benchmark.py --suite=render
+    python experiments/benchmark.py --suite=render --batches=8 --res=16x16 --min-time=0   # CPU smoke run
+
+Suites register themselves with ``@suite(name)``; an unknown ``--suite`` lists the
+valid ones. A suite takes the parsed flags and returns rows (dicts) of the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import shlex
+import statistics
+import sys
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+SUITES: dict[str, Callable[[argparse.Namespace], list[dict]]] = {}
+SUITE_FLAGS: dict[str, Callable[[argparse.ArgumentParser], None]] = {}
+
+
+def suite(name: str, flags: "Callable[[argparse.ArgumentParser], None] | None" = None):
+    """Registers a benchmark suite under ``name`` (with an optional flag-adding function)."""
+    def register(fn):
+        if name in SUITES:
+            raise ValueError(f"benchmark suite {name!r} is registered twice")
+        SUITES[name] = fn
+        if flags is not None:
+            SUITE_FLAGS[name] = flags
+        return fn
+    return register
+
+
+def time_call(fn, *args, min_time: float = 1.0, min_reps: int = 3, max_reps: int = 100) -> float:
+    """Median seconds per call of ``fn(*args)`` after one warm-up call (compile excluded)."""
+    jax.block_until_ready(fn(*args))
+    times, total = [], 0.0
+    while len(times) < min_reps or (total < min_time and len(times) < max_reps):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+        total += times[-1]
+    return statistics.median(times)
+
+
+def parse_res(text: str) -> list[tuple[int, int]]:
+    out = []
+    for item in text.split(","):
+        try:
+            h, w = (int(x) for x in item.lower().split("x"))
+        except ValueError:
+            raise ValueError(f"--res item {item!r}: expected HxW, e.g. 64x64") from None
+        out.append((h, w))
+    return out
+
+
+def parse_ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x]
+
+
+def device_name() -> str:
+    dev = jax.devices()[0]
+    return f"{dev.platform}:{getattr(dev, 'device_kind', '?')}"
+
+
+def peak_memory_bytes() -> "int | None":
+    stats = jax.devices()[0].memory_stats()
+    return None if not stats else int(stats.get("peak_bytes_in_use", 0))
+
+
+# --------------------------------------------------------------------------------------
+# render suite
+
+
+def _render_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("render suite")
+    g.add_argument("--batches", default="256,1024,4096", help="comma-separated batch sizes")
+    g.add_argument("--res", default="64x64,128x128", help="comma-separated HxW resolutions")
+    g.add_argument("--house-seed", type=int, default=0, help="seed of the default house (generate_house)")
+    g.add_argument("--scenes", default=None, help="a saved scene directory; its scene --scene is used instead")
+    g.add_argument("--scene", type=int, default=0)
+    g.add_argument("--pose-seed", type=int, default=0)
+    g.add_argument("--no-reference", action="store_true", help="skip mjx.ray")
+    g.add_argument("--ref-batches", default=None, help="batch sizes for mjx.ray (default: all of --batches)")
+    g.add_argument("--ref-chunk-rays", type=int, default=1 << 17,
+                   help="rays per vmapped mjx.ray chunk (lax.map over chunks bounds its memory)")
+    g.add_argument("--mode", default=None, help="RenderConfig.mode (reduce or unroll)")
+    g.add_argument("--chunk", type=int, default=None, help="RenderConfig.chunk: geoms per work item")
+    g.add_argument("--page-tests", type=int, default=None, help="RenderConfig.page_tests")
+    g.add_argument("--page-items-per-tile", type=float, default=None, help="RenderConfig.page_items_per_tile")
+    g.add_argument("--tiles", default=None, help="RenderConfig.tiles: culling tile grid RxC, e.g. 8x8")
+    g.add_argument("--no-cull", action="store_true", help="RenderConfig(cull=False)")
+    g.add_argument("--no-rgb", action="store_true", help="skip timing full frames (with RGB)")
+
+
+def _render_setup(args):
+    from ecl_jax.scenes import navigation
+    from ecl_jax.scenes.config import HouseConfig
+    from ecl_jax.scenes.generator import generate_house
+    from ecl_jax.scenes.mjcf import compile_house, layout_of
+    from ecl_jax.scenes.pool import geometry_from_models
+
+    if args.scenes:
+        from ecl_jax.scenes.io import load_scenes
+
+        houses, _, cfg, meta = load_scenes(args.scenes)
+        house, layout = houses[args.scene], meta["layout"]
+        label = f"{args.scenes} scene {args.scene}"
+    else:
+        cfg = HouseConfig()
+        house = generate_house(args.house_seed, cfg)
+        layout = layout_of(house)
+        label = f"generate_house({args.house_seed})"
+    model = compile_house(house, layout)
+    mx, geometry = geometry_from_models([model], [house], layout)
+    free = navigation.main_component(navigation.free_cells(house, cfg))
+    xs, ys = navigation.cell_centers(house, cfg)
+    rows, cols = np.nonzero(free)
+    counts = house.type_counts()
+    kinds = ", ".join(f"{n} {k}" for k, n in counts.items() if n)
+    label += f": {house.num_geoms} geoms ({kinds}), {model.ngeom} slots"
+    return label, model, mx, geometry, (xs, ys, rows, cols), counts
+
+
+def _poses(nav, batch: int, seed: int) -> np.ndarray:
+    xs, ys, rows, cols = nav
+    rng = np.random.default_rng(seed)
+    k = rng.integers(0, rows.size, batch)
+    return np.stack([xs[cols[k]], ys[rows[k]], rng.uniform(-np.pi, np.pi, batch)], axis=-1).astype(np.float32)
+
+
+@suite("render", _render_flags)
+def render_suite(args) -> list[dict]:
+    """Frames/s and Mrays/s of the raycaster against vmapped ``mjx.ray`` on the same poses."""
+    import mujoco
+    from mujoco import mjx
+
+    from ecl_jax.render import Camera, RenderConfig, make_renderer
+    from ecl_jax.render.reference import make_mjx_ray_renderer
+
+    label, model, mx, geometry, nav, counts = _render_setup(args)
+    print(f"# scene: {label}", flush=True)
+    overrides = {}
+    if args.mode:
+        overrides["mode"] = args.mode
+    if args.chunk:
+        overrides["chunk"] = args.chunk
+    if args.page_tests:
+        overrides["page_tests"] = args.page_tests
+    if args.page_items_per_tile:
+        overrides["page_items_per_tile"] = args.page_items_per_tile
+    if args.tiles:
+        overrides["tiles"] = tuple(parse_res(args.tiles)[0])
+    if args.no_cull:
+        overrides["cull"] = False
+    config = RenderConfig(**overrides)
+    print(f"# {config}", flush=True)
+    batches, resolutions = parse_ints(args.batches), parse_res(args.res)
+    ref_batches = set(batches if args.ref_batches is None else parse_ints(args.ref_batches))
+    mx0 = jax.tree.map(lambda x: x[0], mx)
+    cylinder_slots = np.nonzero(np.asarray(geometry.geom_type) == int(mujoco.mjtGeom.mjGEOM_CYLINDER))[0]
+    dx0 = jax.jit(lambda m: mjx.kinematics(m, mjx.make_data(m)))(mx0)
+
+    # Ours first, every configuration, so that the process's peak memory is ours alone.
+    rows, jobs = [], []
+    for height, width in resolutions:
+        camera = Camera(height=height, width=width)
+        render = make_renderer(camera, geometry.geom_type, config)
+
+        def ours(geo, idx, poses, render=render):
+            f = jax.vmap(lambda i, p: render(jax.tree.map(lambda x: x[i], geo), p))(idx, poses)
+            return f.depth, f.semantic, f.instance, f.geom
+
+        def ours_rgb(geo, idx, poses, render=render):
+            return jax.vmap(lambda i, p: render(jax.tree.map(lambda x: x[i], geo), p))(idx, poses)
+
+        ours_jit, ours_rgb_jit = jax.jit(ours), jax.jit(ours_rgb)
+        for batch in batches:
+            poses = jnp.asarray(_poses(nav, batch, args.pose_seed))
+            idx = jnp.zeros((batch,), jnp.int32)
+            row = {"res": f"{height}x{width}", "batch": batch}
+            start = time.perf_counter()
+            compiled = ours_jit.lower(geometry, idx, poses).compile()
+            row["compile_s"] = time.perf_counter() - start
+            mem = compiled.memory_analysis()
+            if mem is not None:
+                parts = ("temp", "argument", "output")
+                row["exe_gb"] = sum(getattr(mem, f"{k}_size_in_bytes", 0) for k in parts) / 2**30
+            sec = time_call(compiled, geometry, idx, poses, min_time=args.min_time)
+            row["fps"], row["mrays"] = batch / sec, batch * height * width / sec / 1e6
+            peak = peak_memory_bytes()
+            if peak is not None:
+                row["peak_gb"] = peak / 2**30
+            if not args.no_rgb:
+                sec = time_call(ours_rgb_jit, geometry, idx, poses, min_time=args.min_time)
+                row["fps_rgb"] = batch / sec
+                peak = peak_memory_bytes()
+                if peak is not None:
+                    row["peak_rgb_gb"] = peak / 2**30
+            geom_head = np.asarray(compiled(geometry, idx, poses)[3][:64])
+            rows.append(row)
+            jobs.append((camera, poses, geom_head))
+            print("# " + json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}),
+                  flush=True)
+
+    # mjx.ray on the same poses; lax.map over chunks of frames bounds its memory.
+    refs = {}
+    for row, (camera, poses, geom_head) in zip(rows, jobs):
+        if args.no_reference or row["batch"] not in ref_batches:
+            continue
+        if camera not in refs:
+            ref_one = make_mjx_ray_renderer(camera)
+            ref_chunk = max(1, args.ref_chunk_rays // (camera.height * camera.width))
+            refs[camera] = jax.jit(lambda m, d, p, ref_one=ref_one, ref_chunk=ref_chunk: jax.lax.map(
+                lambda q: ref_one(m, d, q), p, batch_size=min(ref_chunk, p.shape[0])))
+        sec = time_call(refs[camera], mx0, dx0, poses, min_time=args.min_time, min_reps=2)
+        rays = row["batch"] * camera.height * camera.width
+        row["ref_fps"], row["ref_mrays"] = row["batch"] / sec, rays / sec / 1e6
+        row["speedup"] = row["fps"] / row["ref_fps"]
+        # Same geom as mjx.ray where ours hits a non-cylinder (mjx.ray skips cylinders).
+        ref_geom = np.asarray(refs[camera](mx0, dx0, poses[:64])[1])
+        check = (geom_head >= 0) & ~np.isin(geom_head, cylinder_slots)
+        row["ref_agree"] = float(np.mean(geom_head[check] == ref_geom[check])) if check.any() else 1.0
+        print("# " + json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}),
+              flush=True)
+    if counts.get("cylinder"):
+        print(f"# note: mjx.ray has no cylinder test and skips this scene's {counts['cylinder']} cylinders")
+    return rows
+
+
+# --------------------------------------------------------------------------------------
+# env and ppo suites (their code lives in benchmark_env.py / benchmark_ppo.py beside this file)
+
+
+def _env_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("env suite")
+    g.add_argument("--env-batches", default="1024,4096")
+    g.add_argument("--env-res", default="64x64,128x128")
+    g.add_argument("--env-steps", type=int, default=32, help="steps per timed rollout")
+    g.add_argument("--env-scenes", type=int, default=25, help="train scenes in the pool")
+
+
+@suite("env", _env_flags)
+def env_suite(args) -> list[dict]:
+    import benchmark_env
+
+    return benchmark_env.run(parse_ints(args.env_batches), parse_res(args.env_res), args.env_steps, args.env_scenes)
+
+
+def _ppo_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("ppo suite")
+    g.add_argument("--ppo-envs", type=int, default=1024)
+    g.add_argument("--ppo-res", default="128x128")
+    g.add_argument("--ppo-rollout", type=int, default=32)
+    g.add_argument("--ppo-resnet", default="resnet18")
+    g.add_argument("--ppo-width", default="64", help="comma-separated ResNet widths to time")
+    g.add_argument("--ppo-epochs", type=int, default=2)
+    g.add_argument("--ppo-minibatches", type=int, default=8)
+    g.add_argument("--ppo-updates", type=int, default=3)
+    g.add_argument("--ppo-scenes", type=int, default=25)
+
+
+@suite("ppo", _ppo_flags)
+def ppo_suite(args) -> list[dict]:
+    import benchmark_ppo
+
+    return [benchmark_ppo.run(args.ppo_envs, parse_res(args.ppo_res)[0], args.ppo_rollout, args.ppo_resnet, width,
+                              args.ppo_epochs, args.ppo_minibatches, args.ppo_updates, args.ppo_scenes)
+            for width in parse_ints(args.ppo_width)]
+
+
+# --------------------------------------------------------------------------------------
+
+
+def markdown_table(rows: list[dict], date: str, card: str, command: str) -> str:
+    keys = [k for k in rows[0]] if rows else []
+    for row in rows[1:]:
+        keys += [k for k in row if k not in keys]
+    head = ["date", "card", "command"] + keys
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows:
+        cells = [date, card, f"`{command}`"]
+        for k in keys:
+            v = row.get(k, "")
+            cells.append(f"{v:,.1f}" if isinstance(v, float) and abs(v) >= 100 else
+                         f"{v:.3g}" if isinstance(v, float) else str(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--suite", required=True, help=f"one of: {', '.join(sorted(SUITES))}")
+    parser.add_argument("--min-time", type=float, default=1.0, help="seconds of timed calls per measurement")
+    parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    for add in SUITE_FLAGS.values():
+        add(parser)
+    args = parser.parse_args(argv)
+    if args.suite not in SUITES:
+        parser.error(f"unknown suite {args.suite!r}; valid suites are {', '.join(sorted(SUITES))}")
+    command = "python experiments/benchmark.py " + " ".join(shlex.quote(a) for a in argv)
+    date = datetime.date.today().isoformat()
+    card = device_name()
+    print(f"# {date} {card} jax {jax.__version__}: {command}", flush=True)
+    rows = SUITES[args.suite](args)
+    print(markdown_table(rows, date, card, command))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"date": date, "card": card, "command": command, "suite": args.suite, "rows": rows}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,65 @@
+"""Renders one frame of a saved scene and writes depth, semantic, instance, RGB and camera files.
+
+    python experiments/render.py --scenes=out/scenes/val --scene=0 --pose=3.2,4.5,1.57 --out=out/frame [--res=128x128]
+
+Writes depth.npy (float32 metres), semantic.npy, instance.npy, geom.npy (int32),
+rgb.png and camera.json (intrinsics, camera pose in the scene's world frame).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from ecl_jax.render.camera import DEFAULT_HFOV_DEG, DEFAULT_MAX_DISTANCE, Camera
+from ecl_jax.render.snapshot import load_scene_geometry, render_frame, write_frame
+
+
+def _floats(text: str, n: int, flag: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != n:
+        raise argparse.ArgumentTypeError(f"{flag}={text!r}: expected {n} comma-separated numbers")
+    return values
+
+
+def _res(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--res={text!r}: expected HxW, e.g. 128x128") from None
+    return h, w
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenes", required=True, help="directory written by experiments/make_scenes.py")
+    parser.add_argument("--scene", type=int, default=0, help="scene index in that directory")
+    parser.add_argument("--pose", required=True, type=lambda s: _floats(s, 3, "--pose"),
+                        help="agent pose X,Y,YAW (metres, radians; yaw 0 looks along +x)")
+    parser.add_argument("--out", required=True, help="output directory")
+    parser.add_argument("--res", type=_res, default=(128, 128), help="HxW (default 128x128)")
+    parser.add_argument("--hfov", type=float, default=DEFAULT_HFOV_DEG, help="horizontal field of view, degrees")
+    parser.add_argument("--max-distance", type=float, default=DEFAULT_MAX_DISTANCE, help="far plane, metres")
+    parser.add_argument("--raw-distance", action="store_true", help="ray length instead of z-depth")
+    args = parser.parse_args(argv)
+
+    camera = Camera(height=args.res[0], width=args.res[1], hfov_deg=args.hfov, max_distance=args.max_distance,
+                    raw_distance=args.raw_distance)
+    geometry, house, _ = load_scene_geometry(args.scenes, args.scene)
+    frame = render_frame(geometry, camera, args.pose)
+    paths = write_frame(args.out, frame, camera, args.pose,
+                        extra={"scenes": args.scenes, "scene": args.scene, "house_seed": house.seed})
+    hit = frame.geom >= 0
+    classes = np.unique(frame.semantic[hit])
+    print(f"wrote {', '.join(paths)}: {hit.mean():.1%} of pixels hit, classes {classes.tolist()}, "
+          f"depth {frame.depth.min():.2f}-{frame.depth.max():.2f} m")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
