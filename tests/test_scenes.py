@@ -163,7 +163,7 @@ def test_distance_fields_match_scikit_fmm(houses, navs):
             away = np.isfinite(ours) & np.isfinite(ref) & (clearance > 0.3) & (ref > 1.0)
             rel = np.abs(ours[away] - ref[away]) / ref[away]
             assert away.sum() > 500
-            assert np.percentile(rel, 99) < 0.05 and np.median(rel) < 0.02, (house.seed, k, rel.max())
+            assert rel.max() < 0.05 and np.median(rel) < 0.01, (house.seed, k, rel.max())
             checked += 1
     assert checked >= 3
 

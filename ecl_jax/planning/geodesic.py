@@ -1,8 +1,8 @@
 """Geodesic distance on an occupancy grid by solving the Eikonal equation on device.
 
 ``|grad u| = 1`` in traversable cells, ``u = 0`` on source cells, with the
-first-order Godunov upwind scheme of the fast marching method (the same
-discretisation as scikit-fmm at ``order=1``). Fast marching orders cells with a
+first-order Godunov upwind scheme of the fast marching method on the 4-neighbour
+stencil and on the diagonal stencil, taking the smaller (an 8-neighbour scheme). Fast marching orders cells with a
 heap, which does not map to an accelerator; instead all cells update in parallel
 (Jacobi iterations) until nothing changes, which converges to the same solution.
 Written by hand because no maintained JAX library solves Eikonal equations.
@@ -18,16 +18,26 @@ import jax.numpy as jnp
 _BIG = 1e9  # finite stand-in for infinity inside the iteration (keeps NaNs out)
 
 
-def _godunov_update(u: jax.Array, h: float) -> jax.Array:
-    """One Jacobi sweep of the upwind update for unit speed on an (H, W) grid."""
-    pad = jnp.pad(u, 1, constant_values=_BIG)
-    a = jnp.minimum(pad[:-2, 1:-1], pad[2:, 1:-1])  # neighbours along rows (y)
-    b = jnp.minimum(pad[1:-1, :-2], pad[1:-1, 2:])  # neighbours along columns (x)
+def _solve_pair(a: jax.Array, b: jax.Array, h) -> jax.Array:
+    """Godunov solution of ``(u - a)^2 + (u - b)^2 = h^2`` (one-sided where it degenerates)."""
     lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
-    one_sided = lo + h
     disc = 2.0 * h * h - (hi - lo) ** 2
     two_sided = 0.5 * (lo + hi + jnp.sqrt(jnp.maximum(disc, 0.0)))
-    return jnp.where(hi - lo >= h, one_sided, two_sided)
+    return jnp.where(hi - lo >= h, lo + h, two_sided)
+
+
+def _godunov_update(u: jax.Array, h: float) -> jax.Array:
+    """One Jacobi sweep of the 8-neighbour upwind update for unit speed on an (H, W) grid.
+
+    The usual 4-neighbour stencil, and the same stencil turned by 45 degrees
+    (diagonal neighbours, spacing h sqrt 2); each cell takes the smaller value.
+    The diagonal stencil cuts the first-order scheme's error along diagonals.
+    """
+    pad = jnp.pad(u, 1, constant_values=_BIG)
+    axis = _solve_pair(jnp.minimum(pad[:-2, 1:-1], pad[2:, 1:-1]), jnp.minimum(pad[1:-1, :-2], pad[1:-1, 2:]), h)
+    diag = _solve_pair(jnp.minimum(pad[:-2, :-2], pad[2:, 2:]), jnp.minimum(pad[:-2, 2:], pad[2:, :-2]),
+                       h * jnp.sqrt(2.0))
+    return jnp.minimum(axis, diag)
 
 
 @functools.partial(jax.jit, static_argnames=("cell_size", "max_iters", "check_every"))

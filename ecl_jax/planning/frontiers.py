@@ -1,0 +1,120 @@
+"""Frontiers on the agent's 2-D map and the explorer's goal-selection rules.
+
+All functions take plain arrays on the planning grid (square cells of
+``cell_size`` metres) so the non-learned baselines and the learned explorer share
+them unchanged:
+
+* ``free`` (H, W) bool: explored and not obstacle (the agent may plan through it);
+* ``explored`` (H, W) bool;
+* ``distance`` (H, W) float32: geodesic distance in metres from the agent
+  (:func:`ecl_jax.planning.geodesic.geodesic_distance`), ``inf`` where unreachable.
+
+A *frontier cell* is a free cell with an unexplored 4-neighbour. Frontier cells
+are clustered on a fixed grid of ``block`` x ``block`` cells (fixed shapes under
+``jit``): each block holding frontier cells is one cluster, represented by its
+frontier cell nearest (geodesically) to the agent. Information gain U(f) counts
+the unexplored cells within ``gain_radius`` of that cell, in square metres.
+Score(f) = U(f) - alpha d_g(p, f) (paper Section III-D). Local mode keeps the
+best N_E clusters with d_thre < d_g < d_max / 2, masking the rest (Eq. 6 masks
+their logits); with none valid, global mode offers N_E compass guides instead.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+def frontier_cells(free: jax.Array, explored: jax.Array) -> jax.Array:
+    """(H, W) bool: free cells with at least one unexplored 4-neighbour."""
+    unexplored = ~explored
+    pad = jnp.pad(unexplored, 1, constant_values=False)
+    near = pad[:-2, 1:-1] | pad[2:, 1:-1] | pad[1:-1, :-2] | pad[1:-1, 2:]
+    return free & near
+
+
+def box_sum(mask: jax.Array, radius: int) -> jax.Array:
+    """(H, W): number of true cells of ``mask`` in the (2r+1)^2 square around each cell."""
+    x = mask.astype(jnp.float32)
+    c = jnp.pad(jnp.cumsum(jnp.cumsum(x, 0), 1), ((1, 0), (1, 0)))
+    h, w = mask.shape
+    i0 = jnp.clip(jnp.arange(h) - radius, 0, h)
+    i1 = jnp.clip(jnp.arange(h) + radius + 1, 0, h)
+    j0 = jnp.clip(jnp.arange(w) - radius, 0, w)
+    j1 = jnp.clip(jnp.arange(w) + radius + 1, 0, w)
+    return c[i1][:, j1] - c[i0][:, j1] - c[i1][:, j0] + c[i0][:, j0]
+
+
+@struct.dataclass
+class Frontiers:
+    """Frontier clusters, one slot per block (N = (H / block) * (W / block)).
+
+    ``cell`` (N, 2) int32 row/column of the representative cell; ``valid`` (N,)
+    bool; ``distance`` (N,) metres (geodesic from the agent); ``gain`` (N,) square
+    metres of unexplored area within ``gain_radius``; ``score`` (N,).
+    """
+
+    cell: jax.Array
+    valid: jax.Array
+    distance: jax.Array
+    gain: jax.Array
+    score: jax.Array
+
+
+def cluster_frontiers(free, explored, distance, cell_size: float, block: int = 16, gain_radius: float = 2.0,
+                      alpha: float = 0.2) -> Frontiers:
+    """Clusters frontier cells per block and scores them (see module docstring)."""
+    h, w = free.shape
+    if h % block or w % block:
+        raise ValueError(f"block={block}: the planning grid {h}x{w} must be a multiple of it")
+    frontier = frontier_cells(free, explored) & jnp.isfinite(distance)
+    unexplored_area = box_sum(~explored, int(round(gain_radius / cell_size))) * cell_size**2
+    nb_i, nb_j = h // block, w // block
+    d = jnp.where(frontier, distance, jnp.inf).reshape(nb_i, block, nb_j, block).transpose(0, 2, 1, 3)
+    d = d.reshape(nb_i * nb_j, block * block)
+    best = jnp.argmin(d, axis=1)
+    best_d = jnp.min(d, axis=1)
+    bi, bj = jnp.divmod(jnp.arange(nb_i * nb_j), nb_j)
+    ci, cj = jnp.divmod(best, block)
+    cell = jnp.stack([bi * block + ci, bj * block + cj], axis=-1).astype(jnp.int32)
+    valid = jnp.isfinite(best_d)
+    gain = jnp.where(valid, unexplored_area[cell[:, 0], cell[:, 1]], 0.0)
+    score = jnp.where(valid, gain - alpha * best_d, -jnp.inf)
+    return Frontiers(cell=cell, valid=valid, distance=jnp.where(valid, best_d, jnp.inf), gain=gain, score=score)
+
+
+@struct.dataclass
+class ExplorerChoices:
+    """The explorer's N_E candidate goals. ``cell`` (N_E, 2) int32; ``mask`` (N_E,) bool
+    (invalid actions to be masked, Eq. 6); ``global_mode`` () bool: compass guides."""
+
+    cell: jax.Array
+    mask: jax.Array
+    global_mode: jax.Array
+
+
+def select_goals(frontiers: Frontiers, agent_cell: jax.Array, grid_shape, cell_size: float, num_goals: int = 4,
+                 d_thre: float = 2.0, d_max: "float | None" = None) -> ExplorerChoices:
+    """The paper's selection rule: best ``num_goals`` frontiers with d_thre < d_g < d_max / 2.
+
+    ``d_max`` defaults to the planning grid's side in metres. With fewer valid
+    frontiers the remaining slots are masked; with none, global mode returns
+    ``num_goals`` compass guides (+x, +y, -x, -y of the map frame at d_max / 2,
+    clipped to the grid), all valid.
+    """
+    h, w = grid_shape
+    d_max = float(max(h, w) * cell_size) if d_max is None else d_max
+    ok = frontiers.valid & (frontiers.distance > d_thre) & (frontiers.distance < d_max / 2)
+    score = jnp.where(ok, frontiers.score, -jnp.inf)
+    top_score, top = jax.lax.top_k(score, num_goals)
+    local_cell = frontiers.cell[top]
+    local_mask = jnp.isfinite(top_score)
+    any_local = jnp.any(local_mask)
+    reach = d_max / 2 / cell_size
+    angles = jnp.arange(num_goals) * (2 * jnp.pi / num_goals)
+    compass = agent_cell[None, :] + jnp.stack([jnp.sin(angles), jnp.cos(angles)], -1) * reach
+    compass = jnp.clip(jnp.round(compass), 0, jnp.asarray([h - 1, w - 1])).astype(jnp.int32)
+    return ExplorerChoices(cell=jnp.where(any_local, local_cell, compass),
+                           mask=jnp.where(any_local, local_mask, jnp.ones(num_goals, bool)),
+                           global_mode=~any_local)

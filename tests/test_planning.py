@@ -1,0 +1,163 @@
+"""Geodesic distance, frontiers, the explorer's selection rules and the local policy."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import skfmm
+from scipy import ndimage
+
+from ecl_jax.planning.frontiers import box_sum, cluster_frontiers, frontier_cells, select_goals
+from ecl_jax.planning.geodesic import geodesic_distance
+from ecl_jax.planning.local_policy import LocalPolicyConfig, mark_collision, steer
+from ecl_jax.sim import motion
+
+CELL = 0.05
+
+
+def test_geodesic_matches_scikit_fmm_around_obstacles():
+    free = np.ones((160, 200), bool)
+    free[40:50, 20:150] = False
+    free[90:160, 100:110] = False
+    yy, xx = np.mgrid[:160, :200]
+    free[(yy - 120) ** 2 + (xx - 50) ** 2 < 15**2] = False
+    source = np.zeros_like(free)
+    source[10:13, 10:13] = True
+    ours = np.asarray(geodesic_distance(jnp.asarray(free), jnp.asarray(source), cell_size=CELL))
+    phi = np.where(source, -1.0, 1.0)
+    ref = np.ma.filled(skfmm.distance(np.ma.MaskedArray(phi, ~free), dx=CELL), np.inf) + CELL / 2
+    clearance = ndimage.distance_transform_edt(free) * CELL
+    away = np.isfinite(ref) & (clearance > 0.25) & (ref > 1.0)
+    rel = np.abs(ours[away] - ref[away]) / ref[away]
+    assert away.sum() > 10_000
+    assert rel.max() < 0.05, rel.max()
+    assert np.all(np.isinf(ours[~free]))
+
+
+def test_geodesic_unreachable_is_inf_and_batches():
+    free = np.ones((40, 40), bool)
+    free[:, 20] = False
+    source = np.zeros_like(free)
+    source[5, 5] = True
+    batch = jnp.stack([jnp.asarray(free), jnp.ones((40, 40), bool)])
+    out = np.asarray(jax.vmap(lambda f: geodesic_distance(f, jnp.asarray(source), CELL))(batch))
+    assert np.all(np.isinf(out[0][:, 21:])) and np.all(np.isfinite(out[1]))
+    np.testing.assert_allclose(out[1][5, 35], 30 * CELL, rtol=1e-5)  # straight line along a row
+
+
+def hand_map():
+    """A 64x64 map: explored square [8, 40)^2 with an obstacle bar; everything else unexplored."""
+    explored = np.zeros((64, 64), bool)
+    explored[8:40, 8:40] = True
+    obstacle = np.zeros_like(explored)
+    obstacle[20:22, 8:30] = True
+    free = explored & ~obstacle
+    return free, explored
+
+
+def test_frontier_cells_on_a_hand_drawn_map():
+    free, explored = hand_map()
+    got = np.asarray(frontier_cells(jnp.asarray(free), jnp.asarray(explored)))
+    expect = np.zeros_like(free)
+    for i in range(64):
+        for j in range(64):
+            if free[i, j]:
+                nbrs = [(i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)]
+                expect[i, j] = any(0 <= a < 64 and 0 <= b < 64 and not explored[a, b] for a, b in nbrs)
+    np.testing.assert_array_equal(got, expect)
+    assert got[8, 20] and got[39, 39] and not got[25, 25]
+
+
+def test_box_sum_equals_brute_force():
+    mask = np.random.default_rng(0).uniform(size=(20, 24)) < 0.3
+    got = np.asarray(box_sum(jnp.asarray(mask), 2))
+    pad = np.pad(mask, 2)
+    ref = np.array([[pad[i:i + 5, j:j + 5].sum() for j in range(24)] for i in range(20)])
+    np.testing.assert_array_equal(got, ref)
+
+
+def test_clustering_scores_and_selection_rules():
+    free, explored = hand_map()
+    source = np.zeros_like(free)
+    source[30, 30] = True
+    dist = geodesic_distance(jnp.asarray(free), jnp.asarray(source), CELL)
+    fr = cluster_frontiers(jnp.asarray(free), jnp.asarray(explored), dist, CELL, block=8, gain_radius=0.4, alpha=0.2)
+    valid = np.asarray(fr.valid)
+    cells = np.asarray(fr.cell)[valid]
+    fmask = np.asarray(frontier_cells(jnp.asarray(free), jnp.asarray(explored)))
+    assert np.all(fmask[cells[:, 0], cells[:, 1]])
+    np.testing.assert_allclose(np.asarray(fr.score)[valid],
+                               np.asarray(fr.gain)[valid] - 0.2 * np.asarray(fr.distance)[valid], rtol=1e-6)
+    agent = jnp.asarray([30, 30])
+    # Plenty of frontiers between 0.2 m and half the map: the best 4 by score, none masked.
+    choice = select_goals(fr, agent, free.shape, CELL, num_goals=4, d_thre=0.2)
+    assert not bool(choice.global_mode) and np.all(np.asarray(choice.mask))
+    ok = valid & (np.asarray(fr.distance) > 0.2) & (np.asarray(fr.distance) < 64 * CELL / 2)
+    best = np.sort(np.asarray(fr.score)[ok])[::-1][:4]
+    chosen = {tuple(c) for c in np.asarray(choice.cell)}
+    expected = {tuple(np.asarray(fr.cell)[k]) for k in np.nonzero(ok)[0] if np.asarray(fr.score)[k] >= best[-1]}
+    assert chosen <= expected
+    # A threshold that leaves two: two slots valid, the rest masked (Eq. 6).
+    dists = np.sort(np.asarray(fr.distance)[valid])
+    d_thre = float(dists[-3] + 1e-4)
+    masked = select_goals(fr, agent, free.shape, CELL, num_goals=4, d_thre=d_thre, d_max=100.0)
+    assert int(np.asarray(masked.mask).sum()) == 2 and not bool(masked.global_mode)
+    # None qualifies: global mode with four compass guides, all valid.
+    none = select_goals(fr, agent, free.shape, CELL, num_goals=4, d_thre=50.0)
+    assert bool(none.global_mode) and np.all(np.asarray(none.mask))
+    guides = np.asarray(none.cell)
+    assert guides[0][1] > 30 and guides[1][0] > 30 and guides[2][1] < 30 and guides[3][0] < 30
+
+
+def _simulate(free, start_rc, yaw, goal_rc, steps=200):
+    """Drives the local policy with the task's motion rules on a grid world."""
+    cfg = LocalPolicyConfig(cell_size=CELL)
+    source = np.zeros_like(free)
+    source[goal_rc] = True
+    # Plan on free space shrunk by the agent radius, as the agents do.
+    plan_free = ndimage.distance_transform_edt(free) * CELL > 0.18
+    field = geodesic_distance(jnp.asarray(plan_free), jnp.asarray(source), CELL)
+    rc = np.asarray(start_rc, np.float64) + 0.5
+    step = jax.jit(lambda rc, yaw: steer(field, rc, yaw, cfg))
+    visited = []
+    for _ in range(steps):
+        action, reached = step(jnp.asarray(rc, jnp.float32), jnp.float32(yaw))
+        if bool(reached):
+            return rc, True, visited
+        action = int(action)
+        if action == motion.MOVE_FORWARD:
+            nxt = rc + (0.25 / CELL) * np.array([np.sin(yaw), np.cos(yaw)])
+            i, j = int(nxt[0]), int(nxt[1])
+            assert free[i, j], "walked into a wall"
+            rc = nxt
+        elif action == motion.TURN_LEFT:
+            yaw += np.pi / 6
+        elif action == motion.TURN_RIGHT:
+            yaw -= np.pi / 6
+        visited.append(rc.copy())
+    return rc, False, visited
+
+
+def test_local_policy_reaches_the_goal_in_an_l_shaped_corridor():
+    free = np.zeros((120, 120), bool)
+    free[10:30, 10:110] = True  # corridor along +col
+    free[10:110, 90:110] = True  # then along +row
+    end, reached, path = _simulate(free, (20, 15), 0.0, (100, 100))
+    assert reached
+    assert np.linalg.norm(end - np.array([100.5, 100.5])) * CELL <= 0.3 + 1e-6
+    assert len(path) < 120
+
+
+def test_collision_marks_cells_ahead():
+    blocked = jnp.zeros((40, 40), bool)
+    out = np.asarray(mark_collision(blocked, jnp.asarray([20.0, 20.0]), jnp.float32(0.0), LocalPolicyConfig(cell_size=CELL)))
+    rows, cols = np.nonzero(out)
+    assert out.sum() > 0 and cols.min() > 20 and np.all(np.abs(rows + 0.5 - 20) < 4)
+
+
+def test_bad_block_raises():
+    free, explored = hand_map()
+    with pytest.raises(ValueError, match="block"):
+        cluster_frontiers(jnp.asarray(free), jnp.asarray(explored), jnp.zeros((64, 64)), CELL, block=10)
