@@ -1,10 +1,12 @@
 """Evaluates an agent on ObjectNav episodes: SR, SPL, DTS overall and per category.
 
-    python experiments/eval_objectnav.py --agent=random --split=val --episodes=20 --out=out/eval_random
+    python experiments/eval_objectnav.py --agent=fbe --split=val --episodes=500 --segmenter=oracle --out=out/eval_fbe
 
 Without ``--scenes``, the split is generated with its defaults (5 val scenes).
-Writes ``results.json`` (the table's numbers), ``episodes.npz`` (per-episode
-metrics), ``episode_0.gif`` (RGB | depth | semantic of the first episode).
+Every agent sees the scene through the chosen segmenter and the maps of
+``MappingWrapper``. Writes ``results.json`` (the table's numbers), ``episodes.npz``
+(per-episode metrics), ``episode_0.gif`` (RGB | depth | semantic of the first
+episode) and ``trajectories.png`` (top-down paths of the first episodes).
 """
 
 from __future__ import annotations
@@ -18,7 +20,10 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
+import ecl_jax.agents.modular  # noqa: F401  (registers fbe, random_sample)
 from ecl_jax.agents import get_agent, registered_agents
+from ecl_jax.mapping import MappingWrapper
+from ecl_jax.perception.segmenter import make_segmenter
 from ecl_jax.scenes.build import generate_split
 from ecl_jax.scenes.config import HouseConfig
 from ecl_jax.scenes.io import load_pool
@@ -27,7 +32,7 @@ from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
 from ecl_jax.sim.episodes import generate_episodes, load_episodes, save_episodes
 from ecl_jax.sim.evaluate import evaluate
 from ecl_jax.sim.metrics import aggregate, format_table, to_json
-from ecl_jax.sim.video import episode_frames, write_video
+from ecl_jax.sim.video import episode_frames, plot_trajectories, write_video
 
 
 def parse_res(text: str) -> tuple[int, int]:
@@ -52,6 +57,8 @@ def main(argv=None) -> int:
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", required=True)
+    parser.add_argument("--segmenter", default="oracle", choices=("oracle", "noisy"))
+    parser.add_argument("--plots", type=int, default=4, help="top-down trajectory plots of the first N episodes")
     parser.add_argument("--no-video", action="store_true")
     args = parser.parse_args(argv)
 
@@ -71,26 +78,33 @@ def main(argv=None) -> int:
             save_episodes(args.episode_file, episodes)
     if args.episodes > episodes.num_episodes:
         raise ValueError(f"--episodes={args.episodes}: the episode set holds only {episodes.num_episodes}")
-    env = ObjectNavEnv(pool, episodes, EnvConfig(height=args.res[0], width=args.res[1], max_steps=args.max_steps))
+    env = MappingWrapper(ObjectNavEnv(pool, episodes, EnvConfig(height=args.res[0], width=args.res[1],
+                                                                max_steps=args.max_steps)),
+                         make_segmenter(args.segmenter))
     agent = get_agent(args.agent, env)
     start = time.perf_counter()
     per_episode, frames = evaluate(env, agent, np.arange(args.episodes), jax.random.PRNGKey(args.seed),
-                                   batch_size=min(args.batch, args.episodes), record_first=not args.no_video,
+                                   batch_size=min(args.batch, args.episodes),
+                                   record_first=not args.no_video or args.plots > 0,
                                    progress=lambda chunks: tqdm(chunks, desc=f"{args.agent} on {args.split}", unit="batch"))
     seconds = time.perf_counter() - start
     goals = np.asarray(episodes.goal)[: args.episodes]
     results = aggregate(per_episode, goals)
-    title = (f"{args.agent} agent, {args.split} split, {args.episodes} episodes, "
+    title = (f"{args.agent} agent, {args.segmenter} segmenter, {args.split} split, {args.episodes} episodes, "
              f"{args.res[0]}x{args.res[1]}, {pool.num_scenes} scenes")
     print(format_table(results, title))
-    to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, split=args.split,
+    to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, segmenter=args.segmenter, split=args.split,
             episodes=args.episodes, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint)
     np.savez(os.path.join(args.out, "episodes.npz"), goal=goals, **per_episode)
-    if frames is not None:
-        steps = int(np.argmax(frames["done"])) + 1 if frames["done"].any() else len(frames["done"])
-        steps = min(steps, 120)
+    if frames is not None and not args.no_video:
+        done0 = frames["done"][:, 0]
+        steps = int(np.argmax(done0)) + 1 if done0.any() else len(done0)
+        steps = min(steps, 150)
         video = episode_frames(frames["rgb"][:steps], frames["depth"][:steps], frames["semantic"][:steps])
         write_video(os.path.join(args.out, "episode_0.gif"), video)
+    if frames is not None and args.plots > 0:
+        plot_trajectories(os.path.join(args.out, "trajectories.png"), houses, cfg, pool, episodes, frames,
+                          per_episode, min(args.plots, frames["xy"].shape[1]))
     print(f"wrote {args.out}/results.json ({seconds:.1f} s)")
     return 0
 

@@ -147,8 +147,12 @@ class ObjectNavEnv(Env):
         index = jax.random.randint(rng, (), 0, self.episodes.num_episodes)
         return self.reset_to(index)
 
-    def reset_to(self, episode_index) -> State:
-        """Starts episode ``episode_index`` of the set (a traced int is fine)."""
+    def reset_to(self, episode_index, rng: "jax.Array | None" = None) -> State:
+        """Starts episode ``episode_index`` of the set (a traced int is fine).
+
+        ``rng`` is unused here (the episode fixes everything); wrappers that need
+        randomness at a reset (segmenters) take it through the same signature.
+        """
         if not isinstance(episode_index, jax.core.Tracer):
             idx = int(np.asarray(episode_index))
             if not 0 <= idx < self.episodes.num_episodes:

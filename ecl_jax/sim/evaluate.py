@@ -14,19 +14,31 @@ import numpy as np
 from ecl_jax.sim.metrics import PER_EPISODE_KEYS
 
 
+AGENT_VISIBLE_INFO = ("map2d", "map3d", "cloud", "neighbours", "steps")
+
+
+def agent_view(state) -> dict:
+    """What an agent may read: the observation plus the maps a mapping wrapper keeps
+    (``info['map2d']``, ...) and the step count, never privileged information."""
+    view = dict(state.obs)
+    view.update({k: state.info[k] for k in AGENT_VISIBLE_INFO if k in state.info})
+    return view
+
+
 def make_rollout(env, agent, num_steps: int, record: bool = False):
     """Returns ``rollout(episode_indices (B,), key) -> (metrics {k: (B,)}, invalid (B,), frames)``.
 
     ``frames`` (with ``record``) holds the observations of environment 0 at every
-    step: ``rgb`` (T, H, W, 3), ``depth`` (T, H, W, 1), ``semantic`` (T, H, W),
-    ``xy`` (T, 2), ``done`` (T,); otherwise it is empty.
+    step, ``rgb`` (T, H, W, 3), ``depth`` (T, H, W, 1), ``semantic`` (T, H, W), and
+    every environment's world position ``xy`` (T, B, 2) and ``done`` (T, B);
+    otherwise it is empty.
     """
     step = jax.vmap(env.step)
 
     def rollout(episode_indices, key):
-        state = jax.vmap(env.reset_to)(episode_indices)
         batch = episode_indices.shape[0]
-        key, init_key = jax.random.split(key)
+        key, init_key, reset_key = jax.random.split(key, 3)
+        state = jax.vmap(env.reset_to)(episode_indices, jax.random.split(reset_key, batch))
         carry = jax.vmap(agent.init)(jax.random.split(init_key, batch))
         finished = jnp.zeros((batch,), bool)
         final = {k: jnp.zeros((batch,), jnp.float32) for k in PER_EPISODE_KEYS}
@@ -35,7 +47,7 @@ def make_rollout(env, agent, num_steps: int, record: bool = False):
         def body(loop, key):
             state, carry, finished, final, invalid = loop
             keys = jax.random.split(key, batch)
-            carry_next, action = jax.vmap(agent.act)(carry, state.obs, keys)
+            carry_next, action = jax.vmap(agent.act)(carry, agent_view(state), keys)
             new = step(state, action)
             keep = lambda old, nxt: jnp.where(finished.reshape(finished.shape + (1,) * (nxt.ndim - 1)), old, nxt)
             state_next = jax.tree.map(keep, state, new)
@@ -46,8 +58,8 @@ def make_rollout(env, agent, num_steps: int, record: bool = False):
             out = {}
             if record:
                 out = {"rgb": state_next.obs["rgb"][0], "depth": state_next.obs["depth"][0],
-                       "semantic": state_next.obs["semantic"][0], "xy": state_next.pipeline_state.xy[0],
-                       "done": finished[0] | ending[0]}
+                       "semantic": state_next.obs["semantic"][0], "xy": state_next.pipeline_state.xy,
+                       "done": finished | ending}
             return (state_next, carry_next, finished | ending, final, invalid), out
 
         (state, _, finished, final, invalid), frames = jax.lax.scan(

@@ -1,0 +1,193 @@
+"""The modular (map + planner) agents of the paper's baselines: FBE and Random Sample.
+
+Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
+:class:`~ecl_jax.mapping.wrapper.MappingWrapper`) and share one step:
+
+1. **Planning grid.** The map is max-pooled by ``pool`` (5 cm -> 10 cm by default)
+   and a ``window`` x ``window`` square around the agent is cut out (fixed shape).
+   Obstacles (and cells where the agent has collided) are inflated by the agent's
+   radius; unexplored cells count as traversable (optimistic planning).
+2. **Long-term goal.** If the goal category appears in the map (any cell with
+   probability >= ``object_threshold``), the goal is the set of traversable cells
+   within ``approach_radius`` of those cells. Otherwise the exploration goal: for
+   FBE all frontier cells (so descending the distance field leads to the *nearest*
+   frontier), for Random Sample one random cell of the window, redrawn every
+   ``resample_every`` steps or when reached.
+3. **Local policy.** One geodesic solve from the goal cells
+   (:func:`~ecl_jax.planning.geodesic.geodesic_distance`) and
+   :func:`~ecl_jax.planning.local_policy.steer` give the action.
+4. **Stop.** Within reach of the object goal, the agent turns toward the nearest
+   goal-category cell and calls STOP once it lies within ``stop_half_angle`` of
+   straight ahead (so the object is in view, as success requires).
+
+Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
+cells ahead are marked blocked for the rest of the episode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from ecl_jax.agents.registry import Agent, register_agent
+from ecl_jax.mapping import map2d as map2d_lib
+from ecl_jax.planning.frontiers import box_sum, frontier_cells
+from ecl_jax.planning.geodesic import geodesic_distance
+from ecl_jax.planning.local_policy import LocalPolicyConfig, mark_collision, steer
+from ecl_jax.sim import motion
+
+
+@dataclasses.dataclass(frozen=True)
+class ModularConfig:
+    """Settings of the modular agents (metres, degrees, steps)."""
+
+    pool: int = 2
+    window: int = 192
+    agent_radius: float = 0.18
+    object_threshold: float = 0.5
+    approach_radius: float = 0.7
+    stop_half_angle_deg: float = 20.0
+    resample_every: int = 20
+    max_iters: int = 512
+    collision_memory: bool = True
+
+    def __post_init__(self) -> None:
+        def fail(field, allowed):
+            raise ValueError(f"ModularConfig.{field}={getattr(self, field)!r}: {allowed}")
+
+        if not isinstance(self.pool, int) or self.pool < 1:
+            fail("pool", "must be a positive integer")
+        if not isinstance(self.window, int) or self.window < 16 or self.window % 16:
+            fail("window", "must be a multiple of 16, at least 16 cells")
+        if not 0.0 < self.object_threshold <= 1.0:
+            fail("object_threshold", "must be in (0, 1]")
+        if not 0.0 < self.approach_radius <= 1.0:
+            fail("approach_radius", "must be in (0, 1] m: success needs the agent within 1 m")
+        if not 0.0 < self.stop_half_angle_deg < 90.0:
+            fail("stop_half_angle_deg", "must be in (0, 90) degrees")
+        if not isinstance(self.resample_every, int) or self.resample_every < 1:
+            fail("resample_every", "must be a positive integer")
+
+
+@struct.dataclass
+class ModularState:
+    """Per-environment carry. ``blocked`` (Sp, Sp) bool collision cells on the pooled map;
+    ``goal`` (2,) int32 random goal cell (pooled-map coordinates); ``age`` () steps since it
+    was drawn; ``last_xy`` (2,) pose of the previous step; ``last_action`` ()."""
+
+    blocked: jax.Array
+    goal: jax.Array
+    age: jax.Array
+    last_xy: jax.Array
+    last_action: jax.Array
+
+
+def _window_channels(m2: map2d_lib.Map2D, corner: jax.Array, win: int, pool: int, channels: jax.Array) -> jax.Array:
+    """(len(channels), win, win) float in [0, 1]: the map's window at pooled ``corner``,
+    max-pooled over ``pool`` x ``pool`` cells. Only the window is read (not the whole map)."""
+    side = win * pool
+    start = (corner[0] * pool, corner[1] * pool)
+    cells = jax.lax.dynamic_slice(m2.cells, (start[0], start[1], 0), (side, side, m2.cells.shape[-1]))
+    stamp = jax.lax.dynamic_slice(m2.stamp, start, (side, side))
+    cells = jnp.where((stamp == m2.epoch.astype(jnp.uint8))[..., None], cells, jnp.uint8(0))
+    picked = jnp.moveaxis(cells[..., channels], -1, 0).reshape(len(channels), win, pool, win, pool)
+    return picked.max(axis=(2, 4)).astype(jnp.float32) / 255.0
+
+
+def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) -> Agent:
+    """``mode`` 'fbe' (nearest frontier) or 'random' (Random Sample)."""
+    if mode not in ("fbe", "random"):
+        raise ValueError(f"mode={mode!r}: must be 'fbe' or 'random'")
+    cfg = config or ModularConfig()
+    map_cfg = env.map_cfg
+    cell = map_cfg.cell_size * cfg.pool
+    size = map_cfg.size // cfg.pool
+    win = min(cfg.window, size - size % 16)
+    local = LocalPolicyConfig(cell_size=cell, forward_step=env.unwrapped.config.forward_step,
+                              turn_angle_deg=env.unwrapped.config.turn_angle_deg, reached_radius=0.75 * cell)
+    inflate = max(1, int(round(cfg.agent_radius / cell)))
+    approach = max(1, int(round(cfg.approach_radius / cell)))
+    stop_angle = jnp.deg2rad(cfg.stop_half_angle_deg)
+
+    def init(key):
+        return ModularState(blocked=jnp.zeros((size, size), bool), goal=jnp.full((2,), size // 2, jnp.int32),
+                            age=jnp.full((), cfg.resample_every, jnp.int32), last_xy=jnp.zeros((2,), jnp.float32),
+                            last_action=jnp.full((), -1, jnp.int32))
+
+    def act(carry: ModularState, obs, key):
+        m2: map2d_lib.Map2D = obs["map2d"]
+        pose = obs["pose"]
+        start_of_episode = obs["steps"] == 0
+        carry = jax.tree.map(lambda fresh, old: jnp.where(start_of_episode, fresh, old), init(key), carry)
+        # Position on the pooled map (continuous row, col) and the window's corner.
+        half = map_cfg.size // 2
+        agent_rc = jnp.stack([pose[1] / cell + half / cfg.pool, pose[0] / cell + half / cfg.pool])
+        corner = jnp.clip(jnp.floor(agent_rc).astype(jnp.int32) - win // 2, 0, size - win)
+        window_rc = agent_rc - corner
+        crop = lambda a: jax.lax.dynamic_slice(a, (corner[0], corner[1]), (win, win))
+        # Collision memory: a forward move that did not move the agent.
+        collided = (carry.last_action == motion.MOVE_FORWARD) & (jnp.linalg.norm(pose[:2] - carry.last_xy) < 1e-3)
+        marked = mark_collision(crop(carry.blocked), window_rc, pose[2], local)
+        blocked_win = jnp.where(collided & cfg.collision_memory, marked, crop(carry.blocked))
+        blocked_full = jax.lax.dynamic_update_slice(carry.blocked, blocked_win, (corner[0], corner[1]))
+
+        channels = jnp.stack([jnp.int32(map2d_lib.OBSTACLE), jnp.int32(map2d_lib.EXPLORED),
+                              map2d_lib.FIRST_CLASS + obs["goal"].astype(jnp.int32)])
+        layers = _window_channels(m2, corner, win, cfg.pool, channels)
+        obstacle, explored, target = layers[0] > 0, layers[1] > 0, layers[2] >= cfg.object_threshold
+        traversable = box_sum(obstacle | blocked_win, inflate) == 0
+        # The agent's own cell is always traversable (the map may mark it after a scrape).
+        ai, aj = jnp.floor(window_rc[0]).astype(jnp.int32), jnp.floor(window_rc[1]).astype(jnp.int32)
+        rows, cols = jnp.arange(win)[:, None], jnp.arange(win)[None, :]
+        near_agent = (jnp.abs(rows - ai) <= 1) & (jnp.abs(cols - aj) <= 1)
+        traversable = traversable | near_agent
+        seen_object = jnp.any(target)
+        object_goal = (box_sum(target, approach) > 0) & traversable
+
+        if mode == "fbe":
+            explore_goal = frontier_cells(traversable & explored, explored)
+            carry_goal, age = carry.goal, carry.age
+        else:
+            # Random Sample: a random traversable cell of the window, redrawn when stale or reached.
+            here = jnp.floor(agent_rc).astype(jnp.int32)
+            reached_goal = jnp.linalg.norm((carry.goal - here).astype(jnp.float32)) * cell < 0.5
+            redraw = (carry.age >= cfg.resample_every) | reached_goal
+            scores = jax.random.uniform(key, (win, win)) + traversable.astype(jnp.float32)
+            pick = jnp.unravel_index(jnp.argmax(scores), (win, win))
+            drawn = jnp.stack(pick).astype(jnp.int32) + corner
+            carry_goal = jnp.where(redraw, drawn, carry.goal)
+            age = jnp.where(redraw, 0, carry.age + 1)
+            g = carry_goal - corner
+            explore_goal = (rows == jnp.clip(g[0], 0, win - 1)) & (cols == jnp.clip(g[1], 0, win - 1))
+        sources = jnp.where(seen_object, object_goal, explore_goal)
+        sources = jnp.where(jnp.any(sources), sources, near_agent)  # nothing to do: stay put (turn)
+        field = geodesic_distance(traversable, sources, cell_size=cell, max_iters=cfg.max_iters)
+        action, reached = steer(field, window_rc, pose[2], local)
+        # At the object: face the nearest goal cell, then STOP.
+        d2 = jnp.where(target, (rows + 0.5 - window_rc[0]) ** 2 + (cols + 0.5 - window_rc[1]) ** 2, jnp.inf)
+        ti, tj = jnp.unravel_index(jnp.argmin(d2), (win, win))
+        bearing = jnp.arctan2(ti + 0.5 - window_rc[0], tj + 0.5 - window_rc[1])
+        error = motion.wrap_angle(bearing - pose[2])
+        at_object = seen_object & reached
+        facing = jnp.abs(error) <= stop_angle
+        final = jnp.where(facing, motion.STOP, jnp.where(error > 0, motion.TURN_LEFT, motion.TURN_RIGHT))
+        action = jnp.where(at_object, final, action).astype(jnp.int32)
+        new_carry = ModularState(blocked=blocked_full, goal=carry_goal, age=age, last_xy=pose[:2], last_action=action)
+        return new_carry, action
+
+    return Agent(mode, init, act)
+
+
+@register_agent("fbe")
+def fbe_agent(env, **kwargs) -> Agent:
+    """Frontier-based exploration: nearest frontier; the goal object once it is in the map."""
+    return make_modular_agent(env, "fbe", ModularConfig(**kwargs) if kwargs else None)
+
+
+@register_agent("random_sample")
+def random_sample_agent(env, **kwargs) -> Agent:
+    """Random Sample: random long-term goals on the map; the goal object once it is in the map."""
+    return make_modular_agent(env, "random", ModularConfig(**kwargs) if kwargs else None)
