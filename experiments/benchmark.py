@@ -277,6 +277,24 @@ def ppo_suite(args) -> list[dict]:
             for width in parse_ints(args.ppo_width)]
 
 
+def _agent_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("agent suite")
+    g.add_argument("--agent-batches", default="1024")
+    g.add_argument("--agent-res", default="128x128")
+    g.add_argument("--agent-steps", type=int, default=16)
+    g.add_argument("--agent-scenes", type=int, default=25)
+    g.add_argument("--agent-name", default="fbe")
+    g.add_argument("--agent-segmenter", default="noisy")
+
+
+@suite("agent", _agent_flags)
+def agent_suite(args) -> list[dict]:
+    import benchmark_agent
+
+    return benchmark_agent.run(parse_ints(args.agent_batches), parse_res(args.agent_res), args.agent_steps,
+                               args.agent_scenes, args.agent_name, args.agent_segmenter)
+
+
 # --------------------------------------------------------------------------------------
 
 

@@ -45,7 +45,7 @@ class ModularConfig:
     """Settings of the modular agents (metres, degrees, steps)."""
 
     pool: int = 2
-    window: int = 192
+    window: int = 128
     agent_radius: float = 0.18
     object_threshold: float = 0.5
     approach_radius: float = 0.7

@@ -1,4 +1,4 @@
-"""Running an agent over a set of episodes in one jitted ``lax.scan``.
+"""Running an agent over a set of episodes in one jitted loop on device.
 
 Each environment of the batch plays exactly one episode; finished environments
 are frozen (their state stops changing) until the longest episode ends, and the
@@ -28,10 +28,12 @@ def agent_view(state) -> dict:
 def make_rollout(env, agent, num_steps: int, record: bool = False):
     """Returns ``rollout(episode_indices (B,), key) -> (metrics {k: (B,)}, invalid (B,), frames)``.
 
-    ``frames`` (with ``record``) holds the observations of environment 0 at every
-    step, ``rgb`` (T, H, W, 3), ``depth`` (T, H, W, 1), ``semantic`` (T, H, W), and
-    every environment's world position ``xy`` (T, B, 2) and ``done`` (T, B);
-    otherwise it is empty.
+    A ``lax.while_loop`` that stops as soon as every episode of the batch has
+    ended (or after ``num_steps``). ``frames`` (with ``record``) holds the
+    observations of environment 0 at every step, ``rgb`` (T, H, W, 3), ``depth``
+    (T, H, W, 1), ``semantic`` (T, H, W), and every environment's world position
+    ``xy`` (T, B, 2) and ``done`` (T, B) (steps after the loop stopped repeat the
+    last values, with ``done`` set); otherwise it is empty.
     """
     step = jax.vmap(env.step)
 
@@ -44,10 +46,19 @@ def make_rollout(env, agent, num_steps: int, record: bool = False):
         final = {k: jnp.zeros((batch,), jnp.float32) for k in PER_EPISODE_KEYS}
         invalid = jnp.zeros((batch,), bool)
 
-        def body(loop, key):
-            state, carry, finished, final, invalid = loop
-            keys = jax.random.split(key, batch)
-            carry_next, action = jax.vmap(agent.act)(carry, agent_view(state), keys)
+        def snapshot(state, done):
+            return {"rgb": state.obs["rgb"][0], "depth": state.obs["depth"][0], "semantic": state.obs["semantic"][0],
+                    "xy": state.pipeline_state.xy, "done": done}
+
+        frames = {}
+        if record:
+            frames = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_steps,) + x.shape),
+                                  snapshot(state, jnp.ones((batch,), bool)))
+
+        def body(loop):
+            t, key, state, carry, finished, final, invalid, frames = loop
+            key, sub = jax.random.split(key)
+            carry_next, action = jax.vmap(agent.act)(carry, agent_view(state), jax.random.split(sub, batch))
             new = step(state, action)
             keep = lambda old, nxt: jnp.where(finished.reshape(finished.shape + (1,) * (nxt.ndim - 1)), old, nxt)
             state_next = jax.tree.map(keep, state, new)
@@ -55,15 +66,22 @@ def make_rollout(env, agent, num_steps: int, record: bool = False):
             ending = (new.done > 0) & ~finished
             final = {k: jnp.where(ending, new.metrics[k], final[k]) for k in final}
             invalid = invalid | (~finished & new.info["invalid_action"])
-            out = {}
+            done = finished | ending
             if record:
-                out = {"rgb": state_next.obs["rgb"][0], "depth": state_next.obs["depth"][0],
-                       "semantic": state_next.obs["semantic"][0], "xy": state_next.pipeline_state.xy,
-                       "done": finished | ending}
-            return (state_next, carry_next, finished | ending, final, invalid), out
+                frames = jax.tree.map(lambda buf, x: jax.lax.dynamic_update_index_in_dim(buf, x, t, 0),
+                                      frames, snapshot(state_next, done))
+            return t + 1, key, state_next, carry_next, done, final, invalid, frames
 
-        (state, _, finished, final, invalid), frames = jax.lax.scan(
-            body, (state, carry, finished, final, invalid), jax.random.split(key, num_steps))
+        def cond(loop):
+            t, finished = loop[0], loop[4]
+            return (t < num_steps) & ~jnp.all(finished)
+
+        loop = (jnp.zeros((), jnp.int32), key, state, carry, finished, final, invalid, frames)
+        t_end, _, _, _, finished, final, invalid, frames = jax.lax.while_loop(cond, body, loop)
+        if record:  # rows after the loop stopped repeat the last step
+            frames = jax.tree.map(lambda buf: jnp.where(
+                (jnp.arange(num_steps) >= t_end).reshape((-1,) + (1,) * (buf.ndim - 1)), buf[jnp.maximum(t_end - 1, 0)][None], buf),
+                frames)
         return final, invalid, frames
 
     return jax.jit(rollout)
