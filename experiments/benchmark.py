@@ -295,6 +295,15 @@ def agent_suite(args) -> list[dict]:
                                args.agent_scenes, args.agent_name, args.agent_segmenter)
 
 
+def _mapping_suite():
+    import benchmark_mapping
+
+    suite("mapping", benchmark_mapping.add_flags)(benchmark_mapping.run_from_args)
+
+
+_mapping_suite()
+
+
 # --------------------------------------------------------------------------------------
 
 

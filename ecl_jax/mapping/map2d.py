@@ -1,0 +1,299 @@
+"""The 2-D semantic map M2D: obstacles, explored space and object classes on 5 cm cells.
+
+Representation (one environment; ``vmap`` batches it). Read it through the properties:
+
+* ``m.grid`` (S, S, K) **uint8**, K = C + 2: channel 0 obstacle, 1 explored, 2 + k
+  object class k (``OBJECT_CATEGORIES`` order, so goal category g is channel 2 + g).
+  Values are probabilities times 255: obstacle and explored are 0 or 255; a class
+  channel holds the largest probability (quantised to 1/255) projected into the cell
+  for that class during the episode (max-fusion over time).
+* ``m.visited`` (S, S) uint8: 255 on the cells the agent's centre has passed through
+  (its trajectory); ``m.pose`` (3,) the latest pose (x m, y m, theta rad) in the map
+  frame; ``m.steps`` () updates since the episode began.
+
+Frame: the episode-start frame of the observation pose (see
+:mod:`ecl_jax.mapping.projection`). Cell ``(i, j)`` holds the points with
+``j = floor(x / cell_size) + S // 2`` and ``i = floor(y / cell_size) + S // 2`` (row
+index from y, column index from x, as the scenes' navigation grid), so the start is
+at the centre.
+
+**Lazy reset.** Clearing S^2 K bytes per environment at every episode start would cost
+a pass over the whole batch of maps per step under ``vmap`` (a ``where`` over every
+map), more than the rest of the update. Instead the raw arrays (``cells``, ``trail``)
+carry a per-cell ``stamp`` (uint8) and the map an ``epoch`` (1..255) that a reset
+advances; a cell whose stamp is not the current epoch reads as empty (the
+properties mask it). An update touches only (a) the square window around the agent
+that holds everything it can see (stale cells there are zeroed and stamped first)
+and (b) a band of rows that sweeps the map every ``ceil(S / sweep_rows)`` <= 200
+updates and zeroes stale cells, so no stale cell lives until its epoch number comes
+round again (255 episodes take at least 255 updates). Memory: S^2 (K + 2) bytes,
+14.1 MB for the default S = 912, K = 15.
+
+Per update, from depth, pose and class probabilities:
+
+* **obstacle**: pixels that hit something (depth below ``max_depth``) with a height in
+  ``obstacle_heights`` above the floor;
+* **explored**: every cell under some pixel ray within range. All rays of a pixel
+  column share one top-down direction, so a cell is explored when it is in the
+  camera's horizontal field of view and no farther (in z-depth) than the column's
+  deepest pixel, capped at ``explored_range`` (pixels with no hit count to the range);
+* **classes**: each hit pixel below ``semantic_max_height`` writes its
+  ``semantic_topk`` most probable object classes, max-fused into its cell.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from ecl_jax.mapping.config import MapConfig
+from ecl_jax.mapping.projection import as_depth, check_pose, check_probs, hit_mask, map_points
+from ecl_jax.render.camera import Camera
+
+OBSTACLE: int = 0
+EXPLORED: int = 1
+FIRST_CLASS: int = 2
+MAX_EPOCH: int = 255
+MAX_SWEEP_PERIOD: int = 200  # updates; must stay below MAX_EPOCH
+
+
+def _fresh(stamp: jax.Array, epoch: jax.Array) -> jax.Array:
+    return stamp == jnp.expand_dims(jnp.asarray(epoch, jnp.uint8), (-1, -2))
+
+
+@struct.dataclass
+class Map2D:
+    """See the module docstring. Shapes for one environment (a leading batch axis under vmap)."""
+
+    cells: jax.Array  # (S, S, K) uint8, raw (stale where stamp != epoch)
+    trail: jax.Array  # (S, S) uint8, raw
+    stamp: jax.Array  # (S, S) uint8
+    epoch: jax.Array  # () int32 in 1..255
+    sweep: jax.Array  # () int32, first row of the next sweep band
+    pose: jax.Array  # (3,) float32
+    steps: jax.Array  # () int32
+
+    @property
+    def grid(self) -> jax.Array:
+        """(S, S, K) uint8 map channels of the current episode."""
+        return jnp.where(_fresh(self.stamp, self.epoch)[..., None], self.cells, jnp.uint8(0))
+
+    @property
+    def visited(self) -> jax.Array:
+        """(S, S) uint8: 255 on the trajectory of the current episode."""
+        return jnp.where(_fresh(self.stamp, self.epoch), self.trail, jnp.uint8(0))
+
+
+def init_map2d(cfg: MapConfig) -> Map2D:
+    """An empty map (everything unexplored, no classes, agent at the start)."""
+    s = cfg.size
+    return Map2D(cells=jnp.zeros((s, s, cfg.num_channels), jnp.uint8), trail=jnp.zeros((s, s), jnp.uint8),
+                 stamp=jnp.zeros((s, s), jnp.uint8), epoch=jnp.ones((), jnp.int32), sweep=jnp.zeros((), jnp.int32),
+                 pose=jnp.zeros((3,), jnp.float32), steps=jnp.zeros((), jnp.int32))
+
+
+def reset_map2d(m: Map2D, reset: jax.Array) -> Map2D:
+    """``m`` emptied where the boolean ``reset`` (one per environment) is set: O(1), the
+    epoch advances (see the module docstring)."""
+    return m.replace(epoch=jnp.where(reset, m.epoch % MAX_EPOCH + 1, m.epoch),
+                     pose=jnp.where(reset, jnp.zeros_like(m.pose), m.pose),
+                     steps=jnp.where(reset, jnp.zeros_like(m.steps), m.steps))
+
+
+def to_cell(xy: jax.Array, cfg: MapConfig) -> jax.Array:
+    """(..., 2) int32 cell (i, j) = (row from y, column from x) of map-frame points (..., 2)."""
+    xy = jnp.asarray(xy, jnp.float32)
+    half = cfg.size // 2
+    j = jnp.floor(xy[..., 0] / cfg.cell_size).astype(jnp.int32) + half
+    i = jnp.floor(xy[..., 1] / cfg.cell_size).astype(jnp.int32) + half
+    return jnp.stack([i, j], axis=-1)
+
+
+def cell_center(cell: jax.Array, cfg: MapConfig) -> jax.Array:
+    """(..., 2) map-frame (x, y) of the centres of cells (..., 2) = (i, j)."""
+    half = cfg.size // 2
+    cell = jnp.asarray(cell)
+    return jnp.stack([(cell[..., 1] - half + 0.5) * cfg.cell_size, (cell[..., 0] - half + 0.5) * cfg.cell_size], -1)
+
+
+def view_window(camera: Camera, cfg: MapConfig) -> int:
+    """Side (cells) of the square window around the agent that holds every cell an update
+    can write: hits (z-depth below ``max_depth``) and explored cells (``explored_range``)."""
+    reach = max(cfg.explored_range, camera.max_depth) * math.sqrt(1.0 + camera.tan_half_hfov ** 2)
+    return 2 * (math.ceil(reach / cfg.cell_size) + 1) + 1
+
+
+def sweep_rows(cfg: MapConfig) -> int:
+    """Rows of the sweep band per update."""
+    return min(cfg.size, math.ceil(cfg.size / MAX_SWEEP_PERIOD))
+
+
+def check_map2d_fits(camera: Camera, cfg: MapConfig) -> None:
+    """Raises ``ValueError`` unless the map holds at least the camera's view window."""
+    need = view_window(camera, cfg)
+    if cfg.size < need:
+        raise ValueError(f"MapConfig.size={cfg.size}: must be at least {need} cells to hold the view of "
+                         f"max(explored_range={cfg.explored_range}, max_depth={camera.max_depth}) m "
+                         f"at cell_size={cfg.cell_size} m")
+
+
+def _quantise(p: jax.Array) -> jax.Array:
+    return jnp.round(jnp.clip(p, 0.0, 1.0) * 255.0).astype(jnp.uint8)
+
+
+def _top_classes(p: jax.Array, k: int):
+    """The ``k`` largest entries of the last axis (values, indices), by repeated argmax:
+    reductions that fuse with the producer of ``p`` (lowest index first on ties)."""
+    vals, idxs = [], []
+    ids = jnp.arange(p.shape[-1])
+    for _ in range(k):
+        i = jnp.argmax(p, axis=-1)
+        vals.append(jnp.max(p, axis=-1))
+        idxs.append(i)
+        p = jnp.where(ids == i[..., None], -jnp.inf, p)
+    return jnp.stack(vals, -1), jnp.stack(idxs, -1).astype(jnp.int32)
+
+
+def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, camera: Camera,
+                 cfg: MapConfig) -> Map2D:
+    """Adds one frame: ``depth`` (H, W[, 1]) z-depth m, ``probs`` (H, W, C + 1) class
+    probabilities (background last), ``pose`` (3,) map-frame (x, y, theta)."""
+    check_map2d_fits(camera, cfg)
+    d = as_depth(depth, camera)
+    probs = check_probs(probs, camera, cfg.num_classes)
+    pose = check_pose(pose)
+    s, kc, c = cfg.size, cfg.num_channels, cfg.num_classes
+    epoch = m.epoch.astype(jnp.uint8)
+
+    # (b) The sweep band: zero stale cells, stamp them.
+    rows = sweep_rows(cfg)
+    r0 = jnp.minimum(m.sweep, s - rows)
+    st = jax.lax.dynamic_slice(m.stamp, (r0, 0), (rows, s))
+    ok = st == epoch
+    cells = jax.lax.dynamic_update_slice(
+        m.cells, jnp.where(ok[..., None], jax.lax.dynamic_slice(m.cells, (r0, 0, 0), (rows, s, kc)), jnp.uint8(0)),
+        (r0, 0, 0))
+    trail = jax.lax.dynamic_update_slice(
+        m.trail, jnp.where(ok, jax.lax.dynamic_slice(m.trail, (r0, 0), (rows, s)), jnp.uint8(0)), (r0, 0))
+    stamp = jax.lax.dynamic_update_slice(m.stamp, jnp.full((rows, s), epoch), (r0, 0))
+    sweep = jnp.where(m.sweep + rows < s, m.sweep + rows, 0)
+
+    # (a) The view window around the agent, refreshed, then written.
+    n = view_window(camera, cfg)
+    start = jnp.clip(to_cell(pose[:2], cfg) - n // 2, 0, s - n)
+    wst = jax.lax.dynamic_slice(stamp, (start[0], start[1]), (n, n))
+    wok = wst == epoch
+    win = jnp.where(wok[..., None], jax.lax.dynamic_slice(cells, (start[0], start[1], 0), (n, n, kc)), jnp.uint8(0))
+    wtr = jnp.where(wok, jax.lax.dynamic_slice(trail, (start[0], start[1]), (n, n)), jnp.uint8(0))
+
+    explored = _explored(start, n, d, pose, camera, cfg)
+    win = win.at[..., EXPLORED].max(jnp.where(explored, jnp.uint8(255), jnp.uint8(0)))
+
+    pts = map_points(d, pose, camera)
+    local = to_cell(pts[..., :2], cfg) - start
+    inside = hit_mask(d, camera) & jnp.all((local >= 0) & (local < n), axis=-1)
+    base = (local[..., 0] * n + local[..., 1]) * kc
+    drop = n * n * kc  # out of bounds: dropped by the scatter
+    z = pts[..., 2]
+    lo, hi = cfg.obstacle_heights
+    obstacle = inside & (z >= lo) & (z <= hi)
+    semantic = inside & (z <= cfg.semantic_max_height)
+    top_p, top_k = _top_classes(probs[..., :c], cfg.semantic_topk)  # (H, W, k)
+    top_q = _quantise(top_p)
+    sem_ok = semantic[..., None] & (top_q > 0)
+    index = jnp.concatenate([jnp.where(obstacle, base + OBSTACLE, drop).reshape(-1),
+                             jnp.where(sem_ok, base[..., None] + FIRST_CLASS + top_k, drop).reshape(-1)])
+    value = jnp.concatenate([jnp.full(obstacle.size, 255, jnp.uint8), top_q.reshape(-1)])
+    win = win.reshape(-1).at[index].max(value, mode="drop").reshape(n, n, kc)
+
+    # Trajectory: the segment from the previous pose to this one.
+    prev = jnp.where(m.steps > 0, m.pose[:2], pose[:2])
+    t = jnp.linspace(0.0, 1.0, cfg.trajectory_samples)[:, None]
+    tcell = to_cell(prev + t * (pose[:2] - prev), cfg) - start
+    tok = jnp.all((tcell >= 0) & (tcell < n), axis=-1)
+    wtr = wtr.reshape(-1).at[jnp.where(tok, tcell[:, 0] * n + tcell[:, 1], n * n)].set(
+        jnp.uint8(255), mode="drop").reshape(n, n)
+
+    cells = jax.lax.dynamic_update_slice(cells, win, (start[0], start[1], 0))
+    trail = jax.lax.dynamic_update_slice(trail, wtr, (start[0], start[1]))
+    stamp = jax.lax.dynamic_update_slice(stamp, jnp.full((n, n), epoch), (start[0], start[1]))
+    return Map2D(cells=cells, trail=trail, stamp=stamp, epoch=m.epoch, sweep=sweep, pose=pose, steps=m.steps + 1)
+
+
+def _explored(start: jax.Array, n: int, depth: jax.Array, pose: jax.Array, camera: Camera, cfg: MapConfig) -> jax.Array:
+    """(n, n) bool: cells of the window at ``start`` under some pixel ray within range."""
+    ii = start[0] + jnp.arange(n)[:, None]
+    jj = start[1] + jnp.arange(n)[None, :]
+    centre = cell_center(jnp.stack(jnp.broadcast_arrays(ii, jj), -1), cfg)
+    dx, dy = centre[..., 0] - pose[0], centre[..., 1] - pose[1]
+    c, sn = jnp.cos(pose[2]), jnp.sin(pose[2])
+    fwd = c * dx + sn * dy
+    left = -sn * dx + c * dy
+    w = camera.width
+    # Continuous column coordinate of the direction (1, left / fwd): u_j = (1 - 2 (j + 0.5) / W) tan.
+    col_f = (1.0 - left / jnp.where(fwd > 0, fwd, 1.0) / camera.tan_half_hfov) * (0.5 * w)
+    in_view = (fwd > 0) & (col_f >= 0) & (col_f < w)
+    col = jnp.clip(jnp.floor(col_f).astype(jnp.int32), 0, w - 1)
+    reach = jnp.minimum(jnp.max(depth, axis=0), cfg.explored_range)  # (W,) deepest z-depth per column
+    return in_view & (fwd <= reach[col])
+
+
+def as_float(m: Map2D) -> jax.Array:
+    """(S, S, K) float32 in [0, 1]."""
+    return m.grid.astype(jnp.float32) / 255.0
+
+
+def egocentric_crop(m: Map2D, cfg: MapConfig, size: int, scale: int = 1, rotate: bool = True) -> jax.Array:
+    """(size, size, K + 1) float32 in [0, 1]: the map around the agent, for policy inputs.
+
+    Channels: the K map channels, then the trajectory (``visited``). The agent is at
+    the centre; each output cell covers ``scale`` x ``scale`` map cells (their
+    maximum), so the crop spans ``size * scale * cell_size`` metres. With ``rotate``
+    the agent's heading points up (row 0 is ahead, column 0 on its left); without,
+    +y is up and +x right. Outside the map reads 0.
+    """
+    if not isinstance(size, int) or size < 1 or not isinstance(scale, int) or scale < 1:
+        raise ValueError(f"egocentric_crop size={size!r}, scale={scale!r}: must be positive integers")
+    n = size * scale
+    offs = (0.5 * n - jnp.arange(n, dtype=jnp.float32) - 0.5) * cfg.cell_size  # row: ahead/up; col: left
+    a, b = jnp.meshgrid(offs, offs, indexing="ij")
+    px, py, theta = m.pose[0], m.pose[1], m.pose[2]
+    if rotate:
+        c, s = jnp.cos(theta), jnp.sin(theta)
+        x, y = px + c * a - s * b, py + s * a + c * b
+    else:
+        x, y = px - b, py + a
+    cell = to_cell(jnp.stack([x, y], -1), cfg)
+    ok = jnp.all((cell >= 0) & (cell < cfg.size), axis=-1)
+    i, j = jnp.clip(cell[..., 0], 0, cfg.size - 1), jnp.clip(cell[..., 1], 0, cfg.size - 1)
+    ok = ok & _fresh(m.stamp[i, j], m.epoch)
+    layers = jnp.concatenate([m.cells[i, j], m.trail[i, j][..., None]], axis=-1)
+    layers = jnp.where(ok[..., None], layers, jnp.uint8(0))
+    if scale > 1:
+        layers = layers.reshape(size, scale, size, scale, -1).max(axis=(1, 3))
+    return layers.astype(jnp.float32) / 255.0
+
+
+def required_size(bounds: np.ndarray, starts: np.ndarray, scenes: np.ndarray, cfg: MapConfig) -> int:
+    """Smallest even map size (cells) that holds, in each episode's start frame, the whole
+    scene rectangle ``bounds[scene]`` (xmin, ymin, xmax, ymax) around ``starts`` (N, 3)."""
+    bounds, starts, scenes = np.asarray(bounds, np.float64), np.asarray(starts, np.float64), np.asarray(scenes)
+    b = bounds[scenes]
+    corners = np.stack([b[:, [0, 1]], b[:, [2, 1]], b[:, [0, 3]], b[:, [2, 3]]], axis=1)  # (N, 4, 2)
+    d = corners - starts[:, None, :2]
+    c, s = np.cos(starts[:, 2])[:, None], np.sin(starts[:, 2])[:, None]
+    fx, fy = c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]
+    reach = float(np.max(np.abs(np.stack([fx, fy])))) if len(starts) else 0.0
+    return 2 * (math.floor(reach / cfg.cell_size) + 1)
+
+
+def check_map_covers(bounds, starts, scenes, cfg: MapConfig) -> None:
+    """Raises ``ValueError`` when some episode's scene does not fit the map from its start."""
+    need = required_size(bounds, starts, scenes, cfg)
+    if cfg.size < need:
+        raise ValueError(f"MapConfig.size={cfg.size}: too small for the scenes; with cell_size={cfg.cell_size} m "
+                         f"the episodes need size >= {need} cells ({need * cfg.cell_size:.2f} m)")

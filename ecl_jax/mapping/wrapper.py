@@ -1,0 +1,105 @@
+"""An environment wrapper that carries M2D and M3D and updates them at every step.
+
+    env = MappingWrapper(AutoResetWrapper(ObjectNavEnv(pool, episodes)), make_segmenter("noisy"))
+    batched = VmapWrapper(env)                       # or wrap_for_training_with_maps(...)
+    state = batched.step(state, actions)
+    state.info["map2d"]    # Map2D, (B, S, S, K) uint8 grid ...
+    state.info["map3d"]    # CloudWindow of the last h frames
+    state.info["cloud"]    # fused PointCloud (CloudConfig.fuse_every_step)
+    state.info["neighbours"]  # Neighbours (CloudConfig.neighbours_every_step)
+
+The maps use only what a policy may see: the observation's depth, pose (relative to
+the episode start, so the map frame is the start frame) and the segmenter's output
+on the semantic image. They restart with every episode: a state whose
+``info['steps']`` is 0 starts a fresh episode (reset, or an auto-reset by
+:class:`~ecl_jax.sim.wrappers.AutoResetWrapper` underneath). The segmenter's key is
+carried in ``info['map_key']``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import State, Wrapper
+from brax.envs.wrappers.training import VmapWrapper
+
+from ecl_jax.mapping import cloud as cloud_lib
+from ecl_jax.mapping import map2d as map2d_lib
+from ecl_jax.mapping.config import CloudConfig, MapConfig
+from ecl_jax.mapping.neighbours import knn_grid
+from ecl_jax.perception.segmenter import Segmenter
+
+_KEY_SALT = 0x6D6170  # "map"
+
+
+class MappingWrapper(Wrapper):
+    """Adds ``map2d``, ``map3d`` (and the fused ``cloud``, ``neighbours``) to ``state.info``.
+
+    Raises ``ValueError`` at construction when the map cannot hold the environment's
+    scenes from every episode start (needs ``env.pool`` and ``env.episodes``), or is
+    smaller than the camera's view.
+    """
+
+    def __init__(self, env, segmenter: Segmenter, map_cfg: "MapConfig | None" = None,
+                 cloud_cfg: "CloudConfig | None" = None):
+        super().__init__(env)
+        self.segmenter = segmenter
+        self.map_cfg = map_cfg or MapConfig()
+        self.cloud_cfg = cloud_cfg or CloudConfig()
+        self.camera = env.camera
+        pool, episodes = getattr(env, "pool", None), getattr(env, "episodes", None)
+        if pool is not None and episodes is not None:
+            map2d_lib.check_map_covers(pool.navigation.bounds, episodes.start, episodes.scene, self.map_cfg)
+        map2d_lib.check_map2d_fits(self.camera, self.map_cfg)
+
+    def init_maps(self) -> dict:
+        """Empty maps (one environment)."""
+        return {"map2d": map2d_lib.init_map2d(self.map_cfg), "map3d": cloud_lib.init_window(self.cloud_cfg)}
+
+    def update_maps(self, maps: dict, obs: dict, key: jax.Array) -> dict:
+        """Segments ``obs`` and adds it to both maps (one environment); returns the new
+        ``map2d``, ``map3d`` and, as configured, ``cloud`` and ``neighbours``."""
+        k_seg, k_pts = jax.random.split(key)
+        probs = self.segmenter(obs["semantic"], obs["depth"], k_seg)
+        m2 = map2d_lib.update_map2d(maps["map2d"], obs["depth"], probs, obs["pose"], self.camera, self.map_cfg)
+        m3 = cloud_lib.update_window(maps["map3d"], obs["depth"], probs, obs["pose"], k_pts, self.camera,
+                                     self.cloud_cfg)
+        out = {"map2d": m2, "map3d": m3}
+        cfg = self.cloud_cfg
+        if cfg.fuse_every_step or cfg.neighbours_every_step:
+            fused = cloud_lib.fused_cloud(m3, cfg)
+            if cfg.fuse_every_step:
+                out["cloud"] = fused
+            if cfg.neighbours_every_step:
+                out["neighbours"] = knn_grid(fused.xyz, fused.valid, cfg.neighbours, cell=cfg.knn_cell)
+        return out
+
+    def reset(self, rng: jax.Array) -> State:
+        return self._with_maps(self.env.reset(rng), jax.random.fold_in(rng, _KEY_SALT))
+
+    def reset_to(self, episode_index, rng: jax.Array) -> State:
+        """Starts episode ``episode_index`` (environments with ``reset_to``), maps keyed by ``rng``."""
+        return self._with_maps(self.env.reset_to(episode_index), jax.random.fold_in(rng, _KEY_SALT))
+
+    def _with_maps(self, state: State, rng: jax.Array) -> State:
+        key, sub = jax.random.split(rng)
+        maps = self.update_maps(self.init_maps(), state.obs, sub)
+        return state.replace(info=dict(state.info, map_key=key, **maps))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        nstate = self.env.step(state, action)
+        fresh = nstate.info["steps"] == 0
+        maps = {"map2d": map2d_lib.reset_map2d(state.info["map2d"], fresh),
+                "map3d": cloud_lib.reset_window(state.info["map3d"], fresh, self.cloud_cfg)}
+        key, sub = jax.random.split(state.info["map_key"])
+        maps = self.update_maps(maps, nstate.obs, sub)
+        info = dict(nstate.info, map_key=key, **maps)
+        return nstate.replace(info=info)
+
+
+def wrap_for_training_with_maps(env, segmenter: Segmenter, map_cfg: "MapConfig | None" = None,
+                                cloud_cfg: "CloudConfig | None" = None) -> Wrapper:
+    """Fresh-episode auto-reset, then maps, then batching: ``reset(keys (B,))``, ``step(state, actions (B,))``."""
+    from ecl_jax.sim.wrappers import AutoResetWrapper
+
+    return VmapWrapper(MappingWrapper(AutoResetWrapper(env), segmenter, map_cfg, cloud_cfg))

@@ -1,0 +1,41 @@
+"""Segmenter models: per-pixel class probabilities (C object classes + background).
+
+    segment = make_segmenter("noisy")                  # or "oracle"
+    probs = jax.vmap(segment)(obs["semantic"], obs["depth"], keys)   # (B, H, W, C + 1)
+
+Column layout, error model and statistics are in :mod:`ecl_jax.perception.segmenter`.
+"""
+
+from ecl_jax.perception.segmenter import (
+    BACKGROUND,
+    NUM_LABELS,
+    NUM_OBJECT_CLASSES,
+    NoisySegmenterConfig,
+    Segmenter,
+    confusion_matrix,
+    expected_confusion,
+    format_stats,
+    label_names,
+    labels_of,
+    make_noisy_segmenter,
+    make_segmenter,
+    measure,
+    oracle,
+)
+
+__all__ = [
+    "BACKGROUND",
+    "NUM_LABELS",
+    "NUM_OBJECT_CLASSES",
+    "NoisySegmenterConfig",
+    "Segmenter",
+    "confusion_matrix",
+    "expected_confusion",
+    "format_stats",
+    "label_names",
+    "labels_of",
+    "make_noisy_segmenter",
+    "make_segmenter",
+    "measure",
+    "oracle",
+]

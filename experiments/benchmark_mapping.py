@@ -1,0 +1,226 @@
+"""Mapping benchmark: segmenter + M2D + M3D updates/s, and what mapping adds to an env step.
+
+Called by ``experiments/benchmark.py --suite=mapping``; also runnable alone:
+
+    python experiments/benchmark_mapping.py --batches=1024 --res=128x128
+    python experiments/benchmark_mapping.py --batches=4 --res=16x16 --steps=2 --scenes=1 --map-size=320   # CPU smoke
+
+Rows, per batch and resolution (all measured in the same run, random actions with
+fresh-episode auto-reset, as ``--suite=env``):
+
+* ``env_steps_per_s``: the environment alone (``wrap_for_training``);
+* ``mapped_steps_per_s``: the same rollout through :class:`MappingWrapper` with the
+  configured segmenter, map and cloud (fused every step; neighbours as configured),
+  and ``overhead`` = (mapped step time) / (env step time) - 1 (the goal: <= 0.5);
+* ``map_updates_per_s``: segmenter + M2D + M3D updates alone, on fixed observations,
+  with ``segment_per_s``, ``map2d_per_s``, ``map3d_per_s`` for the pieces;
+* ``knn_grid_per_s`` / ``knn_brute_per_s``: 8-neighbour queries of whole fused
+  clouds (Q = 512 h slots, every point) per second, on up to ``knn_batch`` of the
+  final clouds, and whether the two agree (``knn_grid_equals_brute``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _timed_loop(fn, state, *args, repeats: int = 3):
+    """Best seconds per call of ``state = fn(state, *args)`` (the state is threaded, so it may be donated)."""
+    state = fn(state, *args)
+    jax.block_until_ready(state)
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        state = fn(state, *args)
+        jax.block_until_ready(state)
+        best = min(best, time.perf_counter() - start)
+    return best, state
+
+
+def _time(fn, *args, repeats: int = 3) -> float:
+    jax.block_until_ready(fn(*args))
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str = "train", map_size=None,
+        segmenter: str = "noisy", neighbours_every_step: bool = False, knn: bool = True, brute: bool = True,
+        window: int = 16, repeats: int = 3, knn_batch: int = 128) -> list[dict]:
+    from brax.envs.wrappers.training import VmapWrapper
+
+    from ecl_jax.mapping import cloud as cloud_lib
+    from ecl_jax.mapping import map2d as map2d_lib
+    from ecl_jax.mapping.config import CloudConfig, MapConfig
+    from ecl_jax.mapping.neighbours import grid_pass, knn_brute, knn_grid
+    from ecl_jax.mapping.wrapper import MappingWrapper
+    from ecl_jax.perception.segmenter import make_segmenter
+    from ecl_jax.scenes.build import generate_split
+    from ecl_jax.scenes.config import HouseConfig
+    from ecl_jax.scenes.pool import make_pool
+    from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
+    from ecl_jax.sim.episodes import generate_episodes
+    from ecl_jax.sim.wrappers import AutoResetWrapper, wrap_for_training
+
+    cfg = HouseConfig()
+    houses, nav, _ = generate_split(split, num_scenes, cfg=cfg, progress=False)
+    pool = make_pool(houses, cfg, navigation=nav)
+    episodes = generate_episodes(pool.navigation, 2048, seed=0, pool_fingerprint=pool.fingerprint)
+    map_cfg = MapConfig() if map_size is None else MapConfig(size=map_size)
+    cloud_cfg = CloudConfig(window=window, neighbours_every_step=neighbours_every_step)
+    seg = make_segmenter(segmenter)
+    print(f"# map {map_cfg.size}x{map_cfg.size}x{map_cfg.num_channels} uint8, cell {map_cfg.cell_size} m; "
+          f"cloud {cloud_cfg.points_per_frame} x {cloud_cfg.window} points; segmenter {segmenter}", flush=True)
+    rows = []
+    for (h, w) in resolutions:
+        env = ObjectNavEnv(pool, episodes, EnvConfig(height=h, width=w))
+        plain = wrap_for_training(env)
+        mapper = MappingWrapper(AutoResetWrapper(env), seg, map_cfg, cloud_cfg)
+        mapped = VmapWrapper(mapper)
+        for batch in batches:
+            row = {"batch": batch, "res": f"{h}x{w}", "map": map_cfg.size}
+
+            def make_rollout(batched):
+                def rollout(state, key):
+                    def body(state, key):
+                        state = batched.step(state, jax.random.randint(key, (batch,), 0, 4))
+                        return state, state.reward.sum()
+                    return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
+                return jax.jit(rollout, donate_argnums=0)
+
+            keys = jax.random.split(jax.random.PRNGKey(0), batch)
+            state = jax.jit(plain.reset)(keys)
+            sec, state = _timed_loop(make_rollout(plain), state, jax.random.PRNGKey(1), repeats=repeats)
+            row["env_steps_per_s"] = batch * steps / sec
+            obs = state.obs
+            del state
+            mstate = jax.jit(mapped.reset)(keys)
+            msec, mstate = _timed_loop(make_rollout(mapped), mstate, jax.random.PRNGKey(1), repeats=repeats)
+            row["mapped_steps_per_s"] = batch * steps / msec
+            row["overhead"] = msec / sec - 1.0
+            maps = {"map2d": mstate.info["map2d"], "map3d": mstate.info["map3d"]}
+            fused = mstate.info.get("cloud")
+            del mstate
+
+            # Mapping alone on fixed observations (the maps are threaded through a scan).
+            obs_b = obs
+
+            def vm_full(maps, key):
+                def body(maps, key):
+                    ks = jax.random.split(key, batch)
+                    out = jax.vmap(lambda m, o, k: {n: v for n, v in mapper.update_maps(m, o, k).items()
+                                                    if n in ("map2d", "map3d")})(maps, obs_b, ks)
+                    return out, None
+                return jax.lax.scan(body, maps, jax.random.split(key, steps))[0]
+
+            sec_map, maps = _timed_loop(jax.jit(vm_full, donate_argnums=0), maps, jax.random.PRNGKey(2), repeats=repeats)
+            row["map_updates_per_s"] = batch * steps / sec_map
+
+            def vm_segment(key):
+                def body(c, key):
+                    p = jax.vmap(seg)(obs_b["semantic"], obs_b["depth"], jax.random.split(key, batch))
+                    return c + p[:, 0, 0, 0].sum(), None
+                return jax.lax.scan(body, 0.0, jax.random.split(key, steps))[0]
+
+            row["segment_per_s"] = batch * steps / _time(jax.jit(vm_segment), jax.random.PRNGKey(3), repeats=repeats)
+            probs = jax.jit(jax.vmap(seg))(obs_b["semantic"], obs_b["depth"], jax.random.split(jax.random.PRNGKey(4), batch))
+
+            def vm_map2d(m2, probs):
+                def body(m2, _):
+                    return jax.vmap(lambda m, d, p, q: map2d_lib.update_map2d(m, d, p, q, env.camera, map_cfg))(
+                        m2, obs_b["depth"], probs, obs_b["pose"]), None
+                return jax.lax.scan(body, m2, None, length=steps)[0]
+
+            sec2, m2 = _timed_loop(jax.jit(vm_map2d, donate_argnums=0), maps["map2d"], probs, repeats=repeats)
+            row["map2d_per_s"] = batch * steps / sec2
+            del m2, maps
+
+            def vm_map3d(w3, probs, key):
+                def body(w3, key):
+                    def one(w, d, p, q, k):
+                        w = cloud_lib.update_window(w, d, p, q, k, env.camera, cloud_cfg)
+                        return w, cloud_lib.fused_cloud(w, cloud_cfg).xyz[0, 0]
+                    w3, x = jax.vmap(one)(w3, obs_b["depth"], probs, obs_b["pose"], jax.random.split(key, batch))
+                    return w3, x.sum()
+                return jax.lax.scan(body, w3, jax.random.split(key, steps))[0]
+
+            w3 = jax.vmap(lambda _: cloud_lib.init_window(cloud_cfg))(jnp.arange(batch))
+            sec3, _ = _timed_loop(jax.jit(vm_map3d, donate_argnums=0), w3, probs, jax.random.PRNGKey(5), repeats=repeats)
+            row["map3d_per_s"] = batch * steps / sec3
+
+            if knn and fused is not None:
+                k = cloud_cfg.neighbours
+                nk = min(batch, knn_batch)  # the brute force's memory is nk x block x Q floats
+                fused = jax.tree.map(lambda x: x[:nk], fused)
+                grid_fn = jax.jit(jax.vmap(lambda x, v: knn_grid(x, v, k, cell=cloud_cfg.knn_cell)))
+                row["knn_grid_per_s"] = nk / _time(grid_fn, fused.xyz, fused.valid, repeats=repeats)
+                nb = grid_fn(fused.xyz, fused.valid)
+                row["cloud_points"] = float(jnp.mean(fused.num_valid))
+                cert = jax.jit(jax.vmap(lambda x, v: grid_pass(x, v, k, cloud_cfg.knn_cell)[3]))(fused.xyz, fused.valid)
+                row["knn_certified"] = float(jnp.sum(cert) / jnp.maximum(jnp.sum(fused.valid), 1))
+                if brute:
+                    brute_fn = jax.jit(jax.vmap(lambda x, v: knn_brute(x, v, k, block=128)))
+                    row["knn_brute_per_s"] = nk / _time(brute_fn, fused.xyz, fused.valid, repeats=1)
+                    ref = brute_fn(fused.xyz, fused.valid)
+                    row["knn_grid_equals_brute"] = bool(jnp.all(jnp.where(ref.valid, jnp.abs(ref.distance - nb.distance) <= 1e-6, True))
+                                                        & jnp.all(ref.valid == nb.valid))
+            rows.append(row)
+            print("# " + ", ".join(f"{k}={v:,.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+                  flush=True)
+    return rows
+
+
+def add_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("mapping suite")
+    g.add_argument("--map-batches", dest="map_batches", default="1024", help="comma-separated batch sizes")
+    g.add_argument("--map-res", dest="map_res", default="128x128", help="comma-separated HxW")
+    g.add_argument("--map-steps", dest="map_steps", type=int, default=16)
+    g.add_argument("--map-scenes", dest="map_scenes", type=int, default=5)
+    g.add_argument("--map-size", dest="map_size", type=int, default=None, help="MapConfig.size (cells)")
+    g.add_argument("--segmenter", default="noisy")
+    g.add_argument("--neighbours-every-step", action="store_true")
+    g.add_argument("--no-knn", action="store_true")
+    g.add_argument("--no-brute", action="store_true")
+
+
+def run_from_args(args: argparse.Namespace) -> list[dict]:
+    """The ``--suite=mapping`` entry point of ``experiments/benchmark.py`` (flags from :func:`add_flags`)."""
+    return run([int(b) for b in args.map_batches.split(",")],
+               [tuple(int(v) for v in r.lower().split("x")) for r in args.map_res.split(",")],
+               args.map_steps, args.map_scenes, map_size=args.map_size, segmenter=args.segmenter,
+               neighbours_every_step=args.neighbours_every_step, knn=not args.no_knn, brute=not args.no_brute)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--batches", default="1024")
+    parser.add_argument("--res", default="128x128")
+    parser.add_argument("--steps", type=int, default=16)
+    parser.add_argument("--scenes", type=int, default=5)
+    parser.add_argument("--map-size", type=int, default=None)
+    parser.add_argument("--window", type=int, default=16)
+    parser.add_argument("--segmenter", default="noisy")
+    parser.add_argument("--neighbours-every-step", action="store_true")
+    parser.add_argument("--no-knn", action="store_true")
+    parser.add_argument("--no-brute", action="store_true")
+    args = parser.parse_args(argv)
+    batches = [int(b) for b in args.batches.split(",")]
+    resolutions = [tuple(int(v) for v in r.split("x")) for r in args.res.split(",")]
+    print(f"device: {jax.devices()[0].device_kind}")
+    run(batches, resolutions, args.steps, args.scenes, map_size=args.map_size, segmenter=args.segmenter,
+        neighbours_every_step=args.neighbours_every_step, knn=not args.no_knn, brute=not args.no_brute,
+        window=args.window)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""Measured statistics of a segmenter on rendered frames of generated houses.
+
+    python experiments/segmenter_stats.py --segmenter=noisy --houses=2 --frames=64 --res=64x64
+    python experiments/segmenter_stats.py --config='{"error_far": 0.6}'     # NoisySegmenterConfig overrides
+
+Prints, per depth bin, the error rate of object pixels (with the configured rate at the
+bin centre), the share of missed objects and of spurious labels on background, then
+the confusion matrix of (true label, argmax label).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def render_frames(num_houses: int, frames: int, height: int, width: int, seed: int = 0):
+    """(semantic (N, H, W), depth (N, H, W)) from random navigable poses of generated houses."""
+    from ecl_jax.render import Camera, make_renderer
+    from ecl_jax.scenes.config import HouseConfig
+    from ecl_jax.scenes.generator import generate_house
+    from ecl_jax.scenes.pool import make_pool
+
+    cfg = HouseConfig()
+    pool = make_pool([generate_house(seed + k, cfg) for k in range(num_houses)], cfg)
+    render = jax.jit(jax.vmap(make_renderer(Camera(height=height, width=width), pool.geometry.geom_type)))
+    rng = np.random.default_rng(seed)
+    nav = pool.navigation
+    sems, deps = [], []
+    for s in range(num_houses):
+        rows, cols = np.nonzero(np.asarray(nav.navigable[s]))
+        pick = rng.integers(0, rows.size, frames)
+        origin = np.asarray(nav.grid_origin[s])
+        poses = np.stack([origin[0] + (cols[pick] + 0.5) * nav.cell_size, origin[1] + (rows[pick] + 0.5) * nav.cell_size,
+                          rng.uniform(-np.pi, np.pi, frames)], -1).astype(np.float32)
+        geometry = jax.tree.map(lambda x: jnp.broadcast_to(x[s], (frames,) + x.shape[1:]), pool.geometry)
+        frame = render(geometry, jnp.asarray(poses))
+        sems.append(np.asarray(frame.semantic))
+        deps.append(np.asarray(frame.depth))
+    return np.concatenate(sems), np.concatenate(deps)
+
+
+def main(argv=None) -> int:
+    from ecl_jax.perception import NoisySegmenterConfig, format_stats, make_segmenter, measure
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--segmenter", default="noisy", help="oracle or noisy")
+    parser.add_argument("--config", default=None, help="JSON object of NoisySegmenterConfig overrides")
+    parser.add_argument("--houses", type=int, default=2)
+    parser.add_argument("--frames", type=int, default=64, help="frames per house")
+    parser.add_argument("--repeats", type=int, default=4, help="segmenter keys per frame")
+    parser.add_argument("--res", default="64x64")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    h, w = (int(v) for v in args.res.lower().split("x"))
+    cfg = None
+    if args.segmenter == "noisy":
+        cfg = NoisySegmenterConfig(**json.loads(args.config)) if args.config else NoisySegmenterConfig()
+    segment = make_segmenter(args.segmenter, cfg)
+    semantic, depth = render_frames(args.houses, args.frames, h, w, args.seed)
+    stats = measure(segment, semantic, depth, jax.random.PRNGKey(args.seed), repeats=args.repeats)
+    print(f"{args.segmenter} segmenter on {len(semantic)} frames {h}x{w} x {args.repeats} keys "
+          f"({args.houses} houses from seed {args.seed})")
+    print(format_stats(stats, cfg))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""Segmenters: the oracle is the truth; the noisy one errs as configured, in blobs, deterministically."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ecl_jax.perception import (
+    BACKGROUND,
+    NUM_LABELS,
+    NoisySegmenterConfig,
+    confusion_matrix,
+    labels_of,
+    make_segmenter,
+    measure,
+    oracle,
+)
+from ecl_jax.scenes.classes import CLASS_NAMES, OBJECT_CATEGORIES, class_id
+
+H = W = 32
+
+
+def _object_label(name: str) -> int:
+    return OBJECT_CATEGORIES.index(name)
+
+
+def test_oracle_reproduces_ground_truth_exactly():
+    rng = np.random.default_rng(0)
+    semantic = rng.integers(0, len(CLASS_NAMES), (H, W)).astype(np.int32)
+    probs = np.asarray(jax.jit(oracle)(semantic, np.full((H, W, 1), 2.0, np.float32), jax.random.PRNGKey(0)))
+    assert probs.shape == (H, W, NUM_LABELS) and probs.dtype == np.float32
+    # Independent reference: names -> labels by hand.
+    expected = np.array([[OBJECT_CATEGORIES.index(CLASS_NAMES[c]) if CLASS_NAMES[c] in OBJECT_CATEGORIES
+                          else BACKGROUND for c in row] for row in semantic])
+    np.testing.assert_array_equal(probs.argmax(-1), expected)
+    np.testing.assert_array_equal(probs, np.eye(NUM_LABELS, dtype=np.float32)[expected])
+    for name in ("void", "floor", "wall", "ceiling"):
+        assert int(labels_of(jnp.asarray(class_id(name)))) == BACKGROUND
+
+
+def _two_class_frame(depth: float):
+    """Left half floor, right half chair, at a constant depth."""
+    semantic = np.full((H, W), class_id("chair"), np.int32)
+    semantic[:, : W // 2] = class_id("floor")
+    return semantic, np.full((H, W), depth, np.float32)
+
+
+def test_noisy_error_grows_with_distance_as_configured():
+    cfg = NoisySegmenterConfig(error_near=0.05, error_far=0.5, near_depth=1.0, far_depth=5.0)
+    segment = make_segmenter("noisy", cfg)
+    depths = (1.0, 3.0, 5.0)
+    frames = [_two_class_frame(d) for d in depths]
+    stats = measure(segment, np.stack([f[0] for f in frames]), np.stack([f[1] for f in frames]),
+                    jax.random.PRNGKey(0), repeats=64, depth_bins=(0.0, 2.0, 4.0, 6.0))
+    expected = [0.05 + (0.5 - 0.05) * (d - 1.0) / 4.0 for d in depths]  # the configured ramp
+    # Errors are per blob (blob side 4 px: about 32 blobs in the chair half), so allow 4 sigma of that count.
+    for got, want in zip(stats["object_error"], expected):
+        sigma = np.sqrt(want * (1 - want) / (64 * 32))
+        assert abs(got - want) < 4 * sigma + 0.01, (got, want)
+    assert stats["object_error"][0] < stats["object_error"][1] < stats["object_error"][2]
+    # Confusions of a chair follow the configured structure: miss share, couch (its similar partner) and table.
+    conf = stats["confusion"].astype(np.float64)
+    chair = _object_label("chair")
+    wrong = conf[chair].copy()
+    wrong[chair] = 0
+    share = wrong / wrong.sum()
+    partners = {"couch": 1.0, "table": 0.4}  # DEFAULT_SIMILAR entries that involve chair
+    rest = 1.0 - cfg.miss_weight - cfg.uniform_weight
+    for name, w in partners.items():
+        want = rest * w / sum(partners.values()) + cfg.uniform_weight / (len(OBJECT_CATEGORIES) - 1)
+        assert abs(share[_object_label(name)] - want) < 0.06, (name, share[_object_label(name)], want)
+    assert abs(share[BACKGROUND] - cfg.miss_weight) < 0.06
+    np.testing.assert_allclose(confusion_matrix(cfg)[chair, _object_label("couch")],
+                               rest / 1.4 + cfg.uniform_weight / 12, rtol=1e-9)
+
+
+def test_noisy_errors_come_in_blobs_and_are_deterministic():
+    segment = jax.jit(make_segmenter("noisy", NoisySegmenterConfig(error_near=0.4, error_far=0.4)))
+    semantic, depth = _two_class_frame(2.0)
+    a = np.asarray(segment(semantic, depth, jax.random.PRNGKey(3)))
+    np.testing.assert_array_equal(a, np.asarray(segment(semantic, depth, jax.random.PRNGKey(3))))
+    assert not np.array_equal(a, np.asarray(segment(semantic, depth, jax.random.PRNGKey(4))))
+    np.testing.assert_allclose(a.sum(-1), 1.0, atol=1e-6)
+    # Spatial coherence: a wrong pixel's right-hand neighbour (inside the chair) is wrong far more often than 0.4.
+    same, total = 0, 0
+    for seed in range(20):
+        pred = np.asarray(segment(semantic, depth, jax.random.PRNGKey(seed))).argmax(-1)
+        wrong = pred != _object_label("chair")
+        left, right = wrong[:, W // 2:-1], wrong[:, W // 2 + 1:]
+        same += np.sum(left & right)
+        total += np.sum(left)
+    assert same / total > 0.75
+    # The predicted class keeps the configured confidence at this depth; the rest goes to one runner-up.
+    top = np.sort(a, axis=-1)[..., ::-1]
+    obj = semantic == class_id("chair")
+    cfg = NoisySegmenterConfig()
+    np.testing.assert_allclose(top[obj, 0], float(cfg.confidence(2.0)), atol=1e-6)
+    np.testing.assert_allclose(top[obj, 0] + top[obj, 1], 1.0, atol=1e-6)
+
+
+def test_spurious_blobs_appear_on_background_only_when_configured():
+    semantic = np.full((H, W), class_id("wall"), np.int32)
+    depth = np.full((H, W), 5.0, np.float32)
+    off = make_segmenter("noisy", NoisySegmenterConfig(spurious_near=0.0, spurious_far=0.0))
+    on = make_segmenter("noisy", NoisySegmenterConfig(spurious_near=0.3, spurious_far=0.3))
+    keys = jax.random.PRNGKey(1)
+    none = measure(off, semantic[None], depth[None], keys, repeats=8)
+    some = measure(on, semantic[None], depth[None], keys, repeats=8)
+    assert np.nansum(none["spurious"]) == 0.0
+    assert 0.01 < np.nanmax(some["spurious"]) < 0.3
+
+
+def test_bad_segmenter_input_raises():
+    with pytest.raises(ValueError, match="unknown segmenter 'mask_rcnn'.*noisy, oracle"):
+        make_segmenter("mask_rcnn")
+    with pytest.raises(ValueError, match=r"NoisySegmenterConfig.error_far=1.5: must be in \[0, 1\]"):
+        NoisySegmenterConfig(error_far=1.5)
+    with pytest.raises(ValueError, match="NoisySegmenterConfig.similar"):
+        NoisySegmenterConfig(similar=(("chair", "sofa", 1.0),))
+    with pytest.raises(ValueError, match="depth.shape"):
+        oracle(np.zeros((4, 4), np.int32), np.zeros((4, 5), np.float32))
