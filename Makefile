@@ -18,8 +18,8 @@ install: $(VENV)/.installed
 
 demo: $(VENV)/.installed
 	$(PY) experiments/make_scenes.py --split=val --num=5 --seed=0 --out=$(OUT)/scenes/val
-	$(PY) experiments/eval_objectnav.py --agent=random --split=val --scenes=$(OUT)/scenes/val \
-		--episodes=20 --res=64x64 --batch=20 --out=$(OUT)/eval/random
+	$(PY) experiments/eval_objectnav.py --agent=fbe --split=val --scenes=$(OUT)/scenes/val \
+		--episodes=20 --res=64x64 --batch=20 --segmenter=oracle --out=$(OUT)/eval/fbe
 
 test: $(VENV)/.installed
 	$(PY) -m pytest -q -p no:cacheprovider
