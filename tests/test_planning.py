@@ -161,3 +161,16 @@ def test_bad_block_raises():
     free, explored = hand_map()
     with pytest.raises(ValueError, match="block"):
         cluster_frontiers(jnp.asarray(free), jnp.asarray(explored), jnp.zeros((64, 64)), CELL, block=10)
+
+
+def test_watched_cells_are_exact_when_the_solve_stops_early():
+    free = np.ones((96, 96), bool)
+    free[40:42, 10:80] = False
+    source = np.zeros_like(free)
+    source[5, 5] = True
+    watch = np.zeros_like(free)
+    watch[50:56, 50:56] = True
+    full = np.asarray(geodesic_distance(jnp.asarray(free), jnp.asarray(source), 0.1))
+    early = np.asarray(geodesic_distance(jnp.asarray(free), jnp.asarray(source), 0.1, watch=jnp.asarray(watch)))
+    np.testing.assert_allclose(early[watch], full[watch], atol=1e-5)
+    assert np.all(early >= full - 1e-5)  # never below the solution elsewhere (an upper bound)

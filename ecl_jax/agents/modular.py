@@ -27,6 +27,7 @@ cells ahead are marked blocked for the rest of the episode.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -110,6 +111,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
                               turn_angle_deg=env.unwrapped.config.turn_angle_deg, reached_radius=0.75 * cell)
     inflate = max(1, int(round(cfg.agent_radius / cell)))
     approach = max(1, int(round(cfg.approach_radius / cell)))
+    reach = int(math.ceil(local.forward_step / cell)) + 1  # cells the local policy reads around the agent
     stop_angle = jnp.deg2rad(cfg.stop_half_angle_deg)
 
     def init(key):
@@ -164,7 +166,9 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             explore_goal = (rows == jnp.clip(g[0], 0, win - 1)) & (cols == jnp.clip(g[1], 0, win - 1))
         sources = jnp.where(seen_object, object_goal, explore_goal)
         sources = jnp.where(jnp.any(sources), sources, near_agent)  # nothing to do: stay put (turn)
-        field = geodesic_distance(traversable, sources, cell_size=cell, max_iters=cfg.max_iters)
+        # Only the cells the local policy looks at (one step around the agent) must be exact.
+        watch = (jnp.abs(rows - ai) <= reach) & (jnp.abs(cols - aj) <= reach) & traversable
+        field = geodesic_distance(traversable, sources, cell_size=cell, max_iters=cfg.max_iters, watch=watch)
         action, reached = steer(field, window_rc, pose[2], local)
         # At the object: face the nearest goal cell, then STOP.
         d2 = jnp.where(target, (rows + 0.5 - window_rc[0]) ** 2 + (cols + 0.5 - window_rc[1]) ** 2, jnp.inf)

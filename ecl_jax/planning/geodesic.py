@@ -47,6 +47,7 @@ def geodesic_distance(
     cell_size: float = 0.05,
     max_iters: int = 4096,
     check_every: int = 16,
+    watch: "jax.Array | None" = None,
 ) -> jax.Array:
     """Geodesic distance (metres) from ``sources`` through ``traversable`` cells.
 
@@ -56,6 +57,11 @@ def geodesic_distance(
       cell_size: grid spacing in metres.
       max_iters: upper bound on Jacobi sweeps (a path of n cells needs about n).
       check_every: sweeps between convergence checks.
+      watch: optional (H, W) bool, the cells the caller needs (e.g. around the
+        agent). The iteration then stops as soon as every watched cell is finite
+        and unchanged over ``check_every`` sweeps (or all are unreachable, when
+        the whole field has converged): the wave from the sources has passed
+        them, so their values are final while far cells may still be too large.
 
     Returns:
       (H, W) float32 metres; ``inf`` on non-traversable or unreachable cells.
@@ -74,7 +80,11 @@ def geodesic_distance(
     def block(carry):
         u, _, it = carry
         u_next = jax.lax.fori_loop(0, check_every, lambda _, v: sweep(v), u)
-        changed = jnp.any(u_next < u - 1e-6)
+        moved = u_next < u - 1e-6
+        changed = jnp.any(moved)
+        if watch is not None:
+            settled = jnp.all(~watch | ((u_next < _BIG * 0.5) & ~moved))
+            changed = changed & ~settled
         return u_next, changed, it + check_every
 
     def cond(carry):
