@@ -174,3 +174,19 @@ def test_watched_cells_are_exact_when_the_solve_stops_early():
     early = np.asarray(geodesic_distance(jnp.asarray(free), jnp.asarray(source), 0.1, watch=jnp.asarray(watch)))
     np.testing.assert_allclose(early[watch], full[watch], atol=1e-5)
     assert np.all(early >= full - 1e-5)  # never below the solution elsewhere (an upper bound)
+
+
+def test_watched_cells_exact_on_random_maps():
+    rng = np.random.default_rng(3)
+    for trial in range(4):
+        free = ~(ndimage.binary_dilation(rng.uniform(size=(80, 80)) < 0.01, iterations=3))
+        source = np.zeros_like(free)
+        source[tuple(rng.integers(0, 80, 2))] = True
+        free |= source
+        c = rng.integers(10, 70, 2)
+        watch = np.zeros_like(free)
+        watch[c[0] - 3:c[0] + 4, c[1] - 3:c[1] + 4] = True
+        full = np.asarray(geodesic_distance(jnp.asarray(free), jnp.asarray(source), 0.1))
+        early = np.asarray(geodesic_distance(jnp.asarray(free), jnp.asarray(source), 0.1, watch=jnp.asarray(watch & free)))
+        w = watch & free & np.isfinite(full)
+        np.testing.assert_allclose(early[w], full[w], atol=1e-5)

@@ -58,10 +58,10 @@ def geodesic_distance(
       max_iters: upper bound on Jacobi sweeps (a path of n cells needs about n).
       check_every: sweeps between convergence checks.
       watch: optional (H, W) bool, the cells the caller needs (e.g. around the
-        agent). The iteration then stops as soon as every watched cell is finite
-        and unchanged over ``check_every`` sweeps (or all are unreachable, when
-        the whole field has converged): the wave from the sources has passed
-        them, so their values are final while far cells may still be too large.
+        agent). If every watched cell is first reached after n sweeps, the
+        iteration stops after 2 n plus two checks (a shorter path to them has at
+        most about sqrt(2) n hops, so their values are final; checked against the
+        full solve in the tests); far cells may still be too large (never too small).
 
     Returns:
       (H, W) float32 metres; ``inf`` on non-traversable or unreachable cells.
@@ -77,19 +77,24 @@ def geodesic_distance(
         new = jnp.where(traversable & ~src, jnp.minimum(u, new), u)
         return jnp.where(traversable, new, _BIG)
 
+    watched = jnp.zeros_like(traversable) if watch is None else watch.astype(bool)
+
     def block(carry):
-        u, _, it = carry
+        u, _, it, first = carry
         u_next = jax.lax.fori_loop(0, check_every, lambda _, v: sweep(v), u)
-        moved = u_next < u - 1e-6
-        changed = jnp.any(moved)
+        it = it + check_every
+        changed = jnp.any(u_next < u - 1e-6)
         if watch is not None:
-            settled = jnp.all(~watch | ((u_next < _BIG * 0.5) & ~moved))
-            changed = changed & ~settled
-        return u_next, changed, it + check_every
+            # A watched cell first reached after n sweeps lies about n hops from the sources;
+            # any shorter path has at most ~sqrt(2) n hops, so 2 n + 2 blocks leave a margin.
+            reached = jnp.all(~watched | (u_next < _BIG * 0.5))
+            first = jnp.where(reached & (first < 0), it, first)
+            changed = changed & ~((first >= 0) & (it >= 2 * first + 2 * check_every))
+        return u_next, changed, it, first
 
     def cond(carry):
-        _, changed, it = carry
+        _, changed, it, _ = carry
         return changed & (it < max_iters)
 
-    u, _, _ = jax.lax.while_loop(cond, block, (u0, jnp.array(True), jnp.array(0)))
+    u, _, _, _ = jax.lax.while_loop(cond, block, (u0, jnp.array(True), jnp.array(0), jnp.array(-1)))
     return jnp.where(u >= _BIG * 0.5, jnp.inf, u)
