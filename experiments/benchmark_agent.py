@@ -29,6 +29,26 @@ def _time(fn, *args, repeats: int = 3) -> float:
     return best
 
 
+def agent_cfg_window() -> int:
+    from ecl_jax.agents.modular import ModularConfig
+
+    return ModularConfig().window
+
+
+def planner_call(window: int, batch: int, cell: float = 0.1):
+    """A jitted full (unwatched) geodesic solve on ``batch`` random-obstacle windows."""
+    from ecl_jax.planning.geodesic import geodesic_distance
+
+    rng = np.random.default_rng(0)
+    free = rng.uniform(size=(batch, window, window)) > 0.05
+    source = np.zeros_like(free)
+    source[:, window // 2, window // 2] = True
+    free |= source
+    free, source = jnp.asarray(free), jnp.asarray(source)
+    solve = jax.jit(jax.vmap(lambda f, s: geodesic_distance(f, s, cell)))
+    return lambda: solve(free, source)
+
+
 def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name: str = "fbe",
         segmenter: str = "noisy") -> list[dict]:
     import ecl_jax.agents.modular  # noqa: F401
@@ -78,13 +98,15 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
             map_s = _time(rollout_fn(mapped, False), map_state, carry, jax.random.PRNGKey(1))
             agent_s = _time(rollout_fn(mapped, True), map_state, carry, jax.random.PRNGKey(1))
             n = batch * steps
+            plan_ms = 1e3 * _time(planner_call(agent_cfg_window(), batch))
             row = {"batch": batch, "res": f"{h}x{w}", "agent": agent_name, "segmenter": segmenter,
                    "agent_steps_per_s": n / agent_s, "env_mapping_steps_per_s": n / map_s, "env_steps_per_s": n / env_s,
-                   "mapping_overhead": map_s / env_s - 1.0}
+                   "mapping_overhead": map_s / env_s - 1.0, "geodesic_ms_per_batch_call": plan_ms}
             rows.append(row)
             print(f"agent {agent_name} batch {batch} {h}x{w}: {row['agent_steps_per_s']:10,.0f} steps/s; env+maps "
                   f"{row['env_mapping_steps_per_s']:10,.0f}; env alone {row['env_steps_per_s']:10,.0f} "
-                  f"(mapping adds {100 * row['mapping_overhead']:.0f}%)", flush=True)
+                  f"(mapping adds {100 * row['mapping_overhead']:.0f}%); one full geodesic solve for the batch "
+                  f"{plan_ms:.1f} ms", flush=True)
     return rows
 
 

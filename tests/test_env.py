@@ -244,3 +244,12 @@ def test_bad_env_config_raises():
         EnvConfig(collision_substeps=1)
     with pytest.raises(ValueError, match="height"):
         EnvConfig(height=0)
+
+
+def test_the_papers_640x480_resolution_works(room_env):
+    env = ObjectNavEnv(room_env.pool, room_env.episodes, EnvConfig(height=480, width=640, max_steps=5))
+    state = jax.jit(env.reset_to)(1)
+    state = jax.jit(env.step)(state, jnp.asarray(motion.TURN_LEFT))
+    assert state.obs["rgb"].shape == (480, 640, 3) and state.obs["depth"].shape == (480, 640, 1)
+    assert int(jnp.sum(state.obs["semantic"] == class_id("bed"))) > 1000
+    assert np.isfinite(np.asarray(state.obs["depth"])).all()
