@@ -18,7 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def _time(fn, *args, repeats: int = 3) -> float:
+def best_time(fn, *args, repeats: int = 3) -> float:
+    """Best of ``repeats`` wall-clock seconds of ``fn(*args)`` after a warm-up call."""
     out = fn(*args)
     jax.block_until_ready(out)
     best = np.inf
@@ -65,11 +66,11 @@ def run(batches, resolutions, steps: int = 32, num_scenes: int = 25, split: str 
                 return jax.lax.scan(body, 0.0, poses)[0]
 
             state = jax.jit(batched.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
-            seconds = _time(rollout, state, jax.random.PRNGKey(1))
+            seconds = best_time(rollout, state, jax.random.PRNGKey(1))
             scenes = state.pipeline_state.scene
             poses = jnp.broadcast_to(jnp.concatenate([state.pipeline_state.xy, state.pipeline_state.yaw[:, None]], -1),
                                      (steps, batch, 3))
-            render_s = _time(render_only, scenes, poses)
+            render_s = best_time(render_only, scenes, poses)
             rows.append({"batch": batch, "res": f"{h}x{w}", "env_steps_per_s": batch * steps / seconds,
                          "render_frames_per_s": batch * steps / render_s})
             print(f"env  batch {batch:5d} {h}x{w}: {rows[-1]['env_steps_per_s']:12,.0f} steps/s   "

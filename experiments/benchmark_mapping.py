@@ -43,14 +43,7 @@ def _timed_loop(fn, state, *args, repeats: int = 3):
     return best, state
 
 
-def _time(fn, *args, repeats: int = 3) -> float:
-    jax.block_until_ready(fn(*args))
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - start)
-    return best
+from benchmark_env import best_time as _time  # noqa: E402  (sibling script)
 
 
 def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str = "train", map_size=None,

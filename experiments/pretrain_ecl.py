@@ -1,0 +1,66 @@
+"""ECL pretraining: E2-CL exploration with BA and GC, then the random-walk baseline.
+
+    python experiments/pretrain_ecl.py --workdir=runs/ecl --preset=paper
+        # 819,200 frames of E2-CL + 819,200 of random walk, then
+        # runs/ecl/{e2cl,random_walk}/ (checkpoints, metrics.jsonl, tb/, encoders/),
+        # runs/ecl/summary.json and runs/ecl/pretrain_curves.png
+    python experiments/pretrain_ecl.py --workdir=runs/ecl_no_ra --run=e2cl --config.ecl.use_ra=False
+        # one Table V row
+    python experiments/pretrain_ecl.py --workdir=/tmp/ecl --preset=tiny       # CPU smoke run
+
+``--config.<field>=<value>`` overrides any field of the preset
+(:func:`ecl_jax.pretrain.config.default_config`). A run resumes from its latest checkpoint.
+Later stages load ``<workdir>/e2cl/encoders/f_theta`` and ``.../f_phi`` with
+:func:`ecl_jax.pretrain.load_encoder`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+RUNS = ("experiment", "e2cl", "random_walk")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--workdir", required=True)
+    parser.add_argument("--preset", default="paper", help="paper or tiny")
+    parser.add_argument("--run", default="experiment", choices=RUNS,
+                        help="experiment: E2-CL, random walk, summary and curves; or one run")
+    args, rest = parser.parse_known_args(argv)
+    bad = [r for r in rest if not r.startswith("--config.")]
+    if bad:
+        parser.error(f"unrecognised arguments: {' '.join(bad)} (overrides are --config.x.y=v)")
+
+    from ecl_jax.rl.distributed import maybe_initialize_distributed
+    maybe_initialize_distributed()
+    import jax
+
+    from ecl_jax.pretrain import get_preset, random_walk_config, run_experiment, train
+    from ecl_jax.pretrain.config import total_frames
+    from ecl_jax.pretrain.report import format_summary, summarize_runs
+    from ecl_jax.rl.configs import override_config
+
+    cfg = override_config(get_preset(args.preset), rest)
+    os.makedirs(args.workdir, exist_ok=True)
+    with open(os.path.join(args.workdir, "config.json"), "w", encoding="utf-8") as f:
+        json.dump(cfg.to_dict(), f, indent=1, default=list)
+    print(f"devices: {jax.device_count()} x {jax.devices()[0].device_kind}; "
+          f"{total_frames(cfg):,} frames per run", flush=True)
+    if args.run == "experiment":
+        summary = run_experiment(cfg, args.workdir)
+    else:
+        run_cfg = cfg if args.run == "e2cl" else random_walk_config(cfg)
+        workdir = os.path.join(args.workdir, args.run)
+        train(run_cfg, workdir)
+        summary = summarize_runs({args.run: workdir}, run_cfg)
+    print(format_summary(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

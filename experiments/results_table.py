@@ -1,0 +1,41 @@
+"""Collects ``results.json`` files of ``eval_objectnav.py`` runs into one Markdown table.
+
+    python experiments/results_table.py out/results/fbe_oracle out/results/fbe_noisy ...
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+
+def main(argv=None) -> int:
+    dirs = sys.argv[1:] if argv is None else argv
+    if not dirs:
+        print(__doc__)
+        return 2
+    print("| agent | segmenter | episodes | SR % | SPL % | DTS m | steps | resolution | seconds |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    per_category = []
+    for d in dirs:
+        with open(os.path.join(d, "results.json")) as f:
+            r = json.load(f)
+        o = r["overall"]
+        res = "x".join(str(v) for v in r.get("resolution", []))
+        print(f"| {r['agent']} | {r.get('segmenter', '?')} | {o['episodes']} | {100 * o['SR']:.1f} | {100 * o['SPL']:.1f} | "
+              f"{o['DTS']:.2f} | {o['steps']:.0f} | {res} | {r.get('seconds', 0):.0f} |")
+        per_category.append((r, d))
+    print()
+    names = list(per_category[0][0]["per_category"])
+    print("| agent | segmenter | " + " | ".join(f"{n} SR/SPL %" for n in names) + " |")
+    print("|---|---|" + "---|" * len(names))
+    for r, _ in per_category:
+        cells = [f"{100 * r['per_category'][n]['SR']:.0f}/{100 * r['per_category'][n]['SPL']:.0f}"
+                 if n in r["per_category"] else "-" for n in names]
+        print(f"| {r['agent']} | {r.get('segmenter', '?')} | " + " | ".join(cells) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
