@@ -304,6 +304,15 @@ def _mapping_suite():
 _mapping_suite()
 
 
+def _pretrain_suite():
+    import benchmark_pretrain
+
+    suite("pretrain", benchmark_pretrain.add_flags)(benchmark_pretrain.run_from_args)
+
+
+_pretrain_suite()
+
+
 # --------------------------------------------------------------------------------------
 
 

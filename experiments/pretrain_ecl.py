@@ -57,8 +57,9 @@ def main(argv=None) -> int:
         run_cfg = cfg if args.run == "e2cl" else random_walk_config(cfg)
         workdir = os.path.join(args.workdir, args.run)
         train(run_cfg, workdir)
-        summary = summarize_runs({args.run: workdir}, run_cfg)
-    print(format_summary(summary))
+        summary = summarize_runs({args.run: workdir}, run_cfg) if jax.process_index() == 0 else {}
+    if summary:
+        print(format_summary(summary))
     return 0
 
 

@@ -1,0 +1,128 @@
+"""On-device image augmentations for the curiosity reward R_V (Eq. 1), SimCLR-style.
+
+One image ``[H, W, 3]`` float in ``[0, 1]`` and a key in, one augmented image of the same shape
+out (``vmap`` over a batch; :func:`augment_batch` does it):
+
+1. **Random resized crop**: a box of area fraction ``U(crop_scale)`` of the image and aspect
+   ratio log-uniform in ``crop_ratio`` (clipped to the image), placed uniformly, resampled to
+   ``H x W`` bilinearly. The resampling is separable, ``R_y @ img @ R_x^T`` with two small
+   interpolation matrices, so on an accelerator it is two batched matmuls, not a gather.
+2. **Colour jitter** (with probability ``jitter_prob``): brightness ``x * U(1 +- b)``, contrast
+   (blend with the mean grey level by ``U(1 +- c)``), saturation (blend with the per-pixel grey
+   by ``U(1 +- s)``), hue (a rotation of the chroma plane of YIQ by ``U(+- hue)`` turns: a
+   cheap stand-in for an HSV hue shift), in that order, clipped to ``[0, 1]``.
+3. **Grayscale** with probability ``gray_prob``.
+
+No horizontal flip: it would swap TURN_LEFT and TURN_RIGHT for the behaviour-aware features.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+_GRAY = jnp.asarray([0.299, 0.587, 0.114], jnp.float32)
+_RGB_TO_YIQ = jnp.asarray([[0.299, 0.587, 0.114],
+                           [0.596, -0.274, -0.322],
+                           [0.211, -0.523, 0.312]], jnp.float32)
+_YIQ_TO_RGB = jnp.linalg.inv(_RGB_TO_YIQ)
+
+
+@dataclasses.dataclass(frozen=True)
+class AugmentConfig:
+    """See the module docstring; the fields of the experiment config's ``aug`` section."""
+
+    crop_scale: tuple[float, float] = (0.3, 1.0)
+    crop_ratio: tuple[float, float] = (0.75, 4.0 / 3.0)
+    jitter_prob: float = 0.8
+    brightness: float = 0.4
+    contrast: float = 0.4
+    saturation: float = 0.4
+    hue: float = 0.1
+    gray_prob: float = 0.2
+
+    @classmethod
+    def from_config(cls, aug) -> "AugmentConfig":
+        return cls(crop_scale=tuple(aug.crop_scale), crop_ratio=tuple(aug.crop_ratio),
+                   jitter_prob=aug.jitter_prob, brightness=aug.brightness, contrast=aug.contrast,
+                   saturation=aug.saturation, hue=aug.hue, gray_prob=aug.gray_prob)
+
+
+def interpolation_matrix(start: jax.Array, length: jax.Array, n_in: int, n_out: int) -> jax.Array:
+    """``[n_out, n_in]`` bilinear weights sampling ``[start, start + length)`` (pixels) of an
+    axis of ``n_in`` pixels at ``n_out`` evenly spaced points (pixel centres)."""
+    s = start + (jnp.arange(n_out, dtype=jnp.float32) + 0.5) * (length / n_out) - 0.5
+    s = jnp.clip(s, 0.0, n_in - 1.0)
+    lo = jnp.floor(s)
+    frac = (s - lo)[:, None]
+    lo = lo.astype(jnp.int32)
+    hi = jnp.minimum(lo + 1, n_in - 1)
+    return jax.nn.one_hot(lo, n_in) * (1.0 - frac) + jax.nn.one_hot(hi, n_in) * frac
+
+
+def crop_box(key: jax.Array, height: int, width: int, scale, ratio):
+    """``(y0, x0, h, w)`` float pixels of a random crop (see the module docstring)."""
+    k_area, k_ratio, k_y, k_x = jax.random.split(key, 4)
+    area = jax.random.uniform(k_area, (), minval=scale[0], maxval=scale[1]) * height * width
+    log_r = jax.random.uniform(k_ratio, (), minval=math.log(ratio[0]), maxval=math.log(ratio[1]))
+    r = jnp.exp(log_r)                                   # width / height
+    w = jnp.clip(jnp.sqrt(area * r), 1.0, width)
+    h = jnp.clip(jnp.sqrt(area / r), 1.0, height)
+    y0 = jax.random.uniform(k_y, ()) * (height - h)
+    x0 = jax.random.uniform(k_x, ()) * (width - w)
+    return y0, x0, h, w
+
+
+def random_resized_crop(img: jax.Array, key: jax.Array, scale=(0.3, 1.0),
+                        ratio=(0.75, 4.0 / 3.0)) -> jax.Array:
+    """``[H, W, C]`` -> ``[H, W, C]``: a random box resampled to the full size."""
+    hgt, wid = img.shape[0], img.shape[1]
+    y0, x0, h, w = crop_box(key, hgt, wid, scale, ratio)
+    ry = interpolation_matrix(y0, h, hgt, hgt)
+    rx = interpolation_matrix(x0, w, wid, wid)
+    return jnp.einsum("ih,hwc,jw->ijc", ry, img, rx)
+
+
+def grayscale(img: jax.Array) -> jax.Array:
+    """``[..., 3]`` -> ``[..., 1]`` luma."""
+    return jnp.sum(img * _GRAY, axis=-1, keepdims=True)
+
+
+def color_jitter(img: jax.Array, key: jax.Array, brightness: float, contrast: float,
+                 saturation: float, hue: float) -> jax.Array:
+    """Brightness, contrast, saturation and hue jitter of ``[H, W, 3]`` in ``[0, 1]``."""
+    kb, kc, ks, kh = jax.random.split(key, 4)
+    u = lambda k, r: jax.random.uniform(k, (), minval=1.0 - r, maxval=1.0 + r)
+    x = jnp.clip(img * u(kb, brightness), 0.0, 1.0)
+    mean = jnp.mean(grayscale(x))
+    x = jnp.clip((x - mean) * u(kc, contrast) + mean, 0.0, 1.0)
+    g = grayscale(x)
+    x = jnp.clip((x - g) * u(ks, saturation) + g, 0.0, 1.0)
+    theta = 2.0 * jnp.pi * jax.random.uniform(kh, (), minval=-hue, maxval=hue)
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    one, zero = jnp.ones_like(c), jnp.zeros_like(c)
+    rot = jnp.stack([jnp.stack([one, zero, zero]), jnp.stack([zero, c, -s]),
+                     jnp.stack([zero, s, c])])
+    m = _YIQ_TO_RGB @ rot @ _RGB_TO_YIQ
+    return jnp.clip(jnp.einsum("hwc,dc->hwd", x, m), 0.0, 1.0)
+
+
+def augment(img: jax.Array, key: jax.Array, cfg: AugmentConfig = AugmentConfig()) -> jax.Array:
+    """One augmented view of ``img`` ``[H, W, 3]`` float in ``[0, 1]`` (module docstring)."""
+    k_crop, k_jit, k_pj, k_pg = jax.random.split(key, 4)
+    x = random_resized_crop(img.astype(jnp.float32), k_crop, cfg.crop_scale, cfg.crop_ratio)
+    jittered = color_jitter(x, k_jit, cfg.brightness, cfg.contrast, cfg.saturation, cfg.hue)
+    x = jnp.where(jax.random.bernoulli(k_pj, cfg.jitter_prob), jittered, x)
+    gray = jnp.broadcast_to(grayscale(x), x.shape)
+    return jnp.where(jax.random.bernoulli(k_pg, cfg.gray_prob), gray, x)
+
+
+def augment_batch(images: jax.Array, keys: jax.Array, cfg: AugmentConfig = AugmentConfig()):
+    """``[N, H, W, 3]`` (uint8 0-255 or float in [0, 1]) and ``[N]`` keys -> ``[N, H, W, 3]``
+    float32 augmented views."""
+    if images.dtype == jnp.uint8:
+        images = images.astype(jnp.float32) / 255.0
+    return jax.vmap(lambda im, k: augment(im, k, cfg))(images, keys)

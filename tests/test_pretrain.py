@@ -1,0 +1,320 @@
+"""ECL pretraining, unit level (CPU, no rendering): windows, rewards, loss switches, encoder
+checkpoints, one compile per epoch. A toy env whose frames encode their step stands in for
+the renderer; tests/test_pretrain_learning.py runs the real env."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+
+from ecl_jax.models import ActorCritic, FlatEncoder
+from ecl_jax.pretrain import (augment, augment_batch, load_encoders, make_aux_loss_fn,
+                              make_ecl_loss, make_intrinsic_reward_fn, make_network,
+                              masked_ecl_loss, save_encoders, tiny_config, validate,
+                              window_actions, window_index, window_valid)
+from ecl_jax.pretrain.augment import AugmentConfig
+from ecl_jax.pretrain.env import ACTION_MASK, POINT_FEATURES, coarse_navigable_area
+from ecl_jax.pretrain.network import E2CLNetwork
+from ecl_jax.pretrain.objectives import gather_windows
+from ecl_jax.rl import Trainer, losses
+from ecl_jax.rl.configs import override_config
+from ecl_jax.rl.ppo import Transition
+from ecl_jax.sim import motion
+
+SIZE, POINTS = 8, 4
+
+
+class StepEnv:
+    """Frames that say where they come from. ``rgb[..., 0]`` = step in the episode, ``[..., 1]``
+    = the previous action + 1 (0 on an episode's first frame), ``[..., 2]`` a per-frame
+    pattern; ``points[:, 0]`` = step, ``[:, 1]`` = previous action. Episodes last 3-8 steps
+    and reset themselves into fresh ones (like ``AutoResetWrapper``); same observation,
+    ``info`` and ``metrics`` layout as :class:`~ecl_jax.pretrain.env.ExplorationEnv`."""
+
+    def _state(self, ps, action, done, reward_key):
+        t, prev = ps["t"], ps["prev"]
+        pattern = jax.random.randint(reward_key, (SIZE, SIZE), 0, 255)
+        rgb = jnp.stack([jnp.full((SIZE, SIZE), t), jnp.full((SIZE, SIZE), prev + 1),
+                         pattern], -1).astype(jnp.uint8)
+        pts = jnp.zeros((POINTS, POINT_FEATURES)).at[:, 0].set(t).at[:, 1].set(prev)
+        pts = pts.at[:, 2].set(jnp.arange(POINTS) * 0.1)
+        obs = {"rgb": rgb, "pose": jnp.stack([0.25 * t, 0.0, 0.0]).astype(jnp.float32),
+               "points": pts, "points_valid": jnp.ones(POINTS, bool),
+               "aug_seed": jax.random.bits(reward_key, (), jnp.uint32)}
+        metrics = {"explored_area": (action == motion.MOVE_FORWARD).astype(jnp.float32)}
+        info = {"action_mask": jnp.asarray(ACTION_MASK), "truncation": done}
+        return State(pipeline_state=ps, obs=obs, reward=jnp.zeros(()), done=done,
+                     metrics=metrics, info=info)
+
+    def _fresh(self, key):
+        k_len, k_next = jax.random.split(key)
+        return {"t": jnp.zeros((), jnp.int32), "prev": jnp.full((), -1, jnp.int32),
+                "len": jax.random.randint(k_len, (), 3, 9), "key": k_next}
+
+    def reset(self, rng):
+        ps = self._fresh(rng)
+        return self._state(ps, jnp.zeros((), jnp.int32), jnp.zeros(()), jax.random.fold_in(rng, 1))
+
+    def step(self, state, action):
+        ps = state.pipeline_state
+        key, k_new, k_obs = jax.random.split(ps["key"], 3)
+        t = ps["t"] + 1
+        done = t >= ps["len"]
+        moved = {"t": t, "prev": action.astype(jnp.int32), "len": ps["len"], "key": key}
+        ps = jax.tree.map(lambda a, b: jnp.where(done, a, b), self._fresh(k_new), moved)
+        return self._state(ps, action, done.astype(jnp.float32), k_obs)
+
+
+def toy_config(**overrides):
+    base = {"ppo.num_envs": 4, "ppo.rollout_length": 12, "ppo.num_minibatches": 1,
+            "ppo.num_epochs": 1, "env.points_per_frame": POINTS, "env.height": SIZE,
+            "env.width": SIZE, "ecl.rv_group_envs": 2, "model.stage_sizes": (1,),
+            "model.width": 4, "model.num_groups": 2, "model.policy_hidden": (16,),
+            "model.ba_hidden": (32,), "model.action_embed": (8, 8), "model.pointnet": (16, 16),
+            "model.proj_hidden": 16, "model.embed_dim": 8}
+    base.update(overrides)
+    return override_config(tiny_config(), base)
+
+
+def toy_rollout(t=12, b=4, key=0):
+    """A ``Transition`` of random frames, actions and points (no env)."""
+    k = jax.random.split(jax.random.key(key), 5)
+    obs = {"rgb": jax.random.randint(k[0], (t, b, SIZE, SIZE, 3), 0, 256).astype(jnp.uint8),
+           "pose": jax.random.normal(k[1], (t, b, 3)),
+           "points": jax.random.normal(k[2], (t, b, POINTS, POINT_FEATURES)),
+           "points_valid": jnp.ones((t, b, POINTS), bool),
+           "aug_seed": jax.random.bits(k[3], (t, b), jnp.uint32)}
+    action = jax.random.randint(k[4], (t, b), 1, 4)
+    return Transition(obs=obs, action=action, log_prob=None, value=None, reward=None,
+                      done=None, truncation=None, action_mask=None,
+                      reset=jnp.zeros((t, b), bool), aux=None)
+
+
+def init_params(net, obs, key=0):
+    first = jax.tree.map(lambda x: x[0, :1], obs)
+    return net.init(jax.random.key(key), (), first, jnp.ones(1, bool))
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def test_config_validation_names_the_field():
+    validate(tiny_config())
+    for field, value in [("ecl.l", 16), ("ecl.explore", "curious"), ("ecl.rv_group_envs", 3),
+                         ("env.area_cell", 0.12), ("model.resnet", "vgg"), ("aug.hue", 0.7)]:
+        with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+            validate(override_config(tiny_config(), {field: value}))
+
+
+def test_augment_identity_shapes_and_determinism():
+    img = jax.random.uniform(jax.random.key(0), (12, 10, 3))
+    ident = AugmentConfig(crop_scale=(1.0, 1.0), crop_ratio=(10 / 12, 10 / 12),
+                          jitter_prob=0.0, gray_prob=0.0)
+    np.testing.assert_allclose(augment(img, jax.random.key(1), ident), img, atol=1e-5)
+    batch = (np.asarray(img)[None] * 255).astype(np.uint8).repeat(4, 0)
+    keys = jax.random.split(jax.random.key(2), 4)
+    out = jax.jit(augment_batch)(batch, keys)
+    assert out.shape == (4, 12, 10, 3) and out.dtype == jnp.float32
+    assert float(out.min()) >= 0.0 and float(out.max()) <= 1.0
+    np.testing.assert_array_equal(out, jax.jit(augment_batch)(batch, keys))
+    assert float(jnp.abs(out[0] - out[1]).mean()) > 1e-3     # different keys, different views
+
+
+def test_windows_index_frames_and_mask_episode_ends():
+    idx = window_index(6, 2, 1)
+    np.testing.assert_array_equal(idx, [[0, 1, 2], [1, 2, 3], [2, 3, 4], [3, 4, 5]])
+    np.testing.assert_array_equal(window_index(10, 4, 5), [[0, 1, 2, 3, 4], [5, 6, 7, 8, 9]])
+    action = jnp.arange(6)[:, None] * 10                       # a_t = 10 t, one env
+    np.testing.assert_array_equal(window_actions(action, idx)[:, 0], [[0, 10], [10, 20],
+                                                                     [20, 30], [30, 40]])
+    reset = jnp.asarray([1, 0, 0, 1, 0, 0], bool)[:, None]     # episodes open at t = 0, 3
+    np.testing.assert_array_equal(window_valid(reset, idx)[:, 0], [True, False, False, True])
+
+
+def test_ba_and_gc_windows_line_up_in_the_trainer():
+    """Through the real trainer: frame t+1 of every valid window encodes the action taken at
+    frame t; windows are valid exactly when their frames are consecutive steps of one episode;
+    the points of a window come from the same frames."""
+    t_len, l = 12, 4
+    cfg = toy_config(**{"ppo.rollout_length": t_len})
+    ba_idx, gc_idx = window_index(t_len, l, 1), window_index(t_len, l, l + 1)
+
+    def check(params, batch):
+        tr = batch["rollout"]
+        prev = gather_windows(tr.obs["rgb"][:, :, 0, 0, 1].astype(jnp.int32), ba_idx)
+        step = gather_windows(tr.obs["rgb"][:, :, 0, 0, 0].astype(jnp.int32), ba_idx)
+        acts = window_actions(tr.action, ba_idx)
+        valid = window_valid(tr.reset, ba_idx)
+        consecutive = jnp.all(jnp.diff(step, axis=-1) == 1, axis=-1)
+        wrong = jnp.where(valid[..., None], prev[..., 1:] != acts + 1, False)
+        gc_step = gather_windows(tr.obs["points"][:, :, 0, 0].astype(jnp.int32), gc_idx)
+        gc_rgb = gather_windows(tr.obs["rgb"][:, :, 0, 0, 0].astype(jnp.int32), gc_idx)
+        metrics = {"label_mismatch": jnp.sum(wrong).astype(jnp.float32),
+                   "valid_wrong": jnp.sum(valid != consecutive).astype(jnp.float32),
+                   "valid_fraction": jnp.mean(valid.astype(jnp.float32)),
+                   "gc_mismatch": jnp.sum(gc_step != gc_rgb).astype(jnp.float32)}
+        return jnp.zeros(()), metrics
+
+    net = ActorCritic(motion.NUM_ACTIONS, FlatEncoder((8,), keys=("pose",)), core_size=None)
+    trainer = Trainer(cfg, StepEnv(), net, aux_loss_fn=check)
+    state = trainer.init(jax.random.key(0))
+    for _ in range(3):
+        state, m = trainer.epoch(state)
+        assert float(m["aux/label_mismatch"]) == 0.0
+        assert float(m["aux/valid_wrong"]) == 0.0
+        assert float(m["aux/gc_mismatch"]) == 0.0
+        assert 0.1 < float(m["aux/valid_fraction"]) < 0.9        # episodes do cut windows
+
+
+def test_rv_rises_with_distinct_frames_and_ra_with_distinct_actions():
+    cfg = toy_config(**{"ecl.center_rewards": False})
+    net = make_network(cfg, (SIZE, SIZE))
+    ro = toy_rollout(t=8, b=2)                                   # one group of N = 16 frames
+    params = init_params(net, ro.obs)
+    colours = jax.random.randint(jax.random.key(5), (8, 2, 1, 1, 3), 0, 256)
+    stripes = (jnp.arange(SIZE)[None, None, :, None, None]
+               * jnp.arange(1, 17).reshape(8, 2, 1, 1, 1) * 37 + colours) % 256
+    distinct = jnp.broadcast_to(stripes, ro.obs["rgb"].shape).astype(jnp.uint8)
+    half = jnp.concatenate([distinct[:4], distinct[:4]])        # every frame shown twice
+    same = jnp.broadcast_to(distinct[:1, :1], distinct.shape)
+
+    def mean_rv(fn, rgb):
+        return float(jnp.mean(fn(params, ro.replace(obs=dict(ro.obs, rgb=rgb)))["rv"]))
+
+    # Without augmentation the two views coincide: hand-checkable values and a strict order.
+    plain = override_config(cfg, {"aug.crop_scale": (1.0, 1.0), "aug.crop_ratio": (1.0, 1.0),
+                                  "aug.jitter_prob": 0.0, "aug.gray_prob": 0.0})
+    plain_fn = jax.jit(make_intrinsic_reward_fn(plain, net, axis_name=None))
+    rv = {name: mean_rv(plain_fn, rgb) for name, rgb in
+          [("same", same), ("half", half), ("distinct", distinct)]}
+    np.testing.assert_allclose(rv["same"], -np.log(2 * 16 - 1), atol=1e-4)
+    assert rv["same"] < rv["half"] < rv["distinct"], rv
+    # With the default augmentations distinct frames still earn more.
+    reward = jax.jit(make_intrinsic_reward_fn(cfg, net, axis_name=None))
+    assert mean_rv(reward, same) + 0.2 < mean_rv(reward, distinct)
+    ra_same = reward(params, ro.replace(action=jnp.ones_like(ro.action)))["ra"]
+    ra_mixed = reward(params, ro.replace(action=jnp.arange(16).reshape(8, 2) % 3 + 1))["ra"]
+    assert float(jnp.mean(ra_same)) == pytest.approx(-cfg.ecl.alpha, abs=1e-5)
+    assert float(jnp.mean(ra_mixed)) > float(jnp.mean(ra_same)) + 0.02
+    # Switches: terms vanish; with both off there is no hook at all.
+    only_ra = make_intrinsic_reward_fn(override_config(cfg, {"ecl.use_rv": False}), net, None)
+    assert set(only_ra(params, ro)) == {"ra"}
+    assert make_intrinsic_reward_fn(override_config(cfg, {"ecl.use_rv": False,
+                                                          "ecl.use_ra": False}), net) is None
+    assert make_intrinsic_reward_fn(override_config(cfg, {"ecl.explore": "random"}), net) is None
+
+
+def _param_grads(cfg, net, params, ro):
+    ecl = make_ecl_loss(cfg, net)
+
+    def loss(p):
+        flat = ro.obs["rgb"].reshape((-1,) + ro.obs["rgb"].shape[2:])
+        f = net.apply(p, flat, method=E2CLNetwork.encode).reshape(ro.action.shape + (-1,))
+        return ecl(p, ro, f)[0]
+
+    return jax.jit(jax.grad(loss))(params)["params"]
+
+
+def _norm(tree) -> float:
+    return float(jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree.leaves(tree))))
+
+
+def test_each_loss_switch_removes_its_gradient():
+    cfg = toy_config()
+    net = make_network(cfg, (SIZE, SIZE))
+    ro = toy_rollout()
+    ro = ro.replace(reset=ro.reset.at[6, 1].set(True))          # one episode boundary
+    params = init_params(net, ro.obs)
+    ce = _param_grads(override_config(cfg, {"ecl.use_ecl": False}), net, params, ro)
+    gc = _param_grads(override_config(cfg, {"ecl.use_ce": False}), net, params, ro)
+    both = _param_grads(override_config(cfg, {"ecl.beta": 0.5}), net, params, ro)
+    assert make_ecl_loss(override_config(cfg, {"ecl.use_ce": False, "ecl.use_ecl": False}),
+                         net) is None
+    for name in ("f_phi", "proj_g", "proj_v"):                  # L_ECL off: no GC gradient
+        assert _norm(ce[name]) == 0.0 and _norm(gc[name]) > 0.0, name
+    for name in ("ba_head", "action_embedding"):                # L_CE off: no BA gradient
+        assert _norm(gc[name]) == 0.0 and _norm(ce[name]) > 0.0, name
+    for name in ("policy", "value"):                            # PPO's heads: untouched
+        assert _norm(ce[name]) == 0.0 and _norm(gc[name]) == 0.0
+    # F_theta minimises L_CE + beta L_ECL; F_phi and the heads L_ECL (beta does not scale them).
+    chex.assert_trees_all_close(both["f_theta"], jax.tree.map(lambda a, b: a + 0.5 * b,
+                                                              ce["f_theta"], gc["f_theta"]),
+                                atol=1e-6, rtol=1e-4)
+    chex.assert_trees_all_close(both["f_phi"], gc["f_phi"], atol=1e-7, rtol=1e-5)
+    beta0 = _param_grads(override_config(cfg, {"ecl.beta": 0.0, "ecl.use_ce": False}), net,
+                         params, ro)
+    assert _norm(beta0["f_theta"]) == 0.0 and _norm(beta0["f_phi"]) > 0.0
+    fixed = _param_grads(override_config(cfg, {"ecl.use_ecl": False,
+                                               "ecl.action_embedding": "random"}), net, params, ro)
+    assert _norm(fixed["action_embedding"]) == 0.0 and _norm(fixed["ba_head"]) > 0.0
+
+
+def test_masked_ecl_loss_matches_eq4_and_ignores_masked_rows():
+    k1, k2 = jax.random.split(jax.random.key(3))
+    ev, eg = (x / jnp.linalg.norm(x, axis=-1, keepdims=True)
+              for x in (jax.random.normal(k1, (6, 5)), jax.random.normal(k2, (6, 5))))
+    all_valid = jnp.ones(6, bool)
+    np.testing.assert_allclose(masked_ecl_loss(ev, eg, all_valid, 0.1),
+                               losses.ecl_loss(ev, eg, 0.1), rtol=1e-5)
+    np.testing.assert_allclose(masked_ecl_loss(ev, eg, all_valid, 0.1, literal=True),
+                               losses.ecl_loss(ev, eg, 0.1, literal=True), rtol=1e-5)
+    valid = jnp.asarray([1, 1, 0, 1, 0, 1], bool)
+    keep = np.flatnonzero(np.asarray(valid))
+    np.testing.assert_allclose(masked_ecl_loss(ev, eg, valid, 0.1),
+                               losses.ecl_loss(ev[keep], eg[keep], 0.1), rtol=1e-5)
+
+
+def test_encoder_checkpoints_round_trip(tmp_path):
+    cfg = toy_config()
+    net = make_network(cfg, (SIZE, SIZE))
+    ro = toy_rollout()
+    params = init_params(net, ro.obs, key=7)
+    save_encoders(str(tmp_path / "encoders"), net, params, cfg)
+    loaded = load_encoders(str(tmp_path / "encoders"))
+    f_theta, v_theta = loaded["f_theta"]
+    f_phi, v_phi = loaded["f_phi"]
+    rgb = ro.obs["rgb"][0].astype(jnp.float32) / 255.0
+    np.testing.assert_array_equal(f_theta.apply(v_theta, rgb),
+                                  net.apply(params, rgb, method=E2CLNetwork.encode))
+    pts, mask = ro.obs["points"][0], ro.obs["points_valid"][0]
+    raw_phi = net.apply(params, pts, mask, method=lambda m, p, k: m.f_phi(p, k))
+    np.testing.assert_array_equal(f_phi.apply(v_phi, pts, mask), raw_phi)
+    assert f_theta == net.f_theta and f_phi == net.f_phi
+    assert (tmp_path / "encoders" / "config.json").exists()
+
+
+def test_coarse_navigable_area_sums_blocks():
+    nav = np.zeros((1, 7, 5), bool)
+    nav[0, 1:6, 1:4] = True                                     # 15 cells of 5 cm
+    area = coarse_navigable_area(nav, 5, 0.05)
+    assert area.shape == (1, 2, 1)
+    np.testing.assert_allclose(area.sum(), 15 * 0.05 ** 2, rtol=1e-6)
+    np.testing.assert_allclose(area[0, :, 0], [12 * 0.0025, 3 * 0.0025], rtol=1e-6)
+
+
+def test_full_step_compiles_once_and_logs_every_term():
+    cfg = toy_config()
+    net = make_network(cfg, (SIZE, SIZE))
+    trainer = Trainer(cfg, StepEnv(), net, aux_loss_fn=make_aux_loss_fn(cfg, net),
+                      intrinsic_reward_fn=make_intrinsic_reward_fn(cfg, net))
+    epoch = jax.jit(trainer.epoch_fn(wrap=chex.assert_max_traces(n=1)))
+    state = trainer.init(jax.random.key(0))
+    for _ in range(3):
+        state, metrics = epoch(state)
+    metrics = {k: float(v) for k, v in metrics.items()}
+    for key in ("reward/rv", "reward/ra", "reward/offset", "aux/ce", "aux/ba_acc",
+                "aux/ba_majority", "aux/ecl", "aux/retrieval_top1", "aux/retrieval_chance",
+                "episode/explored_area", "loss/policy", "ppo/approx_kl", "grad_norm"):
+        assert key in metrics and np.isfinite(metrics[key]), key
+    assert abs(metrics["reward/rv"] + metrics["reward/ra"] + metrics["reward/offset"]) < 1e-4
+    # The random walk: uniform over the three moves, STOP never taken.
+    walk = make_network(toy_config(**{"ecl.explore": "random"}), (SIZE, SIZE))
+    obs = jax.tree.map(lambda x: x[:1], state.actor.env_state.obs)
+    _, (logits, _, _) = walk.apply(init_params(walk, jax.tree.map(lambda x: x[None], obs)), (),
+                                   obs, jnp.zeros(1, bool))
+    probs = jax.nn.softmax(losses.mask_logits(logits, jnp.asarray(ACTION_MASK)[None]))
+    np.testing.assert_allclose(probs[0], [0, 1 / 3, 1 / 3, 1 / 3], atol=1e-6)

@@ -1,0 +1,51 @@
+"""ECL pretraining end to end on the real env (CPU, small): E2-CL + BA + GC learn, the run
+logs, checkpoints and exports both encoders, and its curves plot."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import numpy as np
+
+from ecl_jax.pretrain import (build_env, load_encoders, load_metrics, plot_curves,
+                              summarize_runs, tiny_config, train)
+from ecl_jax.pretrain.report import format_summary
+
+
+def test_tiny_run_learns_logs_and_exports(tmp_path):
+    cfg = tiny_config()                       # 16x16, 8 envs x 16 steps, 40 updates
+    env = build_env(cfg)
+    result = train(cfg, str(tmp_path / "e2cl"), env)
+    assert result.update == cfg.ppo.num_updates
+    rows = load_metrics(str(tmp_path / "e2cl"))
+    assert [r["update"] for r in rows] == list(range(1, cfg.ppo.num_updates + 1))
+    last = rows[-8:]
+    mean = lambda k: float(np.mean([r[k] for r in last]))
+    # BA: above always guessing the most frequent action; GC: far above picking at random.
+    assert mean("aux/ba_acc") > mean("aux/ba_majority") + 0.1, [r["aux/ba_acc"] for r in last]
+    assert mean("aux/retrieval_top1") > 2.5 * mean("aux/retrieval_chance")
+    assert rows[-1]["aux/ce"] < rows[0]["aux/ce"] and rows[-1]["aux/ecl"] < rows[0]["aux/ecl"]
+    for key in ("reward/rv", "reward/ra", "loss/policy", "ppo/approx_kl", "perf/steps_per_sec",
+                "aux/retrieval_top1_g2v"):
+        assert all(np.isfinite(r[key]) for r in rows), key
+    # Area explored per episode: positive and below the scene's navigable floor.
+    ended = [r for r in rows if r["episode/count"] > 0]
+    assert ended and all(0 < r["episode/explored_area"] for r in ended)
+    floor = float(np.asarray(env.base.pool.navigation.navigable).sum()) * 0.05 ** 2
+    assert max(r["episode/explored_area"] for r in ended) <= floor + 1e-3
+    # Both encoders load by path and reproduce the trained network.
+    enc = load_encoders(str(tmp_path / "e2cl" / "encoders"))
+    f_theta, variables = enc["f_theta"]
+    rgb = np.zeros((2, cfg.env.height, cfg.env.width, 3), np.float32)
+    params = jax.device_get(result.state.params)
+    np.testing.assert_allclose(f_theta.apply(variables, rgb),
+                               f_theta.apply({"params": params["params"]["f_theta"]}, rgb))
+    assert enc["f_phi"][0].features == tuple(cfg.model.pointnet)
+    # Summary and curves.
+    summary = summarize_runs({"e2cl": str(tmp_path / "e2cl")}, cfg)
+    json.dumps(summary)
+    assert summary["runs"]["e2cl"]["frames"] == 8 * 16 * cfg.ppo.num_updates
+    assert "| e2cl |" in format_summary(summary)
+    plot_curves({"e2cl": str(tmp_path / "e2cl")}, str(tmp_path / "curves.png"))
+    assert (tmp_path / "curves.png").stat().st_size > 10_000
