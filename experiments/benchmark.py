@@ -313,6 +313,15 @@ def _pretrain_suite():
 _pretrain_suite()
 
 
+def _scaling_suite():
+    import benchmark_scaling
+
+    suite("scaling", benchmark_scaling.add_flags)(benchmark_scaling.run_from_args)
+
+
+_scaling_suite()
+
+
 # --------------------------------------------------------------------------------------
 
 
