@@ -13,7 +13,7 @@ from ecl_jax.agents import get_agent
 from ecl_jax.scenes.classes import class_id, goal_index
 from ecl_jax.scenes.config import HouseConfig
 from ecl_jax.scenes.generator import generate_house
-from ecl_jax.scenes.house import GeomBuilder, House, ObjectInstance, Room, yaw_quat
+from ecl_jax.scenes.house import GeomBuilder, House, ObjectInstance, Room
 from ecl_jax.scenes.mjcf import house_to_mjcf
 from ecl_jax.scenes.pool import make_pool
 from ecl_jax.sim import motion

@@ -19,7 +19,6 @@ carried in ``info['map_key']``.
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 from brax.envs.base import State, Wrapper
 from brax.envs.wrappers.training import VmapWrapper
 

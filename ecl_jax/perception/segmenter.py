@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ecl_jax.scenes.classes import CLASS_NAMES, NUM_CLASSES, OBJECT_CATEGORIES, class_id
+from ecl_jax.scenes.classes import NUM_CLASSES, OBJECT_CATEGORIES, class_id
 
 NUM_OBJECT_CLASSES: int = len(OBJECT_CATEGORIES)
 BACKGROUND: int = NUM_OBJECT_CLASSES  # the background column of a probability image

@@ -293,7 +293,7 @@ def _group_params(group: str, xpos, xmat, size, is_sphere, origin, rotation):
     m = inv[:, :, None] * local_rot  # (N, 3, 3): columns A, B, C
     o = inv * jnp.einsum("nji,nj->ni", xmat, origin[None, :] - xpos)
     cols = [m[:, :, 0], m[:, :, 1], m[:, :, 2]]
-    ox, oy, oz = o[:, 0:1], o[:, 1:2], o[:, 2:3]
+    ox, oy = o[:, 0:1], o[:, 1:2]
     if group == "box":
         extra = [-1.0 - o, 1.0 - o]
     elif group == "quadric":

@@ -22,7 +22,6 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from ecl_jax.scenes.classes import NUM_GOAL_CATEGORIES
 from ecl_jax.scenes.house import House
 from ecl_jax.scenes.mjcf import compile_house, layout_of, slot_assignment
 

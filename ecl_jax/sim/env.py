@@ -161,7 +161,7 @@ class ObjectNavEnv(Env):
         obs, frame = self.observe(agent)
         zero = jnp.zeros((), jnp.float32)
         metrics = {name: zero for name in self.metric_names}
-        info = self._info(agent, frame, success=jnp.zeros((), bool), collided=jnp.zeros((), bool),
+        info = self._info(agent, success=jnp.zeros((), bool), collided=jnp.zeros((), bool),
                           invalid_action=jnp.zeros((), bool), truncation=zero)
         return State(pipeline_state=agent, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
 
@@ -182,7 +182,7 @@ class ObjectNavEnv(Env):
         success = flags["stop"] & flags["in_region"] & self.goal_visible(agent, state.obs["semantic"])
         reward = reward + self.config.success_reward * success
         metrics = self._episode_metrics(agent, success, terms)
-        info = self._info(shown, frame, success=success, collided=flags["collided"],
+        info = self._info(shown, success=success, collided=flags["collided"],
                           invalid_action=flags["invalid_action"], truncation=flags["truncation"])
         info.update({k: v for k, v in state.info.items() if k not in info})
         return state.replace(pipeline_state=shown, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
@@ -264,7 +264,7 @@ class ObjectNavEnv(Env):
         out["reward/success"] = self.config.success_reward * success.astype(jnp.float32)
         return out
 
-    def _info(self, agent, frame, success, collided, invalid_action, truncation):
+    def _info(self, agent, success, collided, invalid_action, truncation):
         return {"privileged_goal_distance": agent.goal_distance, "success": success, "collision": collided,
                 "invalid_action": invalid_action, "truncation": jnp.asarray(truncation, jnp.float32),
-                "steps": agent.steps.astype(jnp.float32), "instance": frame.instance}
+                "steps": agent.steps.astype(jnp.float32)}
