@@ -158,7 +158,7 @@ class ObjectNavEnv(Env):
             if not 0 <= idx < self.episodes.num_episodes:
                 raise ValueError(f"episode index {idx} outside 0..{self.episodes.num_episodes - 1}")
         agent = self.initial_agent(episode_index)
-        obs, frame = self.observe(agent)
+        obs, _ = self.observe(agent)
         zero = jnp.zeros((), jnp.float32)
         metrics = {name: zero for name in self.metric_names}
         info = self._info(agent, success=jnp.zeros((), bool), collided=jnp.zeros((), bool),
@@ -168,11 +168,11 @@ class ObjectNavEnv(Env):
     def step(self, state: State, action: jax.Array) -> State:
         """One action; the episode ends on STOP or after ``max_steps``."""
         agent, reward, done, terms, flags = self.transition(state.pipeline_state, action)
-        obs, frame = self.observe(agent)
-        return self.finish_step(state, agent, reward, done, terms, flags, agent, obs, frame)
+        obs, _ = self.observe(agent)
+        return self.finish_step(state, agent, reward, done, terms, flags, agent, obs)
 
     def finish_step(self, state: State, agent: AgentState, reward, done, terms, flags, shown: AgentState,
-                    obs, frame) -> State:
+                    obs) -> State:
         """Judges success and assembles the next ``State``.
 
         ``agent`` is the moved agent (whose episode may have ended), ``shown`` the one

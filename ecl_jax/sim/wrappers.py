@@ -41,8 +41,8 @@ class AutoResetWrapper(Wrapper):
         key, sub = jax.random.split(state.info["reset_key"])
         fresh = env.initial_agent(jax.random.randint(sub, (), 0, env.episodes.num_episodes))
         shown = jax.tree.map(lambda new, old: jnp.where(done > 0, new, old), fresh, agent)
-        obs, frame = env.observe(shown)
-        state = env.finish_step(state, agent, reward, done, terms, flags, shown, obs, frame)
+        obs, _ = env.observe(shown)
+        state = env.finish_step(state, agent, reward, done, terms, flags, shown, obs)
         state.info["reset_key"] = key
         return state
 
