@@ -46,7 +46,8 @@ F_theta passes to e_v, so F_theta gets ``grad L_CE + beta grad L_ECL`` (L_V) whi
 and the heads get ``grad L_ECL``; the logged ``aux/ecl`` is L_ECL itself.
 
 Metrics (``aux/...``): ``ce``, ``ba_acc`` (action-prediction accuracy), ``ba_majority`` (the
-share of the most frequent action: the accuracy of always guessing it), ``ba_valid``;
+share of the most frequent action: the accuracy of always guessing it), ``forward_share``
+(the share of MOVE_FORWARD: low values mean the policy mostly turns), ``ba_valid``;
 ``ecl``, ``retrieval_top1`` (2-D to 3-D: the e_g nearest each e_v is its own window),
 ``retrieval_top1_g2v``, ``retrieval_chance`` (1 / valid windows), ``gc_valid``.
 """
@@ -62,6 +63,7 @@ import numpy as np
 
 from ecl_jax.mapping.cloud import FramePoints, fuse
 from ecl_jax.models.heads import l2_normalize
+from ecl_jax.sim.motion import MOVE_FORWARD
 from ecl_jax.pretrain.augment import AugmentConfig, augment_batch
 from ecl_jax.pretrain.config import gc_stride
 from ecl_jax.pretrain.network import E2CLNetwork
@@ -259,6 +261,7 @@ def make_ecl_loss(cfg, network: E2CLNetwork):
             total = total + ce
             metrics.update(ce=ce, ba_acc=jnp.sum(correct * weights) / denom,
                            ba_majority=jnp.max(counts) / denom,
+                           forward_share=counts[MOVE_FORWARD] / denom,
                            ba_valid=jnp.mean(valid.astype(jnp.float32)))
         if c.use_ecl:
             wf = gather_windows(features, gc_index)                  # [W, b, l + 1, D]

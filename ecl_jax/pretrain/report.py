@@ -68,6 +68,7 @@ def summarize(rows: Sequence[dict]) -> dict:
                                            / sum(frames_per_update / s for s in sps)),
     }
     for name, key in (("ba_acc", "aux/ba_acc"), ("ba_majority", "aux/ba_majority"),
+                      ("forward_share", "aux/forward_share"),
                       ("ce", "aux/ce"), ("ecl", "aux/ecl"),
                       ("retrieval_top1", "aux/retrieval_top1"),
                       ("retrieval_top1_g2v", "aux/retrieval_top1_g2v"),
@@ -151,8 +152,8 @@ def plot_curves(runs: Mapping[str, str], path: str) -> None:
 
 def format_summary(summary: dict) -> str:
     """A Markdown table of :func:`summarize_runs`'s output."""
-    keys = ["frames", "seconds", "frames_per_s", "ba_acc", "ba_majority", "retrieval_top1",
-            "retrieval_chance", "area_per_episode", "area_per_episode_last_half", "rv",
+    keys = ["frames", "seconds", "frames_per_s", "ba_acc", "ba_majority", "forward_share",
+            "retrieval_top1", "retrieval_chance", "area_per_episode", "area_per_episode_last_half", "rv",
             "alpha_ra"]
     runs = summary["runs"]
     lines = ["| run | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# E2-CL variants of the paper-budget pretraining run, side by side on one GPU (parallel
+# processes: their frames/s share the card and are not speed figures), each with its
+# summary; result files packed into $OUT/sweep.tar.gz. Usage, from the project root:
+#   TIMEOUT=420 bash experiments/device_pretrain_sweep.sh \
+#     t128="--config.ppo.num_envs=64 --config.ppo.rollout_length=128 --config.ecl.rv_group_envs=2" ...
+# Each argument is NAME="overrides"; PRESET (default paper) picks the base config.
+set -uo pipefail
+out=${OUT:-sweep_out}
+work=/tmp/sweep
+source experiments/device_setup.sh
+pids=()
+for item in "$@"; do
+  name=${item%%=*}; overrides=${item#*=}
+  # shellcheck disable=SC2086
+  timeout "${TIMEOUT:-420}" "${PY:-python3}" experiments/pretrain_ecl.py --workdir="$work/$name" --preset="${PRESET:-paper}" \
+    --run=e2cl --config.run.progress_bar=False $overrides > "$work/$name.log" 2>&1 &
+  pids+=($!)
+done
+for i in "${!pids[@]}"; do
+  wait "${pids[$i]}"; echo "=== ${1%%=*}... variant $i: rc $? ==="
+done
+for item in "$@"; do
+  name=${item%%=*}
+  echo "=== $name: ${item#*=}"
+  grep -v -e 'Failed to import' "$work/$name.log" | tail -6
+done
+(cd "$work" && find . -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' \) -size -4M -print0 \
+  | tar -czf "$out/sweep.tar.gz" --null -T -)
+ls -la "$out"
