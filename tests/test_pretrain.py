@@ -307,10 +307,11 @@ def test_full_step_compiles_once_and_logs_every_term():
         state, metrics = epoch(state)
     metrics = {k: float(v) for k, v in metrics.items()}
     for key in ("reward/rv", "reward/ra", "reward/offset", "aux/ce", "aux/ba_acc",
-                "aux/ba_majority", "aux/ecl", "aux/retrieval_top1", "aux/retrieval_chance",
+                "aux/ba_majority", "aux/forward_share", "aux/ecl", "aux/retrieval_top1", "aux/retrieval_chance",
                 "episode/explored_area", "loss/policy", "ppo/approx_kl", "grad_norm"):
         assert key in metrics and np.isfinite(metrics[key]), key
     assert abs(metrics["reward/rv"] + metrics["reward/ra"] + metrics["reward/offset"]) < 1e-4
+    assert 0.0 < metrics["aux/forward_share"] <= metrics["aux/ba_majority"] + 1e-6   # a share <= the largest
     # The random walk: uniform over the three moves, STOP never taken.
     walk = make_network(toy_config(**{"ecl.explore": "random"}), (SIZE, SIZE))
     obs = jax.tree.map(lambda x: x[:1], state.actor.env_state.obs)
