@@ -1,0 +1,118 @@
+"""What does E2-CL's curiosity reward R_V (Eq. 1) pay for? A diagnostic: random-walk rollouts
+of the pretraining env, R_V of every frame computed exactly as the trainer does (two
+augmentations, F_theta embeddings, InfoNCE among the ``rv_group_envs * T`` frames of a group),
+averaged by the move that produced the frame: a forward step that moved, a forward step that
+collided (pose unchanged), a turn.
+
+    python experiments/rv_by_action.py                                  # 64x64, T = 32 and 128
+    python experiments/rv_by_action.py --rollouts=32,128,256 --config.env.height=128 --config.env.width=128
+
+If turns outscore forward steps, PPO on R_V learns to turn, and covers less floor than a random
+walk. F_theta is freshly initialised (the reward at the start of training).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def collect(env, num_envs: int, steps: int, seed: int):
+    """Random-walk rollout ``[T, B]``: rgb, aug_seed, action, pose (the frame *after* each
+    action: ``obs[t]`` is produced by ``action[t]``)."""
+    from ecl_jax.pretrain.env import EXPLORE_ACTIONS
+
+    moves = jnp.asarray(EXPLORE_ACTIONS)
+
+    @jax.jit
+    def run(key):
+        k_reset, k_act = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
+
+        def step(state, k):
+            action = moves[jax.random.randint(k, (num_envs,), 0, moves.size)]
+            state = jax.vmap(env.step)(state, action)
+            obs = state.obs
+            return state, (obs["rgb"], obs["aug_seed"], action, obs["pose"], state.done)
+
+        _, out = jax.lax.scan(step, state, jax.random.split(k_act, steps))
+        return out
+
+    return run(jax.random.key(seed))
+
+
+def rv_by_move(cfg, network, params, rgb, seeds, action, pose, done) -> dict:
+    """Mean R_V of the frames each kind of move produced, and how many there were."""
+    from ecl_jax.pretrain.augment import AugmentConfig
+    from ecl_jax.pretrain.objectives import make_views_fn
+    from ecl_jax.rl import losses
+    from ecl_jax.sim.motion import MOVE_FORWARD
+
+    c = cfg.ecl
+    t, b = action.shape
+    g = c.rv_group_envs
+    z1, z2 = make_views_fn(network, AugmentConfig.from_config(cfg.aug))(params, rgb, seeds)
+
+    def group(x):
+        x = jnp.swapaxes(x, 0, 1)
+        return x.reshape((b // g, g * t) + x.shape[2:])
+
+    rv = jax.vmap(lambda a, bb: losses.visual_contrastive_reward(a, bb, c.tau_v, c.rv_literal))(
+        group(z1), group(z2))
+    rv = np.asarray(rv.reshape(b, t).T)                               # [T, B]
+    pose, action, done = np.asarray(pose), np.asarray(action), np.asarray(done).astype(bool)
+    moved = np.linalg.norm(np.diff(pose[..., :2], axis=0), axis=-1) > 1e-4     # [T-1, B]
+    a, r, ok = action[1:], rv[1:], ~done[1:] & ~done[:-1]
+    kinds = {"forward (moved)": (a == MOVE_FORWARD) & moved & ok,
+             "forward (collided)": (a == MOVE_FORWARD) & ~moved & ok,
+             "turn": (a != MOVE_FORWARD) & ok}
+    return {name: (float(r[m].mean()) if m.any() else float("nan"), int(m.sum()))
+            for name, m in kinds.items()}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--rollouts", default="32,128", help="comma-separated rollout lengths T")
+    parser.add_argument("--frames", type=int, default=4096, help="frames per rollout length (B = frames / T)")
+    parser.add_argument("--seed", type=int, default=0)
+    args, rest = parser.parse_known_args(argv)
+
+    from ecl_jax.pretrain import build_env, default_config
+    from ecl_jax.pretrain.network import make_network
+    from ecl_jax.rl.configs import override_config
+
+    base = override_config(default_config(), {"env.height": 64, "env.width": 64, "env.num_scenes": 5,
+                                              "env.num_episodes": 256})
+    base = override_config(base, rest)
+    env = build_env(base)
+    network = make_network(base, (base.env.height, base.env.width))
+    print(f"# {base.env.height}x{base.env.width}, {base.env.num_scenes} scenes, F_theta "
+          f"{base.model.resnet}/w{base.model.width} (initial), "
+          f"tau_v {base.ecl.tau_v}, R_V group {base.ecl.rv_group_envs} envs", flush=True)
+    print("| T | group N | R_V forward (moved) | R_V forward (collided) | R_V turn | frames (moved / collided / turn) |")
+    print("|---|---|---|---|---|---|")
+    params = None
+    for t in (int(x) for x in args.rollouts.split(",")):
+        num_envs = max(base.ecl.rv_group_envs, args.frames // t)
+        rgb, seeds, action, pose, done = collect(env, num_envs, t, args.seed)
+        if params is None:
+            params = network.init(jax.random.key(args.seed), (), _dummy_obs(env), jnp.ones(1, bool))
+        res = rv_by_move(base, network, params, rgb, seeds, action, pose, done)
+        vals = list(res.values())
+        print(f"| {t} | {base.ecl.rv_group_envs * t} | " + " | ".join(f"{v:.3f}" for v, _ in vals)
+              + " | " + " / ".join(str(n) for _, n in vals) + " |", flush=True)
+    return 0
+
+
+def _dummy_obs(env) -> dict:
+    """One observation of ``env`` (shapes for ``network.init``), batch axis 1."""
+    obs = env.reset(jax.random.key(0)).obs
+    return jax.tree.map(lambda x: x[None], obs)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
