@@ -40,6 +40,24 @@ def test_resnet_small_forward_and_no_batch_coupling():
     assert shape.shape == (2, 2, 2, 4 * 8 * 4)
 
 
+def test_resnet_bfloat16_compute_matches_float32():
+    """Mixed precision: same (float32) parameters, float32 output, close to float32 compute."""
+    x = jax.random.uniform(KEY, (2, 16, 16, 3))
+    f32 = models.make_resnet("resnet18", stage_sizes=(1, 1), width=8, num_groups=4, small_stem=True)
+    bf16 = models.make_resnet("resnet18", stage_sizes=(1, 1), width=8, num_groups=4, small_stem=True,
+                              dtype="bfloat16")
+    params = f32.init(KEY, x)
+    assert jax.tree.structure(params) == jax.tree.structure(bf16.init(KEY, x))
+    assert all(p.dtype == jnp.float32 for p in jax.tree.leaves(bf16.init(KEY, x)))
+    ref, out = f32.apply(params, x), bf16.apply(params, x)
+    assert out.dtype == jnp.float32
+    # bfloat16 keeps 8 mantissa bits: a few parts in a hundred after two residual stages.
+    np.testing.assert_allclose(out, ref, rtol=0.05, atol=0.05 * float(jnp.abs(ref).mean()))
+    assert not np.allclose(out, ref, rtol=0, atol=0)      # the compute really was bfloat16
+    with pytest.raises(ValueError, match="float16"):
+        models.make_resnet("resnet18", dtype="float16")
+
+
 def test_make_resnet_unknown_name():
     with pytest.raises(ValueError, match="resnet34"):
         models.make_resnet("resnet34")

@@ -105,7 +105,8 @@ def init_params(net, obs, key=0):
 def test_config_validation_names_the_field():
     validate(tiny_config())
     for field, value in [("ecl.l", 16), ("ecl.explore", "curious"), ("ecl.rv_group_envs", 3),
-                         ("env.area_cell", 0.12), ("model.resnet", "vgg"), ("aug.hue", 0.7)]:
+                         ("env.area_cell", 0.12), ("model.resnet", "vgg"), ("model.dtype", "float16"),
+                         ("aug.hue", 0.7)]:
         with pytest.raises(ValueError, match=field.replace(".", r"\.")):
             validate(override_config(tiny_config(), {field: value}))
 

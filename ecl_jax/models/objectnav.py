@@ -10,7 +10,7 @@ import flax.linen as nn
 import jax.numpy as jnp
 
 from ecl_jax.models.recurrent import ActorCritic
-from ecl_jax.models.resnet import make_resnet
+from ecl_jax.models.resnet import compute_dtype, make_resnet
 from ecl_jax.scenes.classes import NUM_GOAL_CATEGORIES
 from ecl_jax.sim.motion import NUM_ACTIONS
 
@@ -25,18 +25,24 @@ class RGBDGoalEncoder(nn.Module):
     width: int = 64
     goal_dim: int = 32
     small_stem: bool = False
+    dtype: str = "float32"          # ResNet compute dtype ("bfloat16": mixed precision)
 
     @nn.compact
     def __call__(self, obs: Any) -> jnp.ndarray:
         rgb = obs["rgb"].astype(jnp.float32) / 255.0 - 0.5
         depth = obs["depth"].astype(jnp.float32) / MAX_DEPTH - 0.5
         x = jnp.concatenate([rgb, depth], axis=-1)
-        features = make_resnet(self.resnet, width=self.width, small_stem=self.small_stem)(x)
+        features = make_resnet(self.resnet, width=self.width, small_stem=self.small_stem,
+                               dtype=self.dtype)(x)
         goal = nn.Embed(NUM_GOAL_CATEGORIES, self.goal_dim, name="goal")(obs["goal"].astype(jnp.int32))
         return jnp.concatenate([features, goal], axis=-1)
 
 
-def objectnav_policy(resnet: str = "resnet18", width: int = 64, core_size: int = 256, small_stem: bool = False) -> ActorCritic:
-    """The ResNet + GRU actor-critic over ObjectNav observations."""
-    return ActorCritic(num_actions=NUM_ACTIONS, encoder=RGBDGoalEncoder(resnet, width, small_stem=small_stem),
+def objectnav_policy(resnet: str = "resnet18", width: int = 64, core_size: int = 256, small_stem: bool = False,
+                     dtype: str = "float32") -> ActorCritic:
+    """The ResNet + GRU actor-critic over ObjectNav observations (``dtype``: the ResNet's
+    compute dtype, ``"float32"`` or ``"bfloat16"``)."""
+    compute_dtype(dtype)
+    return ActorCritic(num_actions=NUM_ACTIONS,
+                       encoder=RGBDGoalEncoder(resnet, width, small_stem=small_stem, dtype=dtype),
                        core_size=core_size, head_hidden=(256,))

@@ -7,13 +7,17 @@ its parameters and one image.
 
 Shapes: input ``[B, H, W, C]`` float (channels last, any value range; normalise upstream),
 output ``[B, D]`` after global average pooling (``D = width * 8 * block.expansion``), or the
-last feature map ``[B, H / 32, W / 32, D]`` with ``pool=False``.
+last feature map ``[B, H / 32, W / 32, D]`` with ``pool=False``, always float32.
+
+``dtype`` is the compute dtype of the convolutions and norms (``jnp.bfloat16`` for mixed
+precision on GPUs/TPUs: parameters stay float32, GroupNorm statistics are taken in float32,
+the output is cast back to float32).
 """
 
 from __future__ import annotations
 
 import functools
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import flax.linen as nn
 import jax.numpy as jnp
@@ -27,10 +31,11 @@ def _groups(features: int, num_groups: int) -> int:
     return groups
 
 
-def _group_norm(features: int, num_groups: int, zero_scale: bool = False) -> nn.GroupNorm:
+def _group_norm(features: int, num_groups: int, zero_scale: bool = False,
+                dtype: Any = jnp.float32) -> nn.GroupNorm:
     """GroupNorm over ``features`` channels; ``zero_scale`` starts a residual branch at zero."""
     scale_init = nn.initializers.zeros if zero_scale else nn.initializers.ones
-    return nn.GroupNorm(num_groups=_groups(features, num_groups), scale_init=scale_init)
+    return nn.GroupNorm(num_groups=_groups(features, num_groups), scale_init=scale_init, dtype=dtype)
 
 
 class BasicBlock(nn.Module):
@@ -39,20 +44,21 @@ class BasicBlock(nn.Module):
     features: int
     strides: int = 1
     num_groups: int = 32
+    dtype: Any = jnp.float32
     expansion = 1
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
         residual = x
-        y = nn.Conv(self.features, (3, 3), (self.strides, self.strides), use_bias=False)(x)
-        y = nn.relu(_group_norm(self.features, self.num_groups)(y))
-        y = nn.Conv(self.features, (3, 3), use_bias=False)(y)
+        y = nn.Conv(self.features, (3, 3), (self.strides, self.strides), use_bias=False, dtype=self.dtype)(x)
+        y = nn.relu(_group_norm(self.features, self.num_groups, dtype=self.dtype)(y))
+        y = nn.Conv(self.features, (3, 3), use_bias=False, dtype=self.dtype)(y)
         # A zero scale on the last norm starts each block as the identity map.
-        y = _group_norm(self.features, self.num_groups, zero_scale=True)(y)
+        y = _group_norm(self.features, self.num_groups, zero_scale=True, dtype=self.dtype)(y)
         if residual.shape != y.shape:
             residual = nn.Conv(self.features, (1, 1), (self.strides, self.strides),
                                use_bias=False, name="proj")(residual)
-            residual = _group_norm(self.features, self.num_groups)(residual)
+            residual = _group_norm(self.features, self.num_groups, dtype=self.dtype)(residual)
         return nn.relu(residual + y)
 
 
@@ -62,22 +68,23 @@ class BottleneckBlock(nn.Module):
     features: int
     strides: int = 1
     num_groups: int = 32
+    dtype: Any = jnp.float32
     expansion = 4
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
         out = self.features * self.expansion
         residual = x
-        y = nn.Conv(self.features, (1, 1), use_bias=False)(x)
-        y = nn.relu(_group_norm(self.features, self.num_groups)(y))
-        y = nn.Conv(self.features, (3, 3), (self.strides, self.strides), use_bias=False)(y)
-        y = nn.relu(_group_norm(self.features, self.num_groups)(y))
-        y = nn.Conv(out, (1, 1), use_bias=False)(y)
-        y = _group_norm(out, self.num_groups, zero_scale=True)(y)
+        y = nn.Conv(self.features, (1, 1), use_bias=False, dtype=self.dtype)(x)
+        y = nn.relu(_group_norm(self.features, self.num_groups, dtype=self.dtype)(y))
+        y = nn.Conv(self.features, (3, 3), (self.strides, self.strides), use_bias=False, dtype=self.dtype)(y)
+        y = nn.relu(_group_norm(self.features, self.num_groups, dtype=self.dtype)(y))
+        y = nn.Conv(out, (1, 1), use_bias=False, dtype=self.dtype)(y)
+        y = _group_norm(out, self.num_groups, zero_scale=True, dtype=self.dtype)(y)
         if residual.shape != y.shape:
-            residual = nn.Conv(out, (1, 1), (self.strides, self.strides), use_bias=False,
+            residual = nn.Conv(out, (1, 1), (self.strides, self.strides), use_bias=False, dtype=self.dtype,
                                name="proj")(residual)
-            residual = _group_norm(out, self.num_groups)(residual)
+            residual = _group_norm(out, self.num_groups, dtype=self.dtype)(residual)
         return nn.relu(residual + y)
 
 
@@ -91,6 +98,7 @@ class ResNet(nn.Module):
         num_groups: GroupNorm groups (reduced automatically to a divisor of the channels).
         small_stem: 3x3 stride-1 stem without max-pool, for small images (e.g. 32x32 in tests).
         pool: global average pooling to ``[B, D]``; else the feature map is returned.
+        dtype: compute dtype (``jnp.float32`` or ``jnp.bfloat16``); parameters stay float32.
     """
 
     stage_sizes: Sequence[int]
@@ -99,24 +107,26 @@ class ResNet(nn.Module):
     num_groups: int = 32
     small_stem: bool = False
     pool: bool = True
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
         """``x: [B, H, W, C]`` -> ``[B, D]`` (or ``[B, h, w, D]`` when ``pool=False``)."""
-        x = x.astype(jnp.float32)
+        x = x.astype(self.dtype)
         if self.small_stem:
-            x = nn.Conv(self.width, (3, 3), use_bias=False, name="stem")(x)
-            x = nn.relu(_group_norm(self.width, self.num_groups)(x))
+            x = nn.Conv(self.width, (3, 3), use_bias=False, dtype=self.dtype, name="stem")(x)
+            x = nn.relu(_group_norm(self.width, self.num_groups, dtype=self.dtype)(x))
         else:
             x = nn.Conv(self.width, (7, 7), (2, 2), padding=[(3, 3), (3, 3)], use_bias=False,
-                        name="stem")(x)
-            x = nn.relu(_group_norm(self.width, self.num_groups)(x))
+                        dtype=self.dtype, name="stem")(x)
+            x = nn.relu(_group_norm(self.width, self.num_groups, dtype=self.dtype)(x))
             x = nn.max_pool(x, (3, 3), strides=(2, 2), padding="SAME")
         for i, num_blocks in enumerate(self.stage_sizes):
             for j in range(num_blocks):
                 strides = 2 if i > 0 and j == 0 else 1
                 x = self.block_cls(features=self.width * 2**i, strides=strides,
-                                   num_groups=self.num_groups)(x)
+                                   num_groups=self.num_groups, dtype=self.dtype)(x)
+        x = x.astype(jnp.float32)
         if self.pool:
             x = jnp.mean(x, axis=(-3, -2))
         return x
@@ -128,8 +138,21 @@ ResNet50 = functools.partial(ResNet, stage_sizes=(3, 4, 6, 3), block_cls=Bottlen
 RESNETS = {"resnet18": ResNet18, "resnet50": ResNet50}
 
 
+DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+
+
+def compute_dtype(name: str) -> Any:
+    """``"float32"`` or ``"bfloat16"`` -> the jnp dtype (configs hold the name)."""
+    if name not in DTYPES:
+        raise ValueError(f"dtype={name!r}: must be one of {tuple(DTYPES)}")
+    return DTYPES[name]
+
+
 def make_resnet(name: str, **kwargs) -> ResNet:
-    """ResNet by name (``"resnet18"`` or ``"resnet50"``); other kwargs go to ``ResNet``."""
+    """ResNet by name (``"resnet18"`` or ``"resnet50"``); other kwargs go to ``ResNet``
+    (``dtype`` may be given by name, ``"bfloat16"``)."""
     if name not in RESNETS:
         raise ValueError(f"resnet name={name!r}: must be one of {tuple(RESNETS)}")
+    if isinstance(kwargs.get("dtype"), str):
+        kwargs["dtype"] = compute_dtype(kwargs["dtype"])
     return RESNETS[name](**kwargs)

@@ -26,6 +26,7 @@ EXPLORE_MODES = ("e2cl", "random")
 ACTION_EMBEDDINGS = ("ba", "random")
 SEGMENTERS = ("oracle", "noisy")
 RESNETS = ("resnet18", "resnet50")
+DTYPES = ("float32", "bfloat16")       # model.dtype (F_theta compute dtype)
 PRESETS = ("paper", "tiny")
 
 
@@ -69,6 +70,7 @@ def default_config() -> ml_collections.ConfigDict:
     m.grid = 2                          # F_theta's last map average-pooled to grid x grid
     m.num_groups = 32                   # GroupNorm groups
     m.small_stem = -1                   # 1: 3x3 stride-1 stem, 0: standard, -1: auto (< 64 px)
+    m.dtype = "float32"                 # F_theta's compute dtype; "bfloat16": mixed precision
     m.policy_hidden = (256,)            # pi_theta's MLP over F_theta's features
     m.ba_hidden = (512,)                # BA head (shared over the l actions of a window)
     m.action_embed = (32, 32)           # a_hat = MLP(one_hot(a)) (Eq. 2)
@@ -175,6 +177,7 @@ def validate(cfg: ml_collections.ConfigDict, num_devices: int = 1) -> None:
     for name in ("width", "num_groups", "proj_hidden", "embed_dim", "grid"):
         _check(_int(m[name]) and m[name] > 0, f"model.{name}", m[name], "an int > 0")
     _check(m.small_stem in (-1, 0, 1), "model.small_stem", m.small_stem, "-1 (auto), 0 or 1")
+    _check(m.dtype in DTYPES, "model.dtype", m.dtype, f"one of {tuple(DTYPES)}")
     for name in ("policy_hidden", "ba_hidden", "action_embed", "pointnet", "stage_sizes"):
         v = m[name]
         empty_ok = name in ("policy_hidden", "stage_sizes")
