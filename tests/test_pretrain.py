@@ -106,6 +106,7 @@ def test_config_validation_names_the_field():
     validate(tiny_config())
     for field, value in [("ecl.l", 16), ("ecl.explore", "curious"), ("ecl.rv_group_envs", 3),
                          ("env.area_cell", 0.12), ("model.resnet", "vgg"), ("model.dtype", "float16"),
+                         ("ecl.rv_frame", "previous"),
                          ("aug.hue", 0.7)]:
         with pytest.raises(ValueError, match=field.replace(".", r"\.")):
             validate(override_config(tiny_config(), {field: value}))
@@ -207,6 +208,28 @@ def test_rv_rises_with_distinct_frames_and_ra_with_distinct_actions():
     assert make_intrinsic_reward_fn(override_config(cfg, {"ecl.use_rv": False,
                                                           "ecl.use_ra": False}), net) is None
     assert make_intrinsic_reward_fn(override_config(cfg, {"ecl.explore": "random"}), net) is None
+
+
+def test_rv_credits_the_action_that_produced_the_frame():
+    """Off-by-one check of the reward: a_t earns R_V of o_{t+1}; across an episode start, or
+    past the rollout's end, it earns the rollout's mean R_V."""
+    cfg = toy_config(**{"ecl.center_rewards": False, "ecl.use_ra": False, "aug.crop_scale": (1.0, 1.0),
+                        "aug.crop_ratio": (1.0, 1.0), "aug.jitter_prob": 0.0, "aug.gray_prob": 0.0})
+    net = make_network(cfg, (SIZE, SIZE))
+    ro = toy_rollout(t=8, b=2)
+    params = init_params(net, ro.obs)
+    rgb = jnp.zeros_like(ro.obs["rgb"]).at[5, 0].set(ro.obs["rgb"][5, 0])   # one distinct frame
+    ro = ro.replace(obs=dict(ro.obs, rgb=rgb))
+    now = jax.jit(make_intrinsic_reward_fn(override_config(cfg, {"ecl.rv_frame": "current"}), net, None))
+    nxt = jax.jit(make_intrinsic_reward_fn(cfg, net, None))
+    r_now, r_next = np.asarray(now(params, ro)["rv"]), np.asarray(nxt(params, ro)["rv"])
+    assert np.unravel_index(np.argmax(r_now), r_now.shape) == (5, 0)
+    assert np.unravel_index(np.argmax(r_next), r_next.shape) == (4, 0)     # the move into o_5
+    np.testing.assert_allclose(r_next[:-1], r_now[1:], rtol=1e-6)
+    np.testing.assert_allclose(r_next[-1], r_now.mean(), rtol=1e-6)        # o_8 is not in the rollout
+    cut = np.asarray(nxt(params, ro.replace(reset=ro.reset.at[5, 0].set(True)))["rv"])
+    np.testing.assert_allclose(cut[4, 0], r_now.mean(), rtol=1e-6)         # o_5 opens a new episode
+    np.testing.assert_allclose(cut[4, 1], r_next[4, 1], rtol=1e-6)
 
 
 def _param_grads(cfg, net, params, ro):

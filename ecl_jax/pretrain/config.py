@@ -26,6 +26,7 @@ EXPLORE_MODES = ("e2cl", "random")
 ACTION_EMBEDDINGS = ("ba", "random")
 SEGMENTERS = ("oracle", "noisy")
 RESNETS = ("resnet18", "resnet50")
+RV_FRAMES = ("next", "current")        # ecl.rv_frame
 DTYPES = ("float32", "bfloat16")       # model.dtype (F_theta compute dtype)
 PRESETS = ("paper", "tiny")
 
@@ -92,6 +93,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.l = 4                             # BA/GC windows: l actions between l + 1 frames
     c.ba_stride = 1                     # BA windows start every ba_stride steps
     c.gc_stride = 0                     # GC windows every gc_stride steps (0: l + 1, disjoint)
+    c.rv_frame = "next"                 # a_t earns R_V of o_{t+1} (the frame it produced); "current": of o_t
     c.rv_group_envs = 4                 # R_V/R_A batch N = rv_group_envs * rollout_length frames
     c.center_rewards = True             # subtract the batch mean of R_Exp (a per-update constant)
     c.action_embedding = "ba"           # "ba": trained as BA's class prototypes; "random": fixed
@@ -200,6 +202,7 @@ def validate(cfg: ml_collections.ConfigDict, num_devices: int = 1) -> None:
     _check(_int(c.gc_stride) and c.gc_stride >= 0, "ecl.gc_stride", c.gc_stride,
            "an int >= 0 (0: l + 1)")
     local = p.num_envs // num_devices
+    _check(c.rv_frame in RV_FRAMES, "ecl.rv_frame", c.rv_frame, f"one of {RV_FRAMES}")
     _check(_int(c.rv_group_envs) and c.rv_group_envs > 0 and local % c.rv_group_envs == 0,
            "ecl.rv_group_envs", c.rv_group_envs,
            f"an int > 0 dividing the envs per device ({local})")

@@ -24,6 +24,10 @@ rollout would need a 32k x 32k similarity matrix otherwise). A frame scores high
 unlike the other frames of the group, its own trajectory's included: revisiting a view,
 standing against a wall or spinning in place is penalised. The frames are encoded one time
 step at a time (``lax.map``) so the activations of ``2 B`` images, not ``2 T B``, are live.
+The action ``a_t`` is credited with R_V of the frame it produced, ``o_{t+1}``
+(:func:`credit_next_frame`; Eq. 2 likewise pairs each frame with the action that collected
+it); ``ecl.rv_frame = "current"`` credits it with ``o_t``, the frame it was taken at, which
+the policy cannot change by acting (the paper-budget run in RESULTS.md used that reading).
 
 **R_A** (Eq. 2): ``a_hat = Normalize(MLP(a))`` of each action, the diversity reading of
 :func:`ecl_jax.rl.losses.action_diversity_reward` over the same groups, times ``alpha``.
@@ -185,6 +189,21 @@ def make_views_fn(network: E2CLNetwork, aug: AugmentConfig):
     return views
 
 
+def credit_next_frame(rv: jnp.ndarray, reset: jnp.ndarray,
+                      axis_name: Optional[str] = AXIS) -> jnp.ndarray:
+    """``[T, B]`` R_V of each frame ``o_t`` -> the reward of the action ``a_t``: R_V of the
+    frame it produced, ``o_{t+1}``. Where that frame is not in the rollout (``t = T - 1``) or
+    opens a new episode (``reset[t + 1]``; the auto-reset shows the next episode's first frame
+    instead of the one ``a_t`` produced) the reward is the rollout's mean R_V (averaged over
+    ``axis_name`` when given), so that those steps are neither favoured nor penalised."""
+    fill = jnp.mean(rv)
+    if axis_name is not None:
+        fill = jax.lax.pmean(fill, axis_name)
+    nxt = jnp.concatenate([rv[1:], jnp.zeros_like(rv[:1])])
+    missing = jnp.concatenate([reset[1:], jnp.ones_like(reset[:1])]).astype(bool)
+    return jnp.where(missing, fill, nxt)
+
+
 def make_intrinsic_reward_fn(cfg, network: E2CLNetwork, axis_name: Optional[str] = AXIS):
     """The trainer's ``intrinsic_reward_fn`` for R_Exp (``None`` when it has no term).
 
@@ -211,7 +230,10 @@ def make_intrinsic_reward_fn(cfg, network: E2CLNetwork, axis_name: Optional[str]
             rv = jax.vmap(functools.partial(losses.visual_contrastive_reward, tau=c.tau_v,
                                             literal=c.rv_literal))(group(z1, b, t),
                                                                    group(z2, b, t))
-            terms["rv"] = ungroup(rv, b, t)
+            rv = ungroup(rv, b, t)                                   # R_V of obs[t]
+            if c.rv_frame == "next":
+                rv = credit_next_frame(rv, rollout.reset, axis_name)
+            terms["rv"] = rv
         if c.use_ra:
             a_hat = l2_normalize(network.apply(params, rollout.action,
                                                method=E2CLNetwork.embed_actions))
