@@ -14,7 +14,6 @@ import argparse
 import datetime
 import json
 import shlex
-import statistics
 import sys
 import time
 from typing import Callable
@@ -22,6 +21,8 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from bench_common import time_call  # sibling module (experiments/ is on sys.path)
 
 SUITES: dict[str, Callable[[argparse.Namespace], list[dict]]] = {}
 SUITE_FLAGS: dict[str, Callable[[argparse.ArgumentParser], None]] = {}
@@ -37,18 +38,6 @@ def suite(name: str, flags: "Callable[[argparse.ArgumentParser], None] | None" =
             SUITE_FLAGS[name] = flags
         return fn
     return register
-
-
-def time_call(fn, *args, min_time: float = 1.0, min_reps: int = 3, max_reps: int = 100) -> float:
-    """Median seconds per call of ``fn(*args)`` after one warm-up call (compile excluded)."""
-    jax.block_until_ready(fn(*args))
-    times, total = [], 0.0
-    while len(times) < min_reps or (total < min_time and len(times) < max_reps):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - start)
-        total += times[-1]
-    return statistics.median(times)
 
 
 def parse_res(text: str) -> list[tuple[int, int]]:
@@ -252,7 +241,8 @@ def _env_flags(p: argparse.ArgumentParser) -> None:
 def env_suite(args) -> list[dict]:
     import benchmark_env
 
-    return benchmark_env.run(parse_ints(args.env_batches), parse_res(args.env_res), args.env_steps, args.env_scenes)
+    return benchmark_env.run(parse_ints(args.env_batches), parse_res(args.env_res), args.env_steps, args.env_scenes,
+                             min_time=args.min_time)
 
 
 def _ppo_flags(p: argparse.ArgumentParser) -> None:
@@ -273,7 +263,8 @@ def ppo_suite(args) -> list[dict]:
     import benchmark_ppo
 
     return [benchmark_ppo.run(args.ppo_envs, parse_res(args.ppo_res)[0], args.ppo_rollout, args.ppo_resnet, width,
-                              args.ppo_epochs, args.ppo_minibatches, args.ppo_updates, args.ppo_scenes)
+                              args.ppo_epochs, args.ppo_minibatches, args.ppo_updates, args.ppo_scenes,
+                              min_time=args.min_time)
             for width in parse_ints(args.ppo_width)]
 
 
@@ -292,7 +283,7 @@ def agent_suite(args) -> list[dict]:
     import benchmark_agent
 
     return benchmark_agent.run(parse_ints(args.agent_batches), parse_res(args.agent_res), args.agent_steps,
-                               args.agent_scenes, args.agent_name, args.agent_segmenter)
+                               args.agent_scenes, args.agent_name, args.agent_segmenter, min_time=args.min_time)
 
 
 def _mapping_suite():
@@ -307,7 +298,13 @@ _mapping_suite()
 def _pretrain_suite():
     import benchmark_pretrain
 
-    suite("pretrain", benchmark_pretrain.add_flags)(benchmark_pretrain.run_from_args)
+    def flags(p: argparse.ArgumentParser) -> None:
+        benchmark_pretrain.add_flags(p)
+        p.add_argument("--pretrain-config", action="append", default=[], metavar="FIELD=VALUE",
+                       help="override of the pretraining config (repeatable), as benchmark_pretrain.py's "
+                            "--config.FIELD=VALUE, e.g. --pretrain-config=model.stage_sizes='(1,1)'")
+
+    suite("pretrain", flags)(lambda args: benchmark_pretrain.run_from_args(args, overrides=args.pretrain_config))
 
 
 _pretrain_suite()

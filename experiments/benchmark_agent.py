@@ -17,8 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-from benchmark_env import best_time as _time  # noqa: E402  (sibling script)
+import bench_common  # sibling module (experiments/ is on sys.path)
 
 
 def agent_cfg_window() -> int:
@@ -42,60 +41,57 @@ def planner_call(window: int, batch: int, cell: float = 0.1):
 
 
 def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name: str = "fbe",
-        segmenter: str = "noisy") -> list[dict]:
+        segmenter: str = "noisy", min_time: float = 0.0) -> list[dict]:
+    """One row per resolution and batch. The goal's pair is timed and printed first: the
+    environment alone, then the agent (each line as soon as it is measured, with its compile
+    seconds); then the environment with mapping under random moves and one geodesic solve.
+    ``min_time``: seconds of timed calls per figure (at least 3 calls)."""
+    from brax.envs.wrappers.training import VmapWrapper
+
     import ecl_jax.agents.modular  # noqa: F401
     from ecl_jax.agents import get_agent
     from ecl_jax.mapping import MappingWrapper
     from ecl_jax.perception.segmenter import make_segmenter
-    from ecl_jax.scenes.build import generate_split
-    from ecl_jax.scenes.config import HouseConfig
-    from ecl_jax.scenes.pool import make_pool
-    from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
-    from ecl_jax.sim.episodes import generate_episodes
     from ecl_jax.sim.evaluate import agent_view
     from ecl_jax.sim.wrappers import AutoResetWrapper
 
-    cfg = HouseConfig()
-    houses, nav, _ = generate_split("train", num_scenes, cfg=cfg, progress=False)
-    pool = make_pool(houses, cfg, navigation=nav)
-    episodes = generate_episodes(pool.navigation, 2048, seed=0, pool_fingerprint=pool.fingerprint)
     rows = []
     for (h, w) in resolutions:
-        base = AutoResetWrapper(ObjectNavEnv(pool, episodes, EnvConfig(height=h, width=w)))
+        base = AutoResetWrapper(bench_common.make_env(num_scenes, (h, w)))
         mapped = MappingWrapper(base, make_segmenter(segmenter))
         agent = get_agent(agent_name, mapped)
         for batch in batches:
-            def rollout_fn(env, use_agent):
-                step = jax.vmap(env.step)
-
-                @jax.jit
-                def rollout(state, carry, key):
-                    def body(loop, key):
-                        state, carry = loop
-                        keys = jax.random.split(key, batch)
-                        if use_agent:
-                            carry, action = jax.vmap(agent.act)(carry, agent_view(state), keys)
-                        else:
-                            action = jax.random.randint(key, (batch,), 1, 4)
-                        state = step(state, action)
-                        return (state, carry), state.reward.sum()
-                    return jax.lax.scan(body, (state, carry), jax.random.split(key, steps))
-                return rollout
-
-            keys = jax.random.split(jax.random.PRNGKey(0), batch)
-            carry = jax.vmap(agent.init)(keys)
-            env_state = jax.jit(jax.vmap(base.reset))(keys)
-            map_state = jax.jit(jax.vmap(mapped.reset))(keys)
-            env_s = _time(rollout_fn(base, False), env_state, carry, jax.random.PRNGKey(1))
-            map_s = _time(rollout_fn(mapped, False), map_state, carry, jax.random.PRNGKey(1))
-            agent_s = _time(rollout_fn(mapped, True), map_state, carry, jax.random.PRNGKey(1))
             n = batch * steps
-            plan_ms = 1e3 * _time(planner_call(agent_cfg_window(), batch))
+            label = f"agent {agent_name} batch {batch} {h}x{w}:"
+
+            def policy(carry, state, key):
+                return jax.vmap(agent.act)(carry, agent_view(state), jax.random.split(key, batch))
+
+            def rollout(env, use_agent):
+                return bench_common.make_rollout(VmapWrapper(env).step, batch, steps, first_action=1,
+                                                 policy=policy if use_agent else None)
+
+            keys = bench_common.batch_keys(batch)
+            carry = jax.vmap(agent.init)(keys)
+            env_state = jax.jit(VmapWrapper(base).reset)(keys)
+            env_t = bench_common.time_steps(rollout(base, False), env_state, jax.random.PRNGKey(1), steps=n,
+                                            min_time=min_time)
+            print(f"# {label} env alone {env_t.steps_per_s:,.0f} steps/s (compile {env_t.compile_s:.1f} s)", flush=True)
+            del env_state
+            map_state = jax.jit(VmapWrapper(mapped).reset)(keys)
+            agent_t = bench_common.time_steps(rollout(mapped, True), (map_state, carry), jax.random.PRNGKey(1),
+                                              steps=n, min_time=min_time)
+            print(f"# {label} {agent_t.steps_per_s:,.0f} steps/s (compile {agent_t.compile_s:.1f} s) beside env alone "
+                  f"{env_t.steps_per_s:,.0f} steps/s", flush=True)
+            map_t = bench_common.time_steps(rollout(mapped, False), map_state, jax.random.PRNGKey(1), steps=n,
+                                            min_time=min_time)
+            plan_ms = 1e3 * bench_common.time_call(planner_call(agent_cfg_window(), batch), min_time=min_time)
             row = {"batch": batch, "res": f"{h}x{w}", "agent": agent_name, "segmenter": segmenter,
-                   "agent_steps_per_s": n / agent_s, "env_mapping_steps_per_s": n / map_s, "env_steps_per_s": n / env_s,
-                   "mapping_overhead": map_s / env_s - 1.0, "geodesic_ms_per_batch_call": plan_ms}
+                   "agent_steps_per_s": agent_t.steps_per_s, "env_mapping_steps_per_s": map_t.steps_per_s,
+                   "env_steps_per_s": env_t.steps_per_s, "mapping_overhead": map_t.seconds / env_t.seconds - 1.0,
+                   "geodesic_ms_per_batch_call": plan_ms}
             rows.append(row)
-            print(f"agent {agent_name} batch {batch} {h}x{w}: {row['agent_steps_per_s']:10,.0f} steps/s; env+maps "
+            print(f"{label} {row['agent_steps_per_s']:10,.0f} steps/s; env+maps "
                   f"{row['env_mapping_steps_per_s']:10,.0f}; env alone {row['env_steps_per_s']:10,.0f} "
                   f"(mapping adds {100 * row['mapping_overhead']:.0f}%); one full geodesic solve for the batch "
                   f"{plan_ms:.1f} ms", flush=True)

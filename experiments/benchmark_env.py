@@ -11,51 +11,29 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
+
+import bench_common  # sibling module (experiments/ is on sys.path)
 
 
-def best_time(fn, *args, repeats: int = 3) -> float:
-    """Best of ``repeats`` wall-clock seconds of ``fn(*args)`` after a warm-up call."""
-    out = fn(*args)
-    jax.block_until_ready(out)
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - start)
-    return best
-
-
-def run(batches, resolutions, steps: int = 32, num_scenes: int = 25, split: str = "train") -> list[dict]:
+def run(batches, resolutions, steps: int = 32, num_scenes: int = 25, split: str = "train",
+        min_time: float = 0.0) -> list[dict]:
+    """One row per resolution and batch: ``env_steps_per_s`` (steps of the whole batch per
+    second, ``steps``-step rollouts) and ``render_frames_per_s`` (the renderer alone, same
+    scenes and poses). ``min_time``: seconds of timed calls per figure (at least 3 calls)."""
     from ecl_jax.render import make_renderer
-    from ecl_jax.scenes.build import generate_split
-    from ecl_jax.scenes.config import HouseConfig
-    from ecl_jax.scenes.pool import make_pool
-    from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
-    from ecl_jax.sim.episodes import generate_episodes
     from ecl_jax.sim.wrappers import wrap_for_training
 
-    cfg = HouseConfig()
-    houses, nav, _ = generate_split(split, num_scenes, cfg=cfg, progress=False)
-    pool = make_pool(houses, cfg, navigation=nav)
-    episodes = generate_episodes(pool.navigation, 2048, seed=0, pool_fingerprint=pool.fingerprint)
     rows = []
     for (h, w) in resolutions:
-        env = ObjectNavEnv(pool, episodes, EnvConfig(height=h, width=w))
+        env = bench_common.make_env(num_scenes, (h, w), split)
+        pool = env.pool
         batched = wrap_for_training(env)
         render = make_renderer(env.camera, pool.geometry.geom_type)
         for batch in batches:
-            @jax.jit
-            def rollout(state, key):
-                def body(state, key):
-                    actions = jax.random.randint(key, (batch,), 0, 4)
-                    state = batched.step(state, actions)
-                    return state, state.reward.sum()
-                return jax.lax.scan(body, state, jax.random.split(key, steps))
+            rollout = bench_common.make_rollout(batched.step, batch, steps)
 
             @jax.jit
             def render_only(scenes, poses):
@@ -65,14 +43,15 @@ def run(batches, resolutions, steps: int = 32, num_scenes: int = 25, split: str 
                     return carry + frame.depth.sum(), None
                 return jax.lax.scan(body, 0.0, poses)[0]
 
-            state = jax.jit(batched.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
-            seconds = best_time(rollout, state, jax.random.PRNGKey(1))
+            state = jax.jit(batched.reset)(bench_common.batch_keys(batch))
+            env_t = bench_common.time_steps(rollout, state, jax.random.PRNGKey(1), steps=batch * steps,
+                                            min_time=min_time)
             scenes = state.pipeline_state.scene
             poses = jnp.broadcast_to(jnp.concatenate([state.pipeline_state.xy, state.pipeline_state.yaw[:, None]], -1),
                                      (steps, batch, 3))
-            render_s = best_time(render_only, scenes, poses)
-            rows.append({"batch": batch, "res": f"{h}x{w}", "env_steps_per_s": batch * steps / seconds,
-                         "render_frames_per_s": batch * steps / render_s})
+            render_t = bench_common.time_steps(render_only, scenes, poses, steps=batch * steps, min_time=min_time)
+            rows.append({"batch": batch, "res": f"{h}x{w}", "env_steps_per_s": env_t.steps_per_s,
+                         "render_frames_per_s": render_t.steps_per_s})
             print(f"env  batch {batch:5d} {h}x{w}: {rows[-1]['env_steps_per_s']:12,.0f} steps/s   "
                   f"(renderer alone {rows[-1]['render_frames_per_s']:12,.0f} frames/s)", flush=True)
     return rows

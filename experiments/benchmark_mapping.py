@@ -3,7 +3,7 @@
 Called by ``experiments/benchmark.py --suite=mapping``; also runnable alone:
 
     python experiments/benchmark_mapping.py --batches=1024 --res=128x128
-    python experiments/benchmark_mapping.py --batches=4 --res=16x16 --steps=2 --scenes=1 --map-size=320   # CPU smoke
+    python experiments/benchmark_mapping.py --batches=4 --res=16x16 --steps=2 --scenes=1 --map-size=512   # CPU smoke
 
 Rows, per batch and resolution (all measured in the same run, random actions with
 fresh-episode auto-reset, as ``--suite=env``):
@@ -23,32 +23,20 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-
-def _timed_loop(fn, state, *args, repeats: int = 3):
-    """Best seconds per call of ``state = fn(state, *args)`` (the state is threaded, so it may be donated)."""
-    state = fn(state, *args)
-    jax.block_until_ready(state)
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        state = fn(state, *args)
-        jax.block_until_ready(state)
-        best = min(best, time.perf_counter() - start)
-    return best, state
-
-
-from benchmark_env import best_time as _time  # noqa: E402  (sibling script)
+import bench_common  # sibling module (experiments/ is on sys.path)
 
 
 def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str = "train", map_size=None,
         segmenter: str = "noisy", neighbours_every_step: bool = False, knn: bool = True, brute: bool = True,
-        window: int = 16, repeats: int = 3, knn_batch: int = 128) -> list[dict]:
+        window: int = 16, repeats: int = 3, knn_batch: int = 128, min_time: float = 0.0) -> list[dict]:
+    """The rows of the module docstring. The goal's pair (env alone, then env + mapping) is
+    timed and printed first at each batch and resolution, each line as soon as it is measured
+    (with its compile seconds), before the pieces compile. ``repeats``: timed calls at least
+    per figure, ``min_time``: seconds of them at least."""
     from brax.envs.wrappers.training import VmapWrapper
 
     from ecl_jax.mapping import cloud as cloud_lib
@@ -57,54 +45,55 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str =
     from ecl_jax.mapping.neighbours import grid_pass, knn_brute, knn_grid
     from ecl_jax.mapping.wrapper import MappingWrapper
     from ecl_jax.perception.segmenter import make_segmenter
-    from ecl_jax.scenes.build import generate_split
-    from ecl_jax.scenes.config import HouseConfig
-    from ecl_jax.scenes.pool import make_pool
-    from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
-    from ecl_jax.sim.episodes import generate_episodes
     from ecl_jax.sim.wrappers import AutoResetWrapper, wrap_for_training
 
-    cfg = HouseConfig()
-    houses, nav, _ = generate_split(split, num_scenes, cfg=cfg, progress=False)
-    pool = make_pool(houses, cfg, navigation=nav)
-    episodes = generate_episodes(pool.navigation, 2048, seed=0, pool_fingerprint=pool.fingerprint)
     map_cfg = MapConfig() if map_size is None else MapConfig(size=map_size)
     cloud_cfg = CloudConfig(window=window, neighbours_every_step=neighbours_every_step)
     seg = make_segmenter(segmenter)
     print(f"# map {map_cfg.size}x{map_cfg.size}x{map_cfg.num_channels} uint8, cell {map_cfg.cell_size} m; "
           f"cloud {cloud_cfg.points_per_frame} x {cloud_cfg.window} points; segmenter {segmenter}", flush=True)
+    timing = dict(min_time=min_time, min_reps=repeats)
     rows = []
     for (h, w) in resolutions:
-        env = ObjectNavEnv(pool, episodes, EnvConfig(height=h, width=w))
+        env = bench_common.make_env(num_scenes, (h, w), split)
         plain = wrap_for_training(env)
         mapper = MappingWrapper(AutoResetWrapper(env), seg, map_cfg, cloud_cfg)
         mapped = VmapWrapper(mapper)
         for batch in batches:
             row = {"batch": batch, "res": f"{h}x{w}", "map": map_cfg.size}
+            frames = batch * steps
+            label = f"# mapping batch {batch} {h}x{w}:"
+            compile_s = {}
 
-            def make_rollout(batched):
-                def rollout(state, key):
-                    def body(state, key):
-                        state = batched.step(state, jax.random.randint(key, (batch,), 0, 4))
-                        return state, state.reward.sum()
-                    return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
-                return jax.jit(rollout, donate_argnums=0)
+            def timed(name, fn, *args, thread=False, reps=None):
+                t = bench_common.time_steps(fn, *args, steps=frames, thread=thread,
+                                            **(timing if reps is None else dict(timing, min_reps=reps)))
+                compile_s[name] = t.compile_s
+                return t
 
-            keys = jax.random.split(jax.random.PRNGKey(0), batch)
+            # The env alone: the program of --suite=env (each call from the same reset state).
+            keys = bench_common.batch_keys(batch)
             state = jax.jit(plain.reset)(keys)
-            sec, state = _timed_loop(make_rollout(plain), state, jax.random.PRNGKey(1), repeats=repeats)
-            row["env_steps_per_s"] = batch * steps / sec
+            env_t = timed("env", bench_common.make_rollout(plain.step, batch, steps), state, jax.random.PRNGKey(1))
+            row["env_steps_per_s"], env_s = env_t.steps_per_s, env_t.seconds
+            print(f"{label} env alone {env_t.steps_per_s:,.0f} steps/s (compile {env_t.compile_s:.1f} s)", flush=True)
             obs = state.obs
-            del state
+            del state, env_t
             mstate = jax.jit(mapped.reset)(keys)
-            msec, mstate = _timed_loop(make_rollout(mapped), mstate, jax.random.PRNGKey(1), repeats=repeats)
-            row["mapped_steps_per_s"] = batch * steps / msec
-            row["overhead"] = msec / sec - 1.0
+            mapped_t = timed("mapped", bench_common.make_rollout(mapped.step, batch, steps, donate=True),
+                             mstate, jax.random.PRNGKey(1), thread=True)
+            row["mapped_steps_per_s"] = mapped_t.steps_per_s
+            row["overhead"] = mapped_t.seconds / env_s - 1.0
+            print(f"{label} env + segmenter + M2D + M3D {mapped_t.steps_per_s:,.0f} steps/s "
+                  f"(compile {mapped_t.compile_s:.1f} s): mapping adds {100 * row['overhead']:.0f}% to the env step "
+                  f"(goal <= 50%)", flush=True)
+            mstate = mapped_t.state
+            del mapped_t
             maps = {"map2d": mstate.info["map2d"], "map3d": mstate.info["map3d"]}
             fused = mstate.info.get("cloud")
             del mstate
 
-            # Mapping alone on fixed observations (the maps are threaded through a scan).
+            # Mapping alone on fixed observations (the first frames; the maps are threaded through a scan).
             obs_b = obs
 
             def vm_full(maps, key):
@@ -115,8 +104,10 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str =
                     return out, None
                 return jax.lax.scan(body, maps, jax.random.split(key, steps))[0]
 
-            sec_map, maps = _timed_loop(jax.jit(vm_full, donate_argnums=0), maps, jax.random.PRNGKey(2), repeats=repeats)
-            row["map_updates_per_s"] = batch * steps / sec_map
+            full_t = timed("map_updates", jax.jit(vm_full, donate_argnums=0), maps, jax.random.PRNGKey(2), thread=True)
+            row["map_updates_per_s"] = full_t.steps_per_s
+            maps = full_t.state
+            del full_t
 
             def vm_segment(key):
                 def body(c, key):
@@ -124,7 +115,7 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str =
                     return c + p[:, 0, 0, 0].sum(), None
                 return jax.lax.scan(body, 0.0, jax.random.split(key, steps))[0]
 
-            row["segment_per_s"] = batch * steps / _time(jax.jit(vm_segment), jax.random.PRNGKey(3), repeats=repeats)
+            row["segment_per_s"] = timed("segment", jax.jit(vm_segment), jax.random.PRNGKey(3)).steps_per_s
             probs = jax.jit(jax.vmap(seg))(obs_b["semantic"], obs_b["depth"], jax.random.split(jax.random.PRNGKey(4), batch))
 
             def vm_map2d(m2, probs):
@@ -133,9 +124,9 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str =
                         m2, obs_b["depth"], probs, obs_b["pose"]), None
                 return jax.lax.scan(body, m2, None, length=steps)[0]
 
-            sec2, m2 = _timed_loop(jax.jit(vm_map2d, donate_argnums=0), maps["map2d"], probs, repeats=repeats)
-            row["map2d_per_s"] = batch * steps / sec2
-            del m2, maps
+            row["map2d_per_s"] = timed("map2d", jax.jit(vm_map2d, donate_argnums=0), maps["map2d"], probs,
+                                       thread=True).steps_per_s
+            del maps
 
             def vm_map3d(w3, probs, key):
                 def body(w3, key):
@@ -147,28 +138,31 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str =
                 return jax.lax.scan(body, w3, jax.random.split(key, steps))[0]
 
             w3 = jax.vmap(lambda _: cloud_lib.init_window(cloud_cfg))(jnp.arange(batch))
-            sec3, _ = _timed_loop(jax.jit(vm_map3d, donate_argnums=0), w3, probs, jax.random.PRNGKey(5), repeats=repeats)
-            row["map3d_per_s"] = batch * steps / sec3
+            row["map3d_per_s"] = timed("map3d", jax.jit(vm_map3d, donate_argnums=0), w3, probs, jax.random.PRNGKey(5),
+                                       thread=True).steps_per_s
 
             if knn and fused is not None:
                 k = cloud_cfg.neighbours
                 nk = min(batch, knn_batch)  # the brute force's memory is nk x block x Q floats
                 fused = jax.tree.map(lambda x: x[:nk], fused)
-                grid_fn = jax.jit(jax.vmap(lambda x, v: knn_grid(x, v, k, cell=cloud_cfg.knn_cell)))
-                row["knn_grid_per_s"] = nk / _time(grid_fn, fused.xyz, fused.valid, repeats=repeats)
-                nb = grid_fn(fused.xyz, fused.valid)
+                grid_t = timed("knn_grid", jax.jit(jax.vmap(lambda x, v: knn_grid(x, v, k, cell=cloud_cfg.knn_cell))),
+                               fused.xyz, fused.valid)
+                row["knn_grid_per_s"] = nk / grid_t.seconds
+                nb = grid_t.compiled(fused.xyz, fused.valid)
                 row["cloud_points"] = float(jnp.mean(fused.num_valid))
                 cert = jax.jit(jax.vmap(lambda x, v: grid_pass(x, v, k, cloud_cfg.knn_cell)[3]))(fused.xyz, fused.valid)
                 row["knn_certified"] = float(jnp.sum(cert) / jnp.maximum(jnp.sum(fused.valid), 1))
                 if brute:
-                    brute_fn = jax.jit(jax.vmap(lambda x, v: knn_brute(x, v, k, block=128)))
-                    row["knn_brute_per_s"] = nk / _time(brute_fn, fused.xyz, fused.valid, repeats=1)
-                    ref = brute_fn(fused.xyz, fused.valid)
+                    brute_t = timed("knn_brute", jax.jit(jax.vmap(lambda x, v: knn_brute(x, v, k, block=128))),
+                                    fused.xyz, fused.valid, reps=1)
+                    row["knn_brute_per_s"] = nk / brute_t.seconds
+                    ref = brute_t.compiled(fused.xyz, fused.valid)
                     row["knn_grid_equals_brute"] = bool(jnp.all(jnp.where(ref.valid, jnp.abs(ref.distance - nb.distance) <= 1e-6, True))
                                                         & jnp.all(ref.valid == nb.valid))
             rows.append(row)
             print("# " + ", ".join(f"{k}={v:,.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
                   flush=True)
+            print(f"{label} compile seconds " + ", ".join(f"{k} {v:.1f}" for k, v in compile_s.items()), flush=True)
     return rows
 
 
@@ -190,7 +184,8 @@ def run_from_args(args: argparse.Namespace) -> list[dict]:
     return run([int(b) for b in args.map_batches.split(",")],
                [tuple(int(v) for v in r.lower().split("x")) for r in args.map_res.split(",")],
                args.map_steps, args.map_scenes, map_size=args.map_size, segmenter=args.segmenter,
-               neighbours_every_step=args.neighbours_every_step, knn=not args.no_knn, brute=not args.no_brute)
+               neighbours_every_step=args.neighbours_every_step, knn=not args.no_knn, brute=not args.no_brute,
+               min_time=args.min_time)
 
 
 def main(argv=None) -> int:

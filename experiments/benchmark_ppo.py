@@ -17,25 +17,22 @@ import time
 import jax
 import numpy as np
 
+import bench_common  # sibling module (experiments/ is on sys.path)
+
 
 def run(num_envs: int, res, rollout_length: int = 32, resnet: str = "resnet18", width: int = 64,
-        num_epochs: int = 2, num_minibatches: int = 8, updates: int = 3, num_scenes: int = 25) -> dict:
+        num_epochs: int = 2, num_minibatches: int = 8, updates: int = 3, num_scenes: int = 25,
+        min_time: float = 0.0) -> dict:
+    """One row: ``train_frames_per_s`` (env frames per second consumed by whole PPO updates, mean of
+    ``updates`` after a compiling one) beside ``env_frames_per_s`` (the env alone, same batch,
+    resolution and rollout length, random actions; at least ``updates`` calls and ``min_time`` s)."""
     from ecl_jax.models.objectnav import objectnav_policy
     from ecl_jax.rl.configs import default_config, override_config
     from ecl_jax.rl.ppo import Trainer
-    from ecl_jax.scenes.build import generate_split
-    from ecl_jax.scenes.config import HouseConfig
-    from ecl_jax.scenes.pool import make_pool
-    from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
-    from ecl_jax.sim.episodes import generate_episodes
     from ecl_jax.sim.wrappers import AutoResetWrapper, wrap_for_training
 
     h, w = res
-    cfg = HouseConfig()
-    houses, nav, _ = generate_split("train", num_scenes, cfg=cfg, progress=False)
-    pool = make_pool(houses, cfg, navigation=nav)
-    episodes = generate_episodes(pool.navigation, 2048, seed=0, pool_fingerprint=pool.fingerprint)
-    env = ObjectNavEnv(pool, episodes, EnvConfig(height=h, width=w))
+    env = bench_common.make_env(num_scenes, (h, w))
     config = override_config(default_config(), [
         f"ppo.num_envs={num_envs}", f"ppo.rollout_length={rollout_length}", f"ppo.num_epochs={num_epochs}",
         f"ppo.num_minibatches={num_minibatches}", "ppo.autoreset=env", "ppo.lr=2.5e-5",
@@ -52,24 +49,12 @@ def run(num_envs: int, res, rollout_length: int = 32, resnet: str = "resnet18", 
     train_s = (time.perf_counter() - start) / updates
 
     batched = wrap_for_training(env)
-
-    @jax.jit
-    def env_rollout(s, key):
-        def body(s, key):
-            s = batched.step(s, jax.random.randint(key, (num_envs,), 0, 4))
-            return s, s.reward.sum()
-        return jax.lax.scan(body, s, jax.random.split(key, rollout_length))
-
-    s = jax.jit(batched.reset)(jax.random.split(jax.random.PRNGKey(1), num_envs))
-    jax.block_until_ready(env_rollout(s, jax.random.PRNGKey(2)))
-    start = time.perf_counter()
-    for k in range(updates):
-        out = env_rollout(s, jax.random.PRNGKey(3 + k))
-    jax.block_until_ready(out)
-    env_s = (time.perf_counter() - start) / updates
+    s = jax.jit(batched.reset)(bench_common.batch_keys(num_envs, seed=1))
     frames = num_envs * rollout_length
+    env_t = bench_common.time_steps(bench_common.make_rollout(batched.step, num_envs, rollout_length), s,
+                                    jax.random.PRNGKey(2), steps=frames, min_time=min_time, min_reps=updates)
     row = {"envs": num_envs, "res": f"{h}x{w}", "resnet": f"{resnet}/w{width}", "epochs": num_epochs,
-           "train_frames_per_s": frames / train_s, "env_frames_per_s": frames / env_s,
+           "train_frames_per_s": frames / train_s, "env_frames_per_s": env_t.steps_per_s,
            "update_s": train_s, "loss": float(np.asarray(metrics["loss/total"])) if "loss/total" in metrics else None}
     print(f"ppo  {num_envs} envs {h}x{w} {resnet}(width {width}) x{num_epochs} epochs: "
           f"{row['train_frames_per_s']:10,.0f} frames/s trained  (env alone {row['env_frames_per_s']:10,.0f} frames/s; "

@@ -31,6 +31,8 @@ import time
 import jax
 import jax.numpy as jnp
 
+import bench_common  # sibling module (experiments/ is on sys.path)
+
 PAPER_FRAMES = 819_200
 
 
@@ -49,23 +51,12 @@ def _peak_gb() -> "float | None":
     return None if not stats else stats.get("peak_bytes_in_use", 0) / 2**30
 
 
-def _env_fps(env, num_envs: int, steps: int, reps: int) -> float:
-    """Frames/s of ``steps`` vmapped steps of ``env`` with random moves (STOP excluded)."""
-    @jax.jit
-    def rollout(s, key):
-        def body(s, k):
-            s = jax.vmap(env.step)(s, jax.random.randint(k, (num_envs,), 1, 4))
-            return s, jnp.sum(s.reward)
-        return jax.lax.scan(body, s, jax.random.split(key, steps))
-
-    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(1), num_envs))
-    jax.block_until_ready(rollout(s, jax.random.key(2)))
-    times = []
-    for k in range(reps):
-        t0 = time.perf_counter()
-        jax.block_until_ready(rollout(s, jax.random.key(3 + k)))
-        times.append(time.perf_counter() - t0)
-    return num_envs * steps / statistics.median(times)
+def _env_fps(env, states, num_envs: int, steps: int, reps: int) -> float:
+    """Frames/s of ``steps`` vmapped steps of ``env`` with random moves (STOP excluded) from
+    ``states``, a batch of ``num_envs`` of its states; median of ``reps`` calls."""
+    rollout = bench_common.make_rollout(jax.vmap(env.step), num_envs, steps, first_action=1)
+    return bench_common.time_steps(rollout, states, jax.random.key(2), steps=num_envs * steps,
+                                   min_reps=reps).steps_per_s
 
 
 def run(num_envs: int, res=(128, 128), rollout_length: int = 32, resnet: str = "resnet18",
@@ -104,8 +95,9 @@ def run(num_envs: int, res=(128, 128), rollout_length: int = 32, resnet: str = "
     frames = num_envs * rollout_length
     gflop_frame = enc_flops * passes / 1e9 if enc_flops else None
     peak = _peak_gb()
-    env_fps = _env_fps(env.env, num_envs, rollout_length, max(updates, 2))
-    explore_fps = _env_fps(env, num_envs, rollout_length, max(updates, 2))
+    envs = state.actor.env_state  # the trainer's exploration-env states: no reset to compile
+    env_fps = _env_fps(env.env, envs.pipeline_state, num_envs, rollout_length, max(updates, 2))
+    explore_fps = _env_fps(env, envs, num_envs, rollout_length, max(updates, 2))
     train_fps = frames / update_s
     row = {"envs": num_envs, "res": f"{h}x{w}", "encoder": f"{resnet}/w{width}",
            "epochs x mb": f"{num_epochs}x{num_minibatches}", "train_fps": train_fps,

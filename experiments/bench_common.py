@@ -1,0 +1,144 @@
+"""What the benchmark scripts beside this file share: the scene pool and env they time, a
+jitted random-action rollout, and the timing of it in steps (frames) per second.
+
+Used by ``benchmark.py`` (``time_call``) and the ``benchmark_env`` / ``_mapping`` / ``_agent`` /
+``_ppo`` / ``_pretrain`` suites; imported as a sibling module (``experiments/`` on ``sys.path``,
+as when a script there is run). Every timing is wall-clock seconds after a compiling call, with
+the device work waited for (``jax.block_until_ready``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import statistics
+import time
+from typing import Any, Callable
+
+import jax
+
+NUM_EPISODES = 2048  # episodes drawn for every benchmark pool (seed 0)
+
+
+def time_call(fn, *args, min_time: float = 1.0, min_reps: int = 3, max_reps: int = 100) -> float:
+    """Median seconds per call of ``fn(*args)`` after one warm-up call (compile excluded)."""
+    jax.block_until_ready(fn(*args))
+    times, total = [], 0.0
+    while len(times) < min_reps or (total < min_time and len(times) < max_reps):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+        total += times[-1]
+    return statistics.median(times)
+
+
+# --------------------------------------------------------------------------------------
+# pool and env
+
+
+@functools.lru_cache(maxsize=2)
+def scene_pool(num_scenes: int, split: str = "train", num_episodes: int = NUM_EPISODES):
+    """``(pool, episodes)``: the first ``num_scenes`` scenes of ``split`` (generated
+    deterministically with the default ``HouseConfig``, nothing downloaded) as a
+    ``ScenePool``, and ``num_episodes`` episodes in it (seed 0).
+
+    Cached (the pool is read-only), so suites run one after another in a process (the tests)
+    build it once.
+    """
+    from ecl_jax.scenes.build import generate_split
+    from ecl_jax.scenes.config import HouseConfig
+    from ecl_jax.scenes.pool import make_pool
+    from ecl_jax.sim.episodes import generate_episodes
+
+    cfg = HouseConfig()
+    houses, nav, _ = generate_split(split, num_scenes, cfg=cfg, progress=False)
+    pool = make_pool(houses, cfg, navigation=nav)
+    episodes = generate_episodes(pool.navigation, num_episodes, seed=0, pool_fingerprint=pool.fingerprint)
+    return pool, episodes
+
+
+def make_env(num_scenes: int, res: tuple[int, int], split: str = "train"):
+    """An unwrapped ``ObjectNavEnv`` on :func:`scene_pool` ``(num_scenes, split)`` rendering
+    ``res = (height, width)`` pixel frames (default ``EnvConfig`` otherwise); its pool is
+    ``env.pool``. Batch it with ``wrap_for_training`` or ``VmapWrapper(AutoResetWrapper(env))``."""
+    from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
+
+    pool, episodes = scene_pool(num_scenes, split)
+    height, width = res
+    return ObjectNavEnv(pool, episodes, EnvConfig(height=height, width=width))
+
+
+def batch_keys(batch: int, seed: int = 0) -> jax.Array:
+    """``batch`` PRNG keys, uint32[batch, 2], split from ``PRNGKey(seed)``: one per env."""
+    return jax.random.split(jax.random.PRNGKey(seed), batch)
+
+
+# --------------------------------------------------------------------------------------
+# rollout
+
+
+def make_rollout(step: Callable, batch: int, steps: int, *, first_action: int = 0,
+                 policy: "Callable | None" = None, donate: bool = False):
+    """A jitted ``rollout(state, key) -> state``: ``steps`` steps of a batch of ``batch`` envs
+    under ``jax.lax.scan``, returning the final state (something to block on).
+
+    ``step(state, actions int32[batch]) -> state`` steps the whole batch (``batched.step`` of a
+    ``VmapWrapper``, or ``jax.vmap(env.step)``). Actions are uniform in
+    ``[first_action, NUM_ACTIONS)``, drawn from ``key`` (0 = STOP included; 1 leaves it out), or
+    with ``policy(carry, state, key) -> (carry, actions)`` given, the policy's: then the rolled
+    state is the pair ``(env_state, carry)``. ``donate``: the input state is donated (thread the
+    output into the next call; see :func:`time_steps` ``thread``).
+    """
+    from ecl_jax.sim.motion import NUM_ACTIONS
+
+    def body(loop, key):
+        if policy is None:
+            return step(loop, jax.random.randint(key, (batch,), first_action, NUM_ACTIONS)), None
+        state, carry = loop
+        carry, actions = policy(carry, state, key)
+        return (step(state, actions), carry), None
+
+    def rollout(state, key):
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
+
+    return jax.jit(rollout, donate_argnums=0 if donate else ())
+
+
+# --------------------------------------------------------------------------------------
+# timing
+
+
+@dataclasses.dataclass
+class Timing:
+    """What :func:`time_steps` measured."""
+
+    seconds: float       # median wall-clock seconds per call (compile excluded)
+    steps_per_s: float   # ``steps`` / ``seconds``: env steps (frames) or updates per second
+    compile_s: float     # seconds to trace, lower and compile the call
+    compiled: Any        # the compiled function (call it again without recompiling)
+    state: Any = None    # with ``thread``: the last call's output (the state to go on with)
+
+
+def time_steps(jitted, *args, steps: int = 1, min_time: float = 0.0, min_reps: int = 3,
+               thread: bool = False) -> Timing:
+    """Compiles ``jitted`` (a ``jax.jit`` function) for ``args``, then times it with
+    :func:`time_call`: the median of at least ``min_reps`` calls and ``min_time`` seconds of
+    calls after a warm-up one; ``steps`` is what one call does (e.g. batch x rollout steps),
+    so ``steps_per_s = steps / seconds``.
+
+    ``thread``: ``jitted(state, *rest)`` returns the next state, which is fed into the next
+    call (so the state may be donated); the last one is returned as ``Timing.state``.
+    """
+    start = time.perf_counter()
+    compiled = jitted.lower(*args).compile()
+    compile_s = time.perf_counter() - start
+    box = list(args)
+
+    def call():
+        out = compiled(*box)
+        if thread:
+            box[0] = out
+        return out
+
+    seconds = time_call(call, min_time=min_time, min_reps=min_reps)
+    return Timing(seconds, steps / seconds, compile_s, compiled, box[0] if thread else None)

@@ -1,0 +1,126 @@
+"""Smoke tests of ``experiments/benchmark.py``: each suite runs end to end at a toy size
+(4 envs, 16x16 frames, one scene, one-step rollouts, ``--min-time=0``), writes its ``--json``
+rows, and every speed figure in them is finite and positive.
+
+The figures themselves are meaningless here; what is tested is that the suites run, print
+their goal rows first and keep the rows' columns (they are pasted into BENCHMARKS.md).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+
+import jax
+import pytest
+
+sys.path.insert(0, os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "experiments")))
+
+import benchmark  # noqa: E402  (experiments/benchmark.py, imported as its sibling scripts import each other)
+
+TOY = {"batch": "4", "res": "16x16", "steps": "1", "scenes": "1"}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def quick_compiles(tmp_path_factory):
+    """These programs run a few steps, so compiling is nearly all of their time: compile with
+    most XLA optimisations off, and let suites share the programs they have in common (the same
+    env's reset and rollout) through a persistent compilation cache in a temporary folder. Both
+    settings are put back after this module."""
+    from jax.experimental.compilation_cache import compilation_cache
+
+    settings = {"jax_disable_most_optimizations": True,
+                "jax_compilation_cache_dir": str(tmp_path_factory.mktemp("jax_cache")),
+                "jax_persistent_cache_min_compile_time_secs": 0.0,
+                "jax_persistent_cache_min_entry_size_bytes": 0}
+    old = {name: jax.config.values[name] for name in settings}
+    for name, value in settings.items():
+        jax.config.update(name, value)
+    compilation_cache.reset_cache()
+    yield
+    for name, value in old.items():
+        jax.config.update(name, value)
+    compilation_cache.reset_cache()
+
+
+def run_suite(tmp_path, suite: str, *flags: str) -> dict:
+    out = tmp_path / f"{suite}.json"
+    assert benchmark.main([f"--suite={suite}", "--min-time=0", f"--json={out}", *flags]) == 0
+    result = json.loads(out.read_text())
+    assert result["suite"] == suite and result["rows"], result
+    return result
+
+
+def assert_speeds(row: dict, keys) -> None:
+    for key in keys:
+        value = row[key]
+        assert isinstance(value, float) and math.isfinite(value) and value > 0, (key, value)
+
+
+def test_env_suite(tmp_path):
+    result = run_suite(tmp_path, "env", f"--env-batches={TOY['batch']}", f"--env-res={TOY['res']}",
+                       f"--env-steps={TOY['steps']}", f"--env-scenes={TOY['scenes']}")
+    (row,) = result["rows"]
+    assert list(row) == ["batch", "res", "env_steps_per_s", "render_frames_per_s"]
+    assert (row["batch"], row["res"]) == (4, "16x16")
+    assert_speeds(row, ["env_steps_per_s", "render_frames_per_s"])
+
+
+def test_mapping_suite_prints_the_goal_pair_first(tmp_path, capsys):
+    from ecl_jax.mapping.config import MapConfig
+
+    # The default map size, as the agent suite's: the two share the mapped env's reset program.
+    result = run_suite(tmp_path, "mapping", f"--map-batches={TOY['batch']}", f"--map-res={TOY['res']}",
+                       f"--map-steps={TOY['steps']}", f"--map-scenes={TOY['scenes']}")
+    (row,) = result["rows"]
+    assert list(row) == ["batch", "res", "map", "env_steps_per_s", "mapped_steps_per_s", "overhead",
+                         "map_updates_per_s", "segment_per_s", "map2d_per_s", "map3d_per_s", "knn_grid_per_s",
+                         "cloud_points", "knn_certified", "knn_brute_per_s", "knn_grid_equals_brute"]
+    assert_speeds(row, ["env_steps_per_s", "mapped_steps_per_s", "map_updates_per_s", "segment_per_s",
+                        "map2d_per_s", "map3d_per_s", "knn_grid_per_s", "knn_brute_per_s"])
+    assert math.isfinite(row["overhead"]) and row["overhead"] > -1.0
+    assert (row["batch"], row["res"], row["map"], row["knn_grid_equals_brute"]) == (4, "16x16", MapConfig().size, True)
+    lines = capsys.readouterr().out.splitlines()
+    first = [i for i, line in enumerate(lines) if "steps/s" in line or "_per_s=" in line]
+    assert "env alone" in lines[first[0]] and "mapping adds" in lines[first[1]], lines
+    assert "map_updates_per_s=" in lines[first[2]], lines
+
+
+def test_agent_suite_prints_the_agent_beside_env_alone_first(tmp_path, capsys):
+    result = run_suite(tmp_path, "agent", f"--agent-batches={TOY['batch']}", f"--agent-res={TOY['res']}",
+                       f"--agent-steps={TOY['steps']}", f"--agent-scenes={TOY['scenes']}")
+    (row,) = result["rows"]
+    assert list(row) == ["batch", "res", "agent", "segmenter", "agent_steps_per_s", "env_mapping_steps_per_s",
+                         "env_steps_per_s", "mapping_overhead", "geodesic_ms_per_batch_call"]
+    assert_speeds(row, ["agent_steps_per_s", "env_mapping_steps_per_s", "env_steps_per_s",
+                        "geodesic_ms_per_batch_call"])
+    lines = [line for line in capsys.readouterr().out.splitlines() if "steps/s" in line]
+    assert "env alone" in lines[0] and "beside env alone" in lines[1] and "env+maps" in lines[2], lines
+
+
+def test_ppo_suite(tmp_path):
+    # Rollouts as long as the env suite's steps: the env-alone program is that suite's.
+    result = run_suite(tmp_path, "ppo", f"--ppo-envs={TOY['batch']}", f"--ppo-res={TOY['res']}",
+                       f"--ppo-rollout={TOY['steps']}", f"--ppo-scenes={TOY['scenes']}", "--ppo-width=8",
+                       "--ppo-epochs=1", "--ppo-minibatches=1", "--ppo-updates=1")
+    (row,) = result["rows"]
+    assert list(row) == ["envs", "res", "resnet", "epochs", "train_frames_per_s", "env_frames_per_s", "update_s",
+                         "loss"]
+    assert_speeds(row, ["train_frames_per_s", "env_frames_per_s", "update_s"])
+
+
+def test_pretrain_suite(tmp_path):
+    # tiny_config's small house and points, test_pretrain.py's toy network.
+    config = {"env.max_rooms": 3, "env.num_episodes": 32, "env.points_per_frame": 64, "ecl.rv_group_envs": 2,
+              "model.stage_sizes": "(1,)", "model.num_groups": 2, "model.policy_hidden": "(16,)",
+              "model.ba_hidden": "(32,)", "model.pointnet": "(16,16)", "model.proj_hidden": 16, "model.embed_dim": 8}
+    result = run_suite(tmp_path, "pretrain", "--pretrain-envs=4", f"--pretrain-res={TOY['res']}", "--pretrain-width=4",
+                       f"--pretrain-scenes={TOY['scenes']}", "--pretrain-rollout=12", "--pretrain-epochs=1",
+                       "--pretrain-minibatches=1", "--pretrain-updates=1",
+                       *(f"--pretrain-config={k}={v}" for k, v in config.items()))
+    (row,) = result["rows"]
+    assert (row["envs"], row["res"], row["encoder"]) == (4, "16x16", "resnet18/w4")
+    assert_speeds(row, ["train_fps", "env_fps", "explore_env_fps", "update_s", "s_819k", "compile_s"])
+    assert math.isfinite(row["loss"])
