@@ -256,6 +256,8 @@ def _ppo_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--ppo-minibatches", type=int, default=8)
     g.add_argument("--ppo-updates", type=int, default=3)
     g.add_argument("--ppo-scenes", type=int, default=25)
+    g.add_argument("--ppo-dtype", default="float32",
+                   help="comma-separated ResNet compute dtypes to time (float32, bfloat16)")
 
 
 @suite("ppo", _ppo_flags)
@@ -264,8 +266,8 @@ def ppo_suite(args) -> list[dict]:
 
     return [benchmark_ppo.run(args.ppo_envs, parse_res(args.ppo_res)[0], args.ppo_rollout, args.ppo_resnet, width,
                               args.ppo_epochs, args.ppo_minibatches, args.ppo_updates, args.ppo_scenes,
-                              min_time=args.min_time)
-            for width in parse_ints(args.ppo_width)]
+                              min_time=args.min_time, dtype=dtype)
+            for width in parse_ints(args.ppo_width) for dtype in args.ppo_dtype.split(",")]
 
 
 def _agent_flags(p: argparse.ArgumentParser) -> None:

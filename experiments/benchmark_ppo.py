@@ -22,10 +22,11 @@ import bench_common  # sibling module (experiments/ is on sys.path)
 
 def run(num_envs: int, res, rollout_length: int = 32, resnet: str = "resnet18", width: int = 64,
         num_epochs: int = 2, num_minibatches: int = 8, updates: int = 3, num_scenes: int = 25,
-        min_time: float = 0.0) -> dict:
+        min_time: float = 0.0, dtype: str = "float32") -> dict:
     """One row: ``train_frames_per_s`` (env frames per second consumed by whole PPO updates, mean of
     ``updates`` after a compiling one) beside ``env_frames_per_s`` (the env alone, same batch,
-    resolution and rollout length, random actions; at least ``updates`` calls and ``min_time`` s)."""
+    resolution and rollout length, random actions; at least ``updates`` calls and ``min_time`` s).
+    ``dtype``: the ResNet's compute dtype (``"bfloat16"``: mixed precision)."""
     from ecl_jax.models.objectnav import objectnav_policy
     from ecl_jax.rl.configs import default_config, override_config
     from ecl_jax.rl.ppo import Trainer
@@ -37,7 +38,7 @@ def run(num_envs: int, res, rollout_length: int = 32, resnet: str = "resnet18", 
         f"ppo.num_envs={num_envs}", f"ppo.rollout_length={rollout_length}", f"ppo.num_epochs={num_epochs}",
         f"ppo.num_minibatches={num_minibatches}", "ppo.autoreset=env", "ppo.lr=2.5e-5",
         "run.progress_bar=False", "run.tensorboard=False"])
-    net = objectnav_policy(resnet, width=width, small_stem=min(h, w) < 64)
+    net = objectnav_policy(resnet, width=width, small_stem=min(h, w) < 64, dtype=dtype)
     trainer = Trainer(config, AutoResetWrapper(env), net)
     state = trainer.init(jax.random.PRNGKey(0))
     state, metrics = trainer.epoch(state)
@@ -53,10 +54,11 @@ def run(num_envs: int, res, rollout_length: int = 32, resnet: str = "resnet18", 
     frames = num_envs * rollout_length
     env_t = bench_common.time_steps(bench_common.make_rollout(batched.step, num_envs, rollout_length), s,
                                     jax.random.PRNGKey(2), steps=frames, min_time=min_time, min_reps=updates)
-    row = {"envs": num_envs, "res": f"{h}x{w}", "resnet": f"{resnet}/w{width}", "epochs": num_epochs,
+    row = {"envs": num_envs, "res": f"{h}x{w}", "resnet": f"{resnet}/w{width}", "dtype": dtype,
+           "epochs": num_epochs,
            "train_frames_per_s": frames / train_s, "env_frames_per_s": env_t.steps_per_s,
            "update_s": train_s, "loss": float(np.asarray(metrics["loss/total"])) if "loss/total" in metrics else None}
-    print(f"ppo  {num_envs} envs {h}x{w} {resnet}(width {width}) x{num_epochs} epochs: "
+    print(f"ppo  {num_envs} envs {h}x{w} {resnet}(width {width}, {dtype}) x{num_epochs} epochs: "
           f"{row['train_frames_per_s']:10,.0f} frames/s trained  (env alone {row['env_frames_per_s']:10,.0f} frames/s; "
           f"{train_s:.2f} s/update)", flush=True)
     return row
@@ -73,10 +75,11 @@ def main(argv=None) -> int:
     parser.add_argument("--minibatches", type=int, default=8)
     parser.add_argument("--updates", type=int, default=3)
     parser.add_argument("--scenes", type=int, default=25)
+    parser.add_argument("--dtype", default="float32", help="ResNet compute dtype: float32 or bfloat16")
     args = parser.parse_args(argv)
     print(f"device: {jax.devices()[0].device_kind}")
     run(args.envs, tuple(int(v) for v in args.res.split("x")), args.rollout, args.resnet, args.width,
-        args.epochs, args.minibatches, args.updates, args.scenes)
+        args.epochs, args.minibatches, args.updates, args.scenes, dtype=args.dtype)
     return 0
 
 

@@ -104,11 +104,13 @@ def test_ppo_suite(tmp_path):
     # Rollouts as long as the env suite's steps: the env-alone program is that suite's.
     result = run_suite(tmp_path, "ppo", f"--ppo-envs={TOY['batch']}", f"--ppo-res={TOY['res']}",
                        f"--ppo-rollout={TOY['steps']}", f"--ppo-scenes={TOY['scenes']}", "--ppo-width=8",
-                       "--ppo-epochs=1", "--ppo-minibatches=1", "--ppo-updates=1")
-    (row,) = result["rows"]
-    assert list(row) == ["envs", "res", "resnet", "epochs", "train_frames_per_s", "env_frames_per_s", "update_s",
-                         "loss"]
-    assert_speeds(row, ["train_frames_per_s", "env_frames_per_s", "update_s"])
+                       "--ppo-epochs=1", "--ppo-minibatches=1", "--ppo-updates=1", "--ppo-dtype=float32,bfloat16")
+    rows = result["rows"]
+    assert [row["dtype"] for row in rows] == ["float32", "bfloat16"]
+    for row in rows:
+        assert list(row) == ["envs", "res", "resnet", "dtype", "epochs", "train_frames_per_s", "env_frames_per_s",
+                             "update_s", "loss"]
+        assert_speeds(row, ["train_frames_per_s", "env_frames_per_s", "update_s"])
 
 
 def test_pretrain_suite(tmp_path):
