@@ -46,24 +46,20 @@ def collect(env, num_envs: int, steps: int, seed: int):
 
 
 def rv_by_move(cfg, network, params, rgb, seeds, action, pose, done) -> dict:
-    """Mean R_V of the frames each kind of move produced, and how many there were."""
-    from ecl_jax.pretrain.augment import AugmentConfig
-    from ecl_jax.pretrain.objectives import make_views_fn
-    from ecl_jax.rl import losses
+    """Mean R_V of the frames each kind of move produced, and how many there were. R_V comes
+    from the trainer's own reward hook, per frame (``rv_frame="current"``: ``obs[t]``'s)."""
+    from ecl_jax.pretrain.objectives import make_intrinsic_reward_fn
+    from ecl_jax.rl.configs import override_config
+    from ecl_jax.rl.ppo import Transition
     from ecl_jax.sim.motion import MOVE_FORWARD
 
-    c = cfg.ecl
-    t, b = action.shape
-    g = c.rv_group_envs
-    z1, z2 = make_views_fn(network, AugmentConfig.from_config(cfg.aug))(params, rgb, seeds)
-
-    def group(x):
-        x = jnp.swapaxes(x, 0, 1)
-        return x.reshape((b // g, g * t) + x.shape[2:])
-
-    rv = jax.vmap(lambda a, bb: losses.visual_contrastive_reward(a, bb, c.tau_v, c.rv_literal))(
-        group(z1), group(z2))
-    rv = np.asarray(rv.reshape(b, t).T)                               # [T, B]
+    per_frame = override_config(cfg, {"ecl.rv_frame": "current", "ecl.use_ra": False,
+                                      "ecl.center_rewards": False})
+    reward_fn = jax.jit(make_intrinsic_reward_fn(per_frame, network, axis_name=None))
+    rollout = Transition(obs={"rgb": rgb, "aug_seed": seeds}, action=action, log_prob=None, value=None,
+                         reward=None, done=None, truncation=None, action_mask=None,
+                         reset=jnp.zeros(action.shape, bool), aux=None)
+    rv = np.asarray(reward_fn(params, rollout)["rv"])                 # [T, B]
     pose, action, done = np.asarray(pose), np.asarray(action), np.asarray(done).astype(bool)
     moved = np.linalg.norm(np.diff(pose[..., :2], axis=0), axis=-1) > 1e-4     # [T-1, B]
     a, r, ok = action[1:], rv[1:], ~done[1:] & ~done[:-1]

@@ -57,7 +57,7 @@ class BasicBlock(nn.Module):
         y = _group_norm(self.features, self.num_groups, zero_scale=True, dtype=self.dtype)(y)
         if residual.shape != y.shape:
             residual = nn.Conv(self.features, (1, 1), (self.strides, self.strides),
-                               use_bias=False, name="proj")(residual)
+                               use_bias=False, dtype=self.dtype, name="proj")(residual)
             residual = _group_norm(self.features, self.num_groups, dtype=self.dtype)(residual)
         return nn.relu(residual + y)
 

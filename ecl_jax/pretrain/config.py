@@ -20,14 +20,15 @@ from typing import Any
 
 import ml_collections
 
+from ecl_jax.models import resnet
 from ecl_jax.rl import configs as rl_configs
 
 EXPLORE_MODES = ("e2cl", "random")
 ACTION_EMBEDDINGS = ("ba", "random")
 SEGMENTERS = ("oracle", "noisy")
-RESNETS = ("resnet18", "resnet50")
+RESNETS = tuple(resnet.RESNETS)        # model.resnet
 RV_FRAMES = ("next", "current")        # ecl.rv_frame
-DTYPES = ("float32", "bfloat16")       # model.dtype (F_theta compute dtype)
+DTYPES = tuple(resnet.DTYPES)          # model.dtype (F_theta compute dtype)
 PRESETS = ("paper", "tiny")
 
 

@@ -67,12 +67,12 @@ import numpy as np
 
 from ecl_jax.mapping.cloud import FramePoints, fuse
 from ecl_jax.models.heads import l2_normalize
-from ecl_jax.sim.motion import MOVE_FORWARD
 from ecl_jax.pretrain.augment import AugmentConfig, augment_batch
 from ecl_jax.pretrain.config import gc_stride
 from ecl_jax.pretrain.network import E2CLNetwork
 from ecl_jax.rl import losses
 from ecl_jax.rl.distributed import AXIS
+from ecl_jax.sim.motion import MOVE_FORWARD
 
 MASKED = -1e9    # similarity given to excluded InfoNCE candidates (finite: no NaN gradients)
 _AUG_SALT = 0x52565F
