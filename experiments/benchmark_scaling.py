@@ -36,7 +36,7 @@ def run(device_counts, envs_per_device: int = 256, res=(128, 128), width: int = 
     from ecl_jax.rl.distributed import make_mesh
 
     available = len(jax.devices())
-    rows, base_fps = [], None
+    rows, base_fps, env = [], None, None
     for n in device_counts:
         if n > available:
             print(f"scaling: {n} devices asked, {available} available: skipped", flush=True)
@@ -47,7 +47,8 @@ def run(device_counts, envs_per_device: int = 256, res=(128, 128), width: int = 
                                     "run.tensorboard": False})
         cfg = override_config(cfg, list(overrides))
         mesh = make_mesh(jax.devices()[:n])
-        env = build_env(cfg)
+        if env is None:                      # the env depends on cfg.env alone: build it once
+            env = build_env(cfg)
         trainer = make_trainer(cfg, env, mesh=mesh)
         state = trainer.init(jax.random.key(0))
         compiled = trainer.epoch.lower(state).compile()
