@@ -4,6 +4,12 @@ the renderer; tests/test_pretrain_learning.py runs the real env."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -26,6 +32,7 @@ from ecl_jax.rl.ppo import Transition
 from ecl_jax.sim import motion
 
 SIZE, POINTS = 8, 4
+REPO = Path(__file__).resolve().parents[1]
 
 
 class StepEnv:
@@ -290,6 +297,47 @@ def test_masked_ecl_loss_matches_eq4_and_ignores_masked_rows():
     keep = np.flatnonzero(np.asarray(valid))
     np.testing.assert_allclose(masked_ecl_loss(ev, eg, valid, 0.1),
                                losses.ecl_loss(ev[keep], eg[keep], 0.1), rtol=1e-5)
+
+
+GLOBAL_NEGATIVES_SCRIPT = textwrap.dedent("""
+    import jax, jax.numpy as jnp, numpy as np
+    from jax.sharding import PartitionSpec as P
+    from ecl_jax.pretrain import masked_ecl_loss
+    from ecl_jax.rl.distributed import AXIS, make_mesh
+    assert jax.device_count() == 2
+    kx, kg, kw = jax.random.split(jax.random.key(0), 3)
+    xv, xg = jax.random.normal(kx, (8, 6)), jax.random.normal(kg, (8, 6))
+    w = jax.random.normal(kw, (6, 5))
+    valid = jnp.asarray([1, 1, 0, 1, 1, 1, 1, 0], bool)      # 3 valid rows on device 0, 3 on 1
+
+    def loss(w, xv, xg, valid, axis_name=None):
+        emb = lambda x: (x @ w) / jnp.linalg.norm(x @ w, axis=-1, keepdims=True)
+        return masked_ecl_loss(emb(xv), emb(xg), valid, 0.1, axis_name=axis_name)
+
+    def local(w, xv, xg, valid):                              # as the trainer does it
+        value, grad = jax.value_and_grad(loss)(w, xv, xg, valid, AXIS)
+        return jax.lax.pmean(value, AXIS), jax.lax.pmean(grad, AXIS)
+
+    sharded = jax.jit(jax.shard_map(local, mesh=make_mesh(), in_specs=(P(), P(AXIS), P(AXIS), P(AXIS)),
+                                    out_specs=P(), check_vma=False))
+    value, grad = sharded(w, xv, xg, valid)
+    ref_value, ref_grad = jax.value_and_grad(loss)(w, xv, xg, valid)
+    np.testing.assert_allclose(value, ref_value, rtol=1e-5)
+    np.testing.assert_allclose(grad, ref_grad, rtol=1e-4, atol=1e-6)
+    per_device = loss(w, xv[:4], xg[:4], valid[:4]) + loss(w, xv[4:], xg[4:], valid[4:])
+    assert abs(float(value) - float(per_device) / 2) > 1e-3   # the negatives really are shared
+    print("OK")
+""")
+
+
+def test_ecl_negatives_come_from_every_device():
+    """L_ECL on 2 devices (candidates all-gathered) equals, in value and gradient, L_ECL of
+    the whole batch on one device."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", GLOBAL_NEGATIVES_SCRIPT], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert proc.stdout.strip().endswith("OK")
 
 
 def test_encoder_checkpoints_round_trip(tmp_path):

@@ -45,7 +45,8 @@ to ``l`` action logits; cross-entropy against the actions taken, over valid wind
 stored for those frames, voxel max-fused (``ecl.fuse``) and moved to the frame of the
 window's last pose (``ecl.egocentric``; the start frame of an episode carries no information
 a view could match). Symmetric InfoNCE over the valid windows of the minibatch (windows with
-no object point are left out too). ``beta`` enters as a gradient scale on the features
+no object point are left out too), with every device's windows as candidates (``all_gather``
+along the mesh axis), so that D devices train as one device on the same minibatch would. ``beta`` enters as a gradient scale on the features
 F_theta passes to e_v, so F_theta gets ``grad L_CE + beta grad L_ECL`` (L_V) while F_phi
 and the heads get ``grad L_ECL``; the logged ``aux/ecl`` is L_ECL itself.
 
@@ -118,24 +119,41 @@ def scale_gradient(x: jnp.ndarray, scale: float) -> jnp.ndarray:
 
 
 def masked_cross_nce(e_a: jnp.ndarray, e_b: jnp.ndarray, valid: jnp.ndarray, tau: float,
-                     literal: bool = False) -> jnp.ndarray:
+                     literal: bool = False, axis_name: Optional[str] = None) -> jnp.ndarray:
     """Eq. 5 over the valid rows only: ``1/(2n) sum_{i valid} -log softmax_j(s_ij)_i`` with
     ``j`` over valid candidates (minus ``i`` itself with ``literal``), ``n`` valid rows.
-    Equals :func:`ecl_jax.rl.losses.cross_modal_nce` when every row is valid."""
+    Equals :func:`ecl_jax.rl.losses.cross_modal_nce` when every row is valid.
+
+    With ``axis_name`` (inside a ``shard_map``) the candidates are the rows of every device
+    (``all_gather``) and ``n`` counts the valid rows of all devices; each device returns
+    ``D`` times its own rows' share (``D`` devices), so that the trainer's ``pmean`` of the
+    loss and of its gradients gives the loss of the whole batch, as one device would compute it.
+    """
     n = e_a.shape[0]
-    s = (e_a @ e_b.T) / tau
-    ok = jnp.broadcast_to(valid[None, :], (n, n))
+    keys, keys_valid, offset, devices = e_b, valid, 0, 1
+    count = jnp.sum(valid)
+    if axis_name is not None:
+        keys = jax.lax.all_gather(e_b, axis_name, tiled=True)        # [D n, E]
+        keys_valid = jax.lax.all_gather(valid, axis_name, tiled=True)
+        offset = jax.lax.axis_index(axis_name) * n
+        devices = jax.lax.psum(1, axis_name)
+        count = jax.lax.psum(count, axis_name)
+    s = (e_a @ keys.T) / tau                                         # [n, D n]
+    own = offset + jnp.arange(n)                                     # column of row i's match
+    ok = jnp.broadcast_to(keys_valid[None, :], s.shape)
     if literal:
-        ok = ok & ~jnp.eye(n, dtype=bool)
-    lp = jnp.diagonal(s) - jax.nn.logsumexp(jnp.where(ok, s, MASKED), axis=-1)
-    count = jnp.maximum(jnp.sum(valid), 1)
-    return -jnp.sum(jnp.where(valid, lp, 0.0)) / (2 * count)
+        ok = ok & (jnp.arange(s.shape[1])[None, :] != own[:, None])
+    positive = jnp.take_along_axis(s, own[:, None], axis=1)[:, 0]
+    lp = positive - jax.nn.logsumexp(jnp.where(ok, s, MASKED), axis=-1)
+    return -devices * jnp.sum(jnp.where(valid, lp, 0.0)) / (2 * jnp.maximum(count, 1))
 
 
-def masked_ecl_loss(e_v, e_g, valid, tau: float, literal: bool = False) -> jnp.ndarray:
-    """Eq. 4 over valid windows: ``L_cross(e_v, e_g) + L_cross(e_g, e_v)``."""
-    return (masked_cross_nce(e_v, e_g, valid, tau, literal)
-            + masked_cross_nce(e_g, e_v, valid, tau, literal))
+def masked_ecl_loss(e_v, e_g, valid, tau: float, literal: bool = False,
+                    axis_name: Optional[str] = None) -> jnp.ndarray:
+    """Eq. 4 over valid windows: ``L_cross(e_v, e_g) + L_cross(e_g, e_v)`` (negatives from all
+    devices along ``axis_name``, see :func:`masked_cross_nce`)."""
+    return (masked_cross_nce(e_v, e_g, valid, tau, literal, axis_name)
+            + masked_cross_nce(e_g, e_v, valid, tau, literal, axis_name))
 
 
 def retrieval_top1(queries: jnp.ndarray, keys: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
@@ -251,9 +269,12 @@ def make_intrinsic_reward_fn(cfg, network: E2CLNetwork, axis_name: Optional[str]
     return reward_fn
 
 
-def make_ecl_loss(cfg, network: E2CLNetwork):
+def make_ecl_loss(cfg, network: E2CLNetwork, axis_name: Optional[str] = None):
     """``ecl_loss(params, rollout, features [T, b, D]) -> (loss, metrics)``: L_CE + L_ECL (the
-    terms switched on) over one minibatch; ``None`` when both are off."""
+    terms switched on) over one minibatch; ``None`` when both are off.
+
+    ``axis_name``: mesh axis whose devices' windows are L_ECL's candidates and the retrieval
+    metrics' keys (``None`` outside a ``shard_map``: this device's windows only)."""
     c = cfg.ecl
     if not (c.use_ce or c.use_ecl):
         return None
@@ -299,8 +320,10 @@ def make_ecl_loss(cfg, network: E2CLNetwork):
             cloud, mask = window_clouds(pts, pvalid, last_pose, voxel, c.egocentric)
             e_g = network.apply(params, cloud, mask, method=E2CLNetwork.point_embedding)
             valid = window_valid(rollout.reset, gc_index).reshape(nw) & jnp.any(mask, axis=-1)
-            ecl = masked_ecl_loss(e_v, e_g, valid, c.tau, c.ecl_literal)
+            ecl = masked_ecl_loss(e_v, e_g, valid, c.tau, c.ecl_literal, axis_name)
             total = total + ecl
+            e_v, e_g, valid = (_gathered(jax.lax.stop_gradient(x), axis_name)
+                               for x in (e_v, e_g, valid))
             n_valid = jnp.maximum(jnp.sum(valid), 1).astype(jnp.float32)
             metrics.update(ecl=ecl, retrieval_top1=retrieval_top1(e_v, e_g, valid),
                            retrieval_top1_g2v=retrieval_top1(e_g, e_v, valid),
@@ -311,10 +334,15 @@ def make_ecl_loss(cfg, network: E2CLNetwork):
     return ecl_loss
 
 
-def make_aux_loss_fn(cfg, network: E2CLNetwork):
+def _gathered(x: jnp.ndarray, axis_name: Optional[str]) -> jnp.ndarray:
+    """``x`` of every device along ``axis_name``, concatenated on axis 0 (``x`` when ``None``)."""
+    return x if axis_name is None else jax.lax.all_gather(x, axis_name, tiled=True)
+
+
+def make_aux_loss_fn(cfg, network: E2CLNetwork, axis_name: Optional[str] = AXIS):
     """The trainer's ``aux_loss_fn``: :func:`make_ecl_loss` on the minibatch's rollout and its
     recomputed F_theta features (``None`` when L_CE and L_ECL are both off)."""
-    ecl_loss = make_ecl_loss(cfg, network)
+    ecl_loss = make_ecl_loss(cfg, network, axis_name)
     if ecl_loss is None:
         return None
 
