@@ -120,24 +120,28 @@ class Timing:
 
 
 def time_steps(jitted, *args, steps: int = 1, min_time: float = 0.0, min_reps: int = 3,
-               thread: bool = False) -> Timing:
+               thread: "bool | Callable[[Any], Any]" = False) -> Timing:
     """Compiles ``jitted`` (a ``jax.jit`` function) for ``args``, then times it with
     :func:`time_call`: the median of at least ``min_reps`` calls and ``min_time`` seconds of
     calls after a warm-up one; ``steps`` is what one call does (e.g. batch x rollout steps),
     so ``steps_per_s = steps / seconds``.
 
     ``thread``: ``jitted(state, *rest)`` returns the next state, which is fed into the next
-    call (so the state may be donated); the last one is returned as ``Timing.state``.
+    call (so the state may be donated); the last one is returned as ``Timing.state``. A
+    callable picks the next state out of the output instead (e.g. ``lambda out: out[0]`` for
+    a trainer epoch's ``(state, metrics)``).
     """
     start = time.perf_counter()
     compiled = jitted.lower(*args).compile()
     compile_s = time.perf_counter() - start
     box = list(args)
 
+    next_state = thread if callable(thread) else (lambda out: out)
+
     def call():
         out = compiled(*box)
         if thread:
-            box[0] = out
+            box[0] = next_state(out)
         return out
 
     seconds = time_call(call, min_time=min_time, min_reps=min_reps)

@@ -13,12 +13,12 @@ one-device run of the same call.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
-import time
 
 import jax
 import numpy as np
+
+import bench_common  # sibling module (experiments/ is on sys.path)
 
 
 def _replicas_identical(params) -> bool:
@@ -51,16 +51,9 @@ def run(device_counts, envs_per_device: int = 256, res=(128, 128), width: int = 
             env = build_env(cfg)
         trainer = make_trainer(cfg, env, mesh=mesh)
         state = trainer.init(jax.random.key(0))
-        compiled = trainer.epoch.lower(state).compile()
-        state, metrics = compiled(state)
-        jax.block_until_ready(metrics)
-        times = []
-        for _ in range(updates):
-            start = time.perf_counter()
-            state, metrics = compiled(state)
-            jax.block_until_ready(metrics)
-            times.append(time.perf_counter() - start)
-        fps = cfg.ppo.num_envs * cfg.ppo.rollout_length / statistics.median(times)
+        timing = bench_common.time_steps(trainer.epoch, state, steps=cfg.ppo.num_envs * cfg.ppo.rollout_length,
+                                         min_reps=updates, thread=lambda out: out[0])
+        state, fps = timing.state, timing.steps_per_s
         base_fps = fps if n == 1 else base_fps
         row = {"devices": n, "envs": cfg.ppo.num_envs, "frames_per_s": fps,
                "efficiency": fps / (n * base_fps) if base_fps else None,
