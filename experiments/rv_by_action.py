@@ -8,7 +8,8 @@ collided (pose unchanged), a turn.
     python experiments/rv_by_action.py --rollouts=32,128,256 --config.env.height=128 --config.env.width=128
 
 If turns outscore forward steps, PPO on R_V learns to turn, and covers less floor than a random
-walk. F_theta is freshly initialised (the reward at the start of training).
+walk. F_theta is freshly initialised (the reward at the start of training), or, with
+``--encoders=<workdir>/<run>/encoders``, a trained one (pass that run's config overrides too).
 """
 
 from __future__ import annotations
@@ -75,19 +76,23 @@ def main(argv=None) -> int:
     parser.add_argument("--rollouts", default="32,128", help="comma-separated rollout lengths T")
     parser.add_argument("--frames", type=int, default=4096, help="frames per rollout length (B = frames / T)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--preset", default="paper", help="base config (paper: at 64x64 and 5 scenes unless overridden)")
+    parser.add_argument("--encoders", default=None, help="a run's encoders directory: its F_theta replaces the initial one")
     args, rest = parser.parse_known_args(argv)
 
-    from ecl_jax.pretrain import build_env, default_config
+    from ecl_jax.pretrain import build_env, get_preset
     from ecl_jax.pretrain.network import make_network
     from ecl_jax.rl.configs import override_config
 
-    base = override_config(default_config(), {"env.height": 64, "env.width": 64, "env.num_scenes": 5,
-                                              "env.num_episodes": 256})
+    base = get_preset(args.preset)
+    if args.preset == "paper":
+        base = override_config(base, {"env.height": 64, "env.width": 64, "env.num_scenes": 5,
+                                      "env.num_episodes": 256})
     base = override_config(base, rest)
     env = build_env(base)
     network = make_network(base, (base.env.height, base.env.width))
     print(f"# {base.env.height}x{base.env.width}, {base.env.num_scenes} scenes, F_theta "
-          f"{base.model.resnet}/w{base.model.width} (initial), "
+          f"{base.model.resnet}/w{base.model.width} ({args.encoders or 'initial'}), "
           f"tau_v {base.ecl.tau_v}, R_V group {base.ecl.rv_group_envs} envs", flush=True)
     print("| T | group N | R_V forward (moved) | R_V forward (collided) | R_V turn | frames (moved / collided / turn) |")
     print("|---|---|---|---|---|---|")
@@ -97,11 +102,29 @@ def main(argv=None) -> int:
         rgb, seeds, action, pose, done = collect(env, num_envs, t, args.seed)
         if params is None:
             params = network.init(jax.random.key(args.seed), (), _dummy_obs(env), jnp.ones(1, bool))
+            if args.encoders:
+                params = _with_trained_f_theta(params, args.encoders)
         res = rv_by_move(base, network, params, rgb, seeds, action, pose, done)
         vals = list(res.values())
         print(f"| {t} | {base.ecl.rv_group_envs * t} | " + " | ".join(f"{v:.3f}" for v, _ in vals)
               + " | " + " / ".join(str(n) for _, n in vals) + " |", flush=True)
     return 0
+
+
+def _with_trained_f_theta(params, directory: str):
+    """``params`` with F_theta's variables read from a run's ``encoders`` directory."""
+    from flax.core import unfreeze
+
+    from ecl_jax.pretrain import load_encoders
+
+    _, variables = load_encoders(directory)["f_theta"]
+    params = unfreeze(params)
+    expected = jax.tree.structure(params["params"]["f_theta"])
+    if jax.tree.structure(variables["params"]) != expected:
+        raise ValueError(f"--encoders={directory!r}: its F_theta does not match this config's "
+                         "(pass the run's model overrides)")
+    params["params"]["f_theta"] = variables["params"]
+    return params
 
 
 def _dummy_obs(env) -> dict:
