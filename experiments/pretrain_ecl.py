@@ -7,6 +7,7 @@
     python experiments/pretrain_ecl.py --workdir=runs/ecl_no_ra --run=e2cl --config.ecl.use_ra=False
         # one Table V row
     python experiments/pretrain_ecl.py --workdir=/tmp/ecl --preset=tiny       # CPU smoke run
+    python experiments/pretrain_ecl.py --workdir=/tmp/ecl_small --preset=small   # CPU experiment, ~15 min
 
 ``--config.<field>=<value>`` overrides any field of the preset
 (:func:`ecl_jax.pretrain.config.default_config`). A run resumes from its latest checkpoint.
@@ -28,7 +29,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--workdir", required=True)
-    parser.add_argument("--preset", default="paper", help="paper or tiny")
+    parser.add_argument("--preset", default="paper", help="paper, tiny (CPU smoke run) or small (CPU experiment)")
     parser.add_argument("--run", default="experiment", choices=RUNS,
                         help="experiment: E2-CL, random walk, summary and curves; or one run")
     args, rest = parser.parse_known_args(argv)

@@ -119,8 +119,8 @@ def _with_trained_f_theta(params, directory: str):
 
     _, variables = load_encoders(directory)["f_theta"]
     params = unfreeze(params)
-    expected = jax.tree.structure(params["params"]["f_theta"])
-    if jax.tree.structure(variables["params"]) != expected:
+    shapes = lambda tree: (jax.tree.structure(tree), [np.shape(x) for x in jax.tree.leaves(tree)])
+    if shapes(variables["params"]) != shapes(params["params"]["f_theta"]):
         raise ValueError(f"--encoders={directory!r}: its F_theta does not match this config's "
                          "(pass the run's model overrides)")
     params["params"]["f_theta"] = variables["params"]

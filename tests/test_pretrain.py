@@ -23,6 +23,7 @@ from ecl_jax.pretrain import (augment, augment_batch, load_encoders, make_aux_lo
                               masked_ecl_loss, save_encoders, tiny_config, validate,
                               window_actions, window_index, window_valid)
 from ecl_jax.pretrain.augment import AugmentConfig
+from ecl_jax.pretrain.config import PRESETS, get_preset
 from ecl_jax.pretrain.env import ACTION_MASK, POINT_FEATURES, coarse_navigable_area
 from ecl_jax.pretrain.network import E2CLNetwork
 from ecl_jax.pretrain.objectives import gather_windows
@@ -110,7 +111,10 @@ def init_params(net, obs, key=0):
 
 
 def test_config_validation_names_the_field():
-    validate(tiny_config())
+    for preset in PRESETS:
+        validate(get_preset(preset))
+    with pytest.raises(ValueError, match="unknown preset 'huge'.*small"):
+        get_preset("huge")
     for field, value in [("ecl.l", 16), ("ecl.explore", "curious"), ("ecl.rv_group_envs", 3),
                          ("env.area_cell", 0.12), ("model.resnet", "vgg"), ("model.dtype", "float16"),
                          ("ecl.rv_frame", "previous"),

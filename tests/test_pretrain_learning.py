@@ -4,16 +4,19 @@ logs, checkpoints and exports both encoders, and its curves plot."""
 from __future__ import annotations
 
 import json
+import os
+import sys
 
 import jax
 import numpy as np
+import pytest
 
 from ecl_jax.pretrain import (build_env, load_encoders, load_metrics, plot_curves,
                               summarize_runs, tiny_config, train)
 from ecl_jax.pretrain.report import format_summary
 
 
-def test_tiny_run_learns_logs_and_exports(tmp_path):
+def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     cfg = tiny_config()                       # 16x16, 8 envs x 16 steps, 40 updates
     env = build_env(cfg)
     result = train(cfg, str(tmp_path / "e2cl"), env)
@@ -49,3 +52,18 @@ def test_tiny_run_learns_logs_and_exports(tmp_path):
     assert "| e2cl |" in format_summary(summary)
     plot_curves({"e2cl": str(tmp_path / "e2cl")}, str(tmp_path / "curves.png"))
     assert (tmp_path / "curves.png").stat().st_size > 10_000
+    # The R_V-by-move diagnostic reads the trained F_theta (and refuses one of another shape).
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"))
+    import rv_by_action
+
+    encoders = str(tmp_path / "e2cl" / "encoders")
+    tables = {}
+    for name, extra in (("initial", []), ("trained", [f"--encoders={encoders}"])):
+        assert rv_by_action.main(["--preset=tiny", "--frames=64", "--rollouts=16", *extra]) == 0
+        row = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 16 |")]
+        tables[name] = [float(v) for v in row[0].split("|")[3:6] if v.strip() != "nan"]
+        assert tables[name] and all(np.isfinite(tables[name])), row
+    assert tables["initial"] != tables["trained"]
+    with pytest.raises(ValueError, match="--encoders"):
+        rv_by_action.main(["--preset=tiny", "--frames=64", "--rollouts=16", f"--encoders={encoders}",
+                           "--config.model.width=4"])

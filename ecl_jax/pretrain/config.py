@@ -29,7 +29,7 @@ SEGMENTERS = ("oracle", "noisy")
 RESNETS = tuple(resnet.RESNETS)        # model.resnet
 RV_FRAMES = ("next", "current")        # ecl.rv_frame
 DTYPES = tuple(resnet.DTYPES)          # model.dtype (F_theta compute dtype)
-PRESETS = ("paper", "tiny")
+PRESETS = ("paper", "tiny", "small")
 
 
 def default_config() -> ml_collections.ConfigDict:
@@ -135,12 +135,27 @@ def tiny_config() -> ml_collections.ConfigDict:
     })
 
 
+def small_config() -> ml_collections.ConfigDict:
+    """A CPU experiment of a few minutes per run (the coverage comparisons in RESULTS.md):
+    :func:`tiny_config`'s network at 32x32, four houses of up to 5 rooms, 200-step episodes,
+    16 envs x 32 steps x 40 updates = 20,480 frames."""
+    return rl_configs.override_config(tiny_config(), {
+        "ppo.num_envs": 16, "ppo.rollout_length": 32, "ppo.num_minibatches": 2,
+        "env.num_scenes": 4, "env.max_rooms": 5, "env.num_episodes": 128, "env.height": 32,
+        "env.width": 32, "env.max_steps": 200, "env.points_per_frame": 128,
+        "ecl.rv_group_envs": 4,
+    })
+
+
 def get_preset(name: str) -> ml_collections.ConfigDict:
-    """``"paper"`` (the default config) or ``"tiny"``; unknown names list the valid ones."""
+    """``"paper"`` (the default config), ``"tiny"`` or ``"small"``; unknown names list the
+    valid ones."""
     if name == "paper":
         return default_config()
     if name == "tiny":
         return tiny_config()
+    if name == "small":
+        return small_config()
     raise ValueError(f"unknown preset {name!r}; valid presets are {PRESETS}")
 
 
