@@ -134,7 +134,9 @@ def test_scaling_suite_on_two_cpu_devices():
     import subprocess
 
     repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    # Compiled with most XLA optimisations off, as the other suites here (quick_compiles).
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
+               JAX_DISABLE_MOST_OPTIMIZATIONS="1")
     proc = subprocess.run([sys.executable, "experiments/benchmark_scaling.py", "--tiny", "--devices=1,2",
                            "--updates=1"], cwd=repo, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
