@@ -71,6 +71,24 @@ def rv_by_move(cfg, network, params, rgb, seeds, action, pose, done) -> dict:
             for name, m in kinds.items()}
 
 
+def confusable_share(cfg, network, params, rgb, seeds) -> float:
+    """How weak R_V's signal is: the share of the other frames of an R_V group whose second
+    view lies closer to a frame's first view than that frame's own second view (0: every frame
+    recognises itself through the augmentations; near 0.5: R_V is mostly augmentation noise)."""
+    from ecl_jax.pretrain.augment import AugmentConfig
+    from ecl_jax.pretrain.objectives import make_views_fn
+
+    z1, z2 = jax.jit(make_views_fn(network, AugmentConfig.from_config(cfg.aug)))(params, rgb, seeds)
+    t, b, d = z1.shape
+    g = cfg.ecl.rv_group_envs
+    group = lambda z: np.asarray(jnp.swapaxes(z, 0, 1)).reshape(b // g, g * t, d)
+    z1, z2 = group(z1), group(z2)
+    s = np.einsum("gnd,gmd->gnm", z1, z2)                                  # [groups, N, N]
+    own = np.diagonal(s, axis1=1, axis2=2)[..., None]
+    n = g * t
+    return float(np.sum(s > own) / (s.shape[0] * n * (n - 1)))
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rollouts", default="32,128", help="comma-separated rollout lengths T")
@@ -94,8 +112,9 @@ def main(argv=None) -> int:
     print(f"# {base.env.height}x{base.env.width}, {base.env.num_scenes} scenes, F_theta "
           f"{base.model.resnet}/w{base.model.width} ({args.encoders or 'initial'}), "
           f"tau_v {base.ecl.tau_v}, R_V group {base.ecl.rv_group_envs} envs", flush=True)
-    print("| T | group N | R_V forward (moved) | R_V forward (collided) | R_V turn | frames (moved / collided / turn) |")
-    print("|---|---|---|---|---|---|")
+    print("| T | group N | R_V forward (moved) | R_V forward (collided) | R_V turn | frames (moved / collided / turn) "
+          "| confusable share |")
+    print("|---|---|---|---|---|---|---|")
     params = None
     for t in (int(x) for x in args.rollouts.split(",")):
         num_envs = max(base.ecl.rv_group_envs, args.frames // t)
@@ -106,8 +125,9 @@ def main(argv=None) -> int:
                 params = _with_trained_f_theta(params, args.encoders)
         res = rv_by_move(base, network, params, rgb, seeds, action, pose, done)
         vals = list(res.values())
+        confusable = confusable_share(base, network, params, rgb, seeds)
         print(f"| {t} | {base.ecl.rv_group_envs * t} | " + " | ".join(f"{v:.3f}" for v, _ in vals)
-              + " | " + " / ".join(str(n) for _, n in vals) + " |", flush=True)
+              + " | " + " / ".join(str(n) for _, n in vals) + f" | {confusable:.3f} |", flush=True)
     return 0
 
 

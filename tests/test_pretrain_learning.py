@@ -63,6 +63,7 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
         row = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 16 |")]
         tables[name] = [float(v) for v in row[0].split("|")[3:6] if v.strip() != "nan"]
         assert tables[name] and all(np.isfinite(tables[name])), row
+        assert 0.0 <= float(row[0].split("|")[-2]) <= 1.0, row              # confusable share
     assert tables["initial"] != tables["trained"]
     with pytest.raises(ValueError, match="--encoders"):
         rv_by_action.main(["--preset=tiny", "--frames=64", "--rollouts=16", f"--encoders={encoders}",

@@ -46,9 +46,10 @@ stored for those frames, voxel max-fused (``ecl.fuse``) and moved to the frame o
 window's last pose (``ecl.egocentric``; the start frame of an episode carries no information
 a view could match). Symmetric InfoNCE over the valid windows of the minibatch (windows with
 no object point are left out too), with every device's windows as candidates (``all_gather``
-along the mesh axis), so that D devices train as one device on the same minibatch would. ``beta`` enters as a gradient scale on the features
-F_theta passes to e_v, so F_theta gets ``grad L_CE + beta grad L_ECL`` (L_V) while F_phi
-and the heads get ``grad L_ECL``; the logged ``aux/ecl`` is L_ECL itself.
+along the mesh axis), so that D devices train as one device on the same minibatch would.
+``beta`` enters as a gradient scale on the features F_theta passes to e_v, so F_theta gets
+``grad L_CE + beta grad L_ECL`` (L_V) while F_phi and the heads get ``grad L_ECL``; the
+logged ``aux/ecl`` is L_ECL itself.
 
 Metrics (``aux/...``): ``ce``, ``ba_acc`` (action-prediction accuracy), ``ba_majority`` (the
 share of the most frequent action: the accuracy of always guessing it), ``forward_share``
