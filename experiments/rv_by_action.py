@@ -76,17 +76,14 @@ def confusable_share(cfg, network, params, rgb, seeds) -> float:
     view lies closer to a frame's first view than that frame's own second view (0: every frame
     recognises itself through the augmentations; near 0.5: R_V is mostly augmentation noise)."""
     from ecl_jax.pretrain.augment import AugmentConfig
-    from ecl_jax.pretrain.objectives import make_views_fn
+    from ecl_jax.pretrain.objectives import group_frames, make_views_fn
 
     z1, z2 = jax.jit(make_views_fn(network, AugmentConfig.from_config(cfg.aug)))(params, rgb, seeds)
-    t, b, d = z1.shape
-    g = cfg.ecl.rv_group_envs
-    group = lambda z: np.asarray(jnp.swapaxes(z, 0, 1)).reshape(b // g, g * t, d)
-    z1, z2 = group(z1), group(z2)
+    z1, z2 = (np.asarray(group_frames(z, cfg.ecl.rv_group_envs)) for z in (z1, z2))
     s = np.einsum("gnd,gmd->gnm", z1, z2)                                  # [groups, N, N]
     own = np.diagonal(s, axis1=1, axis2=2)[..., None]
-    n = g * t
-    return float(np.sum(s > own) / (s.shape[0] * n * (n - 1)))
+    groups, n = s.shape[:2]
+    return float(np.sum(s > own) / (groups * n * (n - 1)))
 
 
 def main(argv=None) -> int:

@@ -223,6 +223,14 @@ def credit_next_frame(rv: jnp.ndarray, reset: jnp.ndarray,
     return jnp.where(missing, fill, nxt)
 
 
+def group_frames(x: jnp.ndarray, group_envs: int) -> jnp.ndarray:
+    """``[T, B, ...]`` -> ``[B / G, G T, ...]``: the R_V / R_A groups of ``G = group_envs``
+    consecutive environments, all ``T`` steps of each (environment-major)."""
+    t, b = x.shape[:2]
+    x = jnp.swapaxes(x, 0, 1)
+    return x.reshape((b // group_envs, group_envs * t) + x.shape[2:])
+
+
 def make_intrinsic_reward_fn(cfg, network: E2CLNetwork, axis_name: Optional[str] = AXIS):
     """The trainer's ``intrinsic_reward_fn`` for R_Exp (``None`` when it has no term).
 
@@ -232,11 +240,7 @@ def make_intrinsic_reward_fn(cfg, network: E2CLNetwork, axis_name: Optional[str]
     if c.explore == "random" or not (c.use_rv or c.use_ra):
         return None
     views = make_views_fn(network, AugmentConfig.from_config(cfg.aug))
-    groups_of = c.rv_group_envs
-
-    def group(x, b, t):                      # [T, B, ...] -> [B / G, G T, ...]
-        x = jnp.swapaxes(x, 0, 1)
-        return x.reshape((b // groups_of, groups_of * t) + x.shape[2:])
+    group = functools.partial(group_frames, group_envs=c.rv_group_envs)
 
     def ungroup(r, b, t):                    # [B / G, G T] -> [T, B]
         return r.reshape(b, t).T
@@ -247,8 +251,7 @@ def make_intrinsic_reward_fn(cfg, network: E2CLNetwork, axis_name: Optional[str]
         if c.use_rv:
             z1, z2 = views(params, rollout.obs["rgb"], rollout.obs["aug_seed"])
             rv = jax.vmap(functools.partial(losses.visual_contrastive_reward, tau=c.tau_v,
-                                            literal=c.rv_literal))(group(z1, b, t),
-                                                                   group(z2, b, t))
+                                            literal=c.rv_literal))(group(z1), group(z2))
             rv = ungroup(rv, b, t)                                   # R_V of obs[t]
             if c.rv_frame == "next":
                 rv = credit_next_frame(rv, rollout.reset, axis_name)
@@ -257,7 +260,7 @@ def make_intrinsic_reward_fn(cfg, network: E2CLNetwork, axis_name: Optional[str]
             a_hat = l2_normalize(network.apply(params, rollout.action,
                                                method=E2CLNetwork.embed_actions))
             ra = jax.vmap(functools.partial(losses.action_diversity_reward,
-                                            literal_sign=c.ra_literal_sign))(group(a_hat, b, t))
+                                            literal_sign=c.ra_literal_sign))(group(a_hat))
             terms["ra"] = c.alpha * ungroup(ra, b, t)
         terms = {k: jax.lax.stop_gradient(v) for k, v in terms.items()}
         if c.center_rewards:
