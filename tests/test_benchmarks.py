@@ -128,19 +128,13 @@ def test_pretrain_suite(tmp_path):
     assert math.isfinite(row["loss"])
 
 
-def test_scaling_suite_on_two_cpu_devices():
+def test_scaling_suite_on_two_cpu_devices(run_on_two_cpu_devices):
     """The scaling suite on 2 host devices at the tiny pretraining config: a row per device
     count, replicas identical, efficiency against the same run's one-device row."""
-    import subprocess
-
-    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     # Compiled with most XLA optimisations off, as the other suites here (quick_compiles).
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
-               JAX_DISABLE_MOST_OPTIMIZATIONS="1")
-    proc = subprocess.run([sys.executable, "experiments/benchmark_scaling.py", "--tiny", "--devices=1,2",
-                           "--updates=1"], cwd=repo, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    rows = [line for line in proc.stdout.splitlines() if line.startswith("scaling ")]
+    stdout = run_on_two_cpu_devices(["experiments/benchmark_scaling.py", "--tiny", "--devices=1,2", "--updates=1"],
+                                    timeout=600, JAX_DISABLE_MOST_OPTIMIZATIONS="1")
+    rows = [line for line in stdout.splitlines() if line.startswith("scaling ")]
     assert len(rows) == 2 and rows[0].startswith("scaling 1 device(s), 4 envs"), rows
     assert rows[1].startswith("scaling 2 device(s), 8 envs") and "efficiency" in rows[1], rows
     assert all(row.endswith("parameters identical on all devices: True") for row in rows), rows

@@ -1,8 +1,5 @@
 """PPO trainer: learning, invalid-action masking, compile count, data parallelism."""
 
-import os
-import subprocess
-import sys
 import textwrap
 
 import chex
@@ -13,8 +10,6 @@ import numpy as np
 from ecl_jax.models import ActorCritic, FlatEncoder
 from ecl_jax.rl import Trainer, default_config, losses
 from ecl_jax.rl.toy_envs import TMaze
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def tiny_config(**ppo):
@@ -184,10 +179,5 @@ TWO_DEVICE_SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_two_devices_match_one_device():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
-    proc = subprocess.run([sys.executable, "-c", TWO_DEVICE_SCRIPT], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert proc.stdout.strip().endswith("OK")
+def test_two_devices_match_one_device(run_on_two_cpu_devices):
+    assert run_on_two_cpu_devices(["-c", TWO_DEVICE_SCRIPT]).strip().endswith("OK")

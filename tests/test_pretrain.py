@@ -4,11 +4,7 @@ the renderer; tests/test_pretrain_learning.py runs the real env."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import textwrap
-from pathlib import Path
 
 import chex
 import jax
@@ -33,7 +29,6 @@ from ecl_jax.rl.ppo import Transition
 from ecl_jax.sim import motion
 
 SIZE, POINTS = 8, 4
-REPO = Path(__file__).resolve().parents[1]
 
 
 class StepEnv:
@@ -334,14 +329,10 @@ GLOBAL_NEGATIVES_SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_ecl_negatives_come_from_every_device():
+def test_ecl_negatives_come_from_every_device(run_on_two_cpu_devices):
     """L_ECL on 2 devices (candidates all-gathered) equals, in value and gradient, L_ECL of
     the whole batch on one device."""
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    proc = subprocess.run([sys.executable, "-c", GLOBAL_NEGATIVES_SCRIPT], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert proc.stdout.strip().endswith("OK")
+    assert run_on_two_cpu_devices(["-c", GLOBAL_NEGATIVES_SCRIPT]).strip().endswith("OK")
 
 
 def test_encoder_checkpoints_round_trip(tmp_path):

@@ -1,0 +1,28 @@
+"""Shared test helpers."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture
+def run_on_two_cpu_devices():
+    """``run(args, timeout=300, **env) -> stdout``: ``python *args`` in the repository root,
+    in a fresh process with two host CPU devices (the flag must be set before JAX starts);
+    fails the test, showing the output's tails, unless the process exits 0."""
+
+    def run(args, timeout: int = 300, **extra_env) -> str:
+        env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+                   JAX_PLATFORMS="cpu", **extra_env)
+        proc = subprocess.run([sys.executable, *args], cwd=REPO, env=env, capture_output=True,
+                              text=True, timeout=timeout)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+        return proc.stdout
+
+    return run
