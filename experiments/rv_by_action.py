@@ -10,6 +10,12 @@ collided (pose unchanged), a turn.
 If turns outscore forward steps, PPO on R_V learns to turn, and covers less floor than a random
 walk. F_theta is freshly initialised (the reward at the start of training), or, with
 ``--encoders=<workdir>/<run>/encoders``, a trained one (pass that run's config overrides too).
+
+A second table (``--policies``) scores whole behaviours: scripted policies run for one full
+episode each, their frames cut into the trainer's ``T = ppo.rollout_length`` rollouts, and for
+each policy the mean R_V and R_A (what PPO on R_Exp maximises) next to the area it explores per
+episode (what the issue's coverage goal measures). If the policy that explores most does not
+also score the highest R_Exp, no optimiser of R_Exp will beat the random walk on coverage.
 """
 
 from __future__ import annotations
@@ -44,6 +50,91 @@ def collect(env, num_envs: int, steps: int, seed: int):
         return out
 
     return run(jax.random.key(seed))
+
+
+POLICIES = ("walk", "spin", "forward", "bounce")
+
+
+def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int):
+    """One full episode (``steps = env.max_steps`` steps, from a fresh reset) of a scripted policy:
+    ``walk`` uniform actions; ``spin`` always TURN_LEFT; ``forward`` MOVE_FORWARD with
+    probability 0.8, else a uniform turn; ``bounce`` forward until a step collides, then 1-6
+    turns one way (a wall-bouncing explorer). Returns ``[T, B]`` rgb, aug_seed, action, pose
+    (the frame *after* each action), explored-area gain (m^2) and a collided flag."""
+    from ecl_jax.pretrain.env import EXPLORE_ACTIONS
+    from ecl_jax.sim.motion import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+
+    if policy not in POLICIES:
+        raise ValueError(f"policy={policy!r}: must be one of {POLICIES}")
+    moves = jnp.asarray(EXPLORE_ACTIONS)
+
+    @jax.jit
+    def run(key):
+        k_reset, k_act = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
+        turns = jnp.zeros(num_envs, jnp.int32)
+
+        def step(carry, k):
+            state, turns = carry
+            k_walk, k_turn, k_len, k_fwd = jax.random.split(k, 4)
+            uniform = moves[jax.random.randint(k_walk, (num_envs,), 0, moves.size)]
+            turn = jnp.where(jax.random.bernoulli(k_turn, 0.5, (num_envs,)), TURN_LEFT, TURN_RIGHT)
+            if policy == "walk":
+                action = uniform
+            elif policy == "spin":
+                action = jnp.full(num_envs, TURN_LEFT)
+            elif policy == "forward":
+                action = jnp.where(jax.random.bernoulli(k_fwd, 0.8, (num_envs,)), MOVE_FORWARD, turn)
+            else:   # bounce: turns > 0 keeps turning; the sign of `turns` is the direction
+                action = jnp.where(turns > 0, TURN_LEFT, jnp.where(turns < 0, TURN_RIGHT, MOVE_FORWARD))
+            before = state.obs["pose"][:, :2]
+            state = jax.vmap(env.step)(state, action)
+            collided = (action == MOVE_FORWARD) & (
+                jnp.linalg.norm(state.obs["pose"][:, :2] - before, axis=-1) < 1e-4)
+            length = jax.random.randint(k_len, (num_envs,), 1, 7)
+            start = jnp.where(turn == TURN_LEFT, length, -length)
+            turns = jnp.where(collided, start, turns - jnp.sign(turns))
+            obs = state.obs
+            return (state, turns), (obs["rgb"], obs["aug_seed"], action, obs["pose"],
+                                    state.metrics["explored_area"], collided)
+
+        _, out = jax.lax.scan(step, (state, turns), jax.random.split(k_act, steps))
+        return out
+
+    return run(jax.random.key(seed))
+
+
+def score_policy(cfg, network, params, policy: str, episode) -> dict:
+    """R_V and alpha R_A (the trainer's hook, ``rollout_length``-step rollouts of the episode,
+    groups of ``rv_group_envs`` environments) and the episode statistics of one policy."""
+    from ecl_jax.pretrain.objectives import make_intrinsic_reward_fn
+    from ecl_jax.rl.configs import override_config
+    from ecl_jax.rl.ppo import Transition
+    from ecl_jax.sim.motion import MOVE_FORWARD
+
+    rgb, seeds, action, pose, gain, collided = episode
+    t = int(cfg.ppo.rollout_length)
+    chunks = action.shape[0] // t
+    if chunks < 1:
+        raise ValueError(f"ppo.rollout_length={t}: longer than the episode ({action.shape[0]} steps)")
+
+    def rollouts(x):    # [chunks * t, B, ...] -> [t, chunks * B, ...], chunk-major
+        x = x[:chunks * t].reshape((chunks, t) + x.shape[1:])
+        return jnp.swapaxes(x, 0, 1).reshape((t, chunks * x.shape[2]) + x.shape[3:])
+
+    per_frame = override_config(cfg, {"ecl.center_rewards": False})
+    reward_fn = jax.jit(make_intrinsic_reward_fn(per_frame, network, axis_name=None))
+    rollout = Transition(obs={"rgb": rollouts(rgb), "aug_seed": rollouts(seeds)},
+                         action=rollouts(action), log_prob=None, value=None, reward=None, done=None,
+                         truncation=None, action_mask=None,
+                         reset=jnp.zeros((t, chunks * action.shape[1]), bool), aux=None)
+    terms = reward_fn(params, rollout)
+    action = np.asarray(action)
+    return {"area": float(np.asarray(gain).sum(0).mean()),
+            "rv": float(np.mean(terms["rv"])) if "rv" in terms else float("nan"),
+            "ra": float(np.mean(terms["ra"])) if "ra" in terms else float("nan"),
+            "forward": float(np.mean(action == MOVE_FORWARD)),
+            "collisions": float(np.asarray(collided).sum(0).mean())}
 
 
 def rv_by_move(cfg, network, params, rgb, seeds, action, pose, done) -> dict:
@@ -93,7 +184,14 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--preset", default="paper", help="base config (paper: at 64x64 and 5 scenes unless overridden)")
     parser.add_argument("--encoders", default=None, help="a run's encoders directory: its F_theta replaces the initial one")
+    parser.add_argument("--policies", default=",".join(POLICIES),
+                        help=f"scripted policies to score (of {', '.join(POLICIES)}; empty: none)")
+    parser.add_argument("--episodes", type=int, default=32, help="episodes per scripted policy")
     args, rest = parser.parse_known_args(argv)
+    policies = [p for p in args.policies.split(",") if p]
+    unknown = sorted(set(policies) - set(POLICIES))
+    if unknown:
+        raise ValueError(f"--policies={args.policies!r}: {unknown} not among {POLICIES}")
 
     from ecl_jax.pretrain import build_env, get_preset
     from ecl_jax.pretrain.network import make_network
@@ -125,6 +223,20 @@ def main(argv=None) -> int:
         confusable = confusable_share(base, network, params, rgb, seeds)
         print(f"| {t} | {base.ecl.rv_group_envs * t} | " + " | ".join(f"{v:.3f}" for v, _ in vals)
               + " | " + " / ".join(str(n) for _, n in vals) + f" | {confusable:.3f} |", flush=True)
+    if policies:
+        print(f"\n# scripted policies: {args.episodes} episodes of {base.env.max_steps} steps each, "
+              f"R_V / R_A over {base.ppo.rollout_length}-step rollouts (alpha {base.ecl.alpha})")
+        print("| policy | area per episode (m^2) | R_V | alpha R_A | R_Exp | forward share "
+              "| collisions per episode |")
+        print("|---|---|---|---|---|---|---|")
+        g = base.ecl.rv_group_envs
+        for policy in policies:
+            episode = scripted_episode(env, policy, -(-args.episodes // g) * g, base.env.max_steps,
+                                       args.seed)
+            r = score_policy(base, network, params, policy, episode)
+            print(f"| {policy} | {r['area']:.2f} | {r['rv']:.3f} | {r['ra']:.3f} | "
+                  f"{np.nansum([r['rv'], r['ra']]):.3f} | {r['forward']:.2f} | "
+                  f"{r['collisions']:.1f} |", flush=True)
     return 0
 
 

@@ -58,13 +58,25 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
 
     encoders = str(tmp_path / "e2cl" / "encoders")
     tables = {}
-    for name, extra in (("initial", []), ("trained", [f"--encoders={encoders}"])):
+    for name, extra in (("initial", ["--policies="]),
+                        ("trained", [f"--encoders={encoders}", "--policies=spin,bounce", "--episodes=2"])):
         assert rv_by_action.main(["--preset=tiny", "--frames=64", "--rollouts=16", *extra]) == 0
-        row = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 16 |")]
+        out = capsys.readouterr().out.splitlines()
+        row = [line for line in out if line.startswith("| 16 |")]
         tables[name] = [float(v) for v in row[0].split("|")[3:6] if v.strip() != "nan"]
         assert tables[name] and all(np.isfinite(tables[name])), row
         assert 0.0 <= float(row[0].split("|")[-2]) <= 1.0, row              # confusable share
     assert tables["initial"] != tables["trained"]
+    # Scripted policies: spinning never moves forward nor collides; both see some floor and
+    # score a finite R_Exp.
+    policy = {line.split("|")[1].strip(): [float(v) for v in line.split("|")[2:8]]
+              for line in out if line.startswith(("| spin |", "| bounce |"))}
+    area, rv, ra, r_exp, forward, collisions = policy["spin"]
+    assert forward == 0.0 and collisions == 0.0 and area > 0 and np.isfinite(r_exp), policy
+    assert policy["bounce"][4] > 0.2 and policy["bounce"][0] > 0, policy
+    assert abs(r_exp - (rv + ra)) < 2e-3, policy
+    with pytest.raises(ValueError, match="--policies"):
+        rv_by_action.main(["--preset=tiny", "--policies=walk,fly"])
     with pytest.raises(ValueError, match="--encoders"):
         rv_by_action.main(["--preset=tiny", "--frames=64", "--rollouts=16", f"--encoders={encoders}",
                            "--config.model.width=4"])
