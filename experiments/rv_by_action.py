@@ -16,11 +16,19 @@ episode each, their frames cut into the trainer's ``T = ppo.rollout_length`` rol
 each policy the mean R_V and R_A (what PPO on R_Exp maximises) next to the area it explores per
 episode (what the issue's coverage goal measures). If the policy that explores most does not
 also score the highest R_Exp, no optimiser of R_Exp will beat the random walk on coverage.
+``--checkpoint=<workdir>/<run>`` scores that run's trained pi_theta too (row ``learned``,
+actions sampled from its logits, from the same starts as the scripted policies), with F_theta
+and the whole config (env, network, R_V groups; flags still override) from that checkpoint.
+If the learned policy out-scores the best explorer while seeing less floor, R_Exp's optimum
+is not coverage; if it scores lower, PPO has not found the better behaviour.
+
+    python experiments/rv_by_action.py --checkpoint=runs/ecl/e2cl --rollouts=32 --episodes=64
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 import jax
@@ -55,17 +63,18 @@ def collect(env, num_envs: int, steps: int, seed: int):
 POLICIES = ("walk", "spin", "forward", "bounce")
 
 
-def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int):
+def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act_fn=None):
     """One full episode (``steps = env.max_steps`` steps, from a fresh reset) of a scripted policy:
     ``walk`` uniform actions; ``spin`` always TURN_LEFT; ``forward`` MOVE_FORWARD with
     probability 0.8, else a uniform turn; ``bounce`` forward until a step collides, then 1-6
     turns one way (a wall-bouncing explorer). Returns ``[T, B]`` rgb, aug_seed, action, pose
-    (the frame *after* each action), explored-area gain (m^2) and a collided flag."""
+    (the frame *after* each action), explored-area gain (m^2) and a collided flag.
+    ``policy="learned"`` samples from ``act_fn(rgb [B, H, W, 3], key) -> action [B]``."""
     from ecl_jax.pretrain.env import EXPLORE_ACTIONS
     from ecl_jax.sim.motion import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 
-    if policy not in POLICIES:
-        raise ValueError(f"policy={policy!r}: must be one of {POLICIES}")
+    if policy not in POLICIES + ("learned",) or (policy == "learned") != (act_fn is not None):
+        raise ValueError(f"policy={policy!r}: must be one of {POLICIES}, or 'learned' with an act_fn")
     moves = jnp.asarray(EXPLORE_ACTIONS)
 
     @jax.jit
@@ -79,7 +88,9 @@ def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int):
             k_walk, k_turn, k_len, k_fwd = jax.random.split(k, 4)
             uniform = moves[jax.random.randint(k_walk, (num_envs,), 0, moves.size)]
             turn = jnp.where(jax.random.bernoulli(k_turn, 0.5, (num_envs,)), TURN_LEFT, TURN_RIGHT)
-            if policy == "walk":
+            if policy == "learned":
+                action = act_fn(state.obs["rgb"], k_walk)
+            elif policy == "walk":
                 action = uniform
             elif policy == "spin":
                 action = jnp.full(num_envs, TURN_LEFT)
@@ -187,25 +198,33 @@ def main(argv=None) -> int:
     parser.add_argument("--policies", default=",".join(POLICIES),
                         help=f"scripted policies to score (of {', '.join(POLICIES)}; empty: none)")
     parser.add_argument("--episodes", type=int, default=32, help="episodes per scripted policy")
+    parser.add_argument("--checkpoint", default=None,
+                        help="a run directory (<workdir>/<run>): its latest checkpoint's pi_theta is scored "
+                             "as policy 'learned' and its F_theta computes R_V (instead of --encoders)")
     args, rest = parser.parse_known_args(argv)
     policies = [p for p in args.policies.split(",") if p]
     unknown = sorted(set(policies) - set(POLICIES))
     if unknown:
         raise ValueError(f"--policies={args.policies!r}: {unknown} not among {POLICIES}")
+    if args.checkpoint and not _checkpoint_steps(args.checkpoint):
+        raise ValueError(f"--checkpoint={args.checkpoint!r}: no checkpoint under "
+                         f"{args.checkpoint}/checkpoints")
 
     from ecl_jax.pretrain import build_env, get_preset
     from ecl_jax.pretrain.network import make_network
     from ecl_jax.rl.configs import override_config
 
     base = get_preset(args.preset)
-    if args.preset == "paper":
+    if args.checkpoint:
+        base = _run_config(base, args.checkpoint)
+    elif args.preset == "paper":
         base = override_config(base, {"env.height": 64, "env.width": 64, "env.num_scenes": 5,
                                       "env.num_episodes": 256})
     base = override_config(base, rest)
     env = build_env(base)
     network = make_network(base, (base.env.height, base.env.width))
     print(f"# {base.env.height}x{base.env.width}, {base.env.num_scenes} scenes, F_theta "
-          f"{base.model.resnet}/w{base.model.width} ({args.encoders or 'initial'}), "
+          f"{base.model.resnet}/w{base.model.width} ({args.checkpoint or args.encoders or 'initial'}), "
           f"tau_v {base.ecl.tau_v}, R_V group {base.ecl.rv_group_envs} envs", flush=True)
     print("| T | group N | R_V forward (moved) | R_V forward (collided) | R_V turn | frames (moved / collided / turn) "
           "| confusable share |")
@@ -218,6 +237,8 @@ def main(argv=None) -> int:
             params = network.init(jax.random.key(args.seed), (), _dummy_obs(env), jnp.ones(1, bool))
             if args.encoders:
                 params = _with_trained_f_theta(params, args.encoders)
+            if args.checkpoint:
+                params = _checkpoint_params(params, args.checkpoint)
         res = rv_by_move(base, network, params, rgb, seeds, action, pose, done)
         vals = list(res.values())
         confusable = confusable_share(base, network, params, rgb, seeds)
@@ -230,9 +251,10 @@ def main(argv=None) -> int:
               "| collisions per episode |")
         print("|---|---|---|---|---|---|---|")
         g = base.ecl.rv_group_envs
-        for policy in policies:
+        act_fn = _act_fn(network, params) if args.checkpoint else None
+        for policy in policies + (["learned"] if args.checkpoint else []):
             episode = scripted_episode(env, policy, -(-args.episodes // g) * g, base.env.max_steps,
-                                       args.seed)
+                                       args.seed, act_fn if policy == "learned" else None)
             r = score_policy(base, network, params, policy, episode)
             print(f"| {policy} | {r['area']:.2f} | {r['rv']:.3f} | {r['ra']:.3f} | "
                   f"{np.nansum([r['rv'], r['ra']]):.3f} | {r['forward']:.2f} | "
@@ -254,6 +276,62 @@ def _with_trained_f_theta(params, directory: str):
                          "(pass the run's model overrides)")
     params["params"]["f_theta"] = variables["params"]
     return params
+
+
+def _run_config(base, run_dir: str):
+    """``base`` with every field of the config saved in ``run_dir``'s latest checkpoint, so
+    that its network and env are rebuilt as trained."""
+    import orbax.checkpoint as ocp
+
+    from ecl_jax.rl.configs import flatten, override_config
+
+    steps = _checkpoint_steps(run_dir)
+    if not steps:
+        raise ValueError(f"--checkpoint={run_dir!r}: no checkpoint under {run_dir}/checkpoints")
+    path = os.path.join(os.path.abspath(run_dir), "checkpoints", str(steps[-1]), "config")
+    saved = flatten(ocp.Checkpointer(ocp.JsonCheckpointHandler()).restore(path)["trainer"])
+    fields = flatten(base.to_dict())
+    return override_config(base, {k: tuple(v) if isinstance(fields[k], tuple) else v
+                                  for k, v in saved.items() if k in fields})
+
+
+def _checkpoint_steps(run_dir: str) -> list[int]:
+    """The updates of the complete checkpoints under ``run_dir/checkpoints``, in order."""
+    root = os.path.join(os.path.abspath(run_dir), "checkpoints")
+    if not os.path.isdir(root):
+        return []
+    return sorted(int(d) for d in os.listdir(root) if d.isdigit())
+
+
+def _checkpoint_params(params, run_dir: str):
+    """The network variables of the latest checkpoint under ``run_dir/checkpoints`` (shapes
+    checked against ``params``)."""
+    import orbax.checkpoint as ocp
+
+    steps = _checkpoint_steps(run_dir)
+    if not steps:
+        raise ValueError(f"--checkpoint={run_dir!r}: no checkpoint under {run_dir}/checkpoints")
+    state = os.path.join(os.path.abspath(run_dir), "checkpoints", str(steps[-1]), "state")
+    saved = ocp.StandardCheckpointer().restore(state)["params"]
+    shapes = lambda tree: (jax.tree.structure(tree), [np.shape(x) for x in jax.tree.leaves(tree)])
+    if shapes(saved) != shapes(params):
+        raise ValueError(f"--checkpoint={run_dir!r}: its network does not match this config's "
+                         "(pass the run's overrides)")
+    return jax.tree.map(jnp.asarray, saved)
+
+
+def _act_fn(network, params):
+    """``act(rgb [B, H, W, 3], key) -> action [B]``: samples pi_theta, STOP masked, as the
+    trainer's rollouts do."""
+    from ecl_jax.pretrain.env import ACTION_MASK
+
+    mask = jnp.asarray(ACTION_MASK)
+
+    def act(rgb, key):
+        _, (logits, _, _) = network.apply(params, (), {"rgb": rgb}, jnp.zeros(rgb.shape[0], bool))
+        return jax.random.categorical(key, jnp.where(mask, logits, -jnp.inf)).astype(jnp.int32)
+
+    return act
 
 
 def _dummy_obs(env) -> dict:
