@@ -4,7 +4,9 @@
 # summary; result files packed into $OUT/sweep.tar.gz. Usage, from the project root:
 #   TIMEOUT=420 bash experiments/device_pretrain_sweep.sh \
 #     t128="--config.ppo.num_envs=64 --config.ppo.rollout_length=128 --config.ecl.rv_group_envs=2" ...
-# Each argument is NAME="overrides"; PRESET (default paper) picks the base config.
+# Each argument is NAME="overrides"; PRESET (default paper) picks the base config. With
+# EVAL_EPISODES=N each finished variant's final policy is then scored against scripted ones
+# over N episodes from the same starts (experiments/rv_by_action.py --checkpoint).
 set -uo pipefail
 out=${OUT:-sweep_out}
 work=/tmp/sweep
@@ -25,6 +27,15 @@ for item in "$@"; do
   echo "=== $name: ${item#*=}"
   grep -v -e 'Failed to import' "$work/$name.log" | tail -6
 done
+if [ -n "${EVAL_EPISODES:-}" ]; then
+  for item in "$@"; do
+    name=${item%%=*}
+    echo "=== $name: final policy against scripted ones ($EVAL_EPISODES episodes)"
+    timeout "${EVAL_TIMEOUT:-150}" "${PY:-python3}" experiments/rv_by_action.py --checkpoint="$work/$name/e2cl" \
+      --rollouts=32 --frames=1024 --episodes="$EVAL_EPISODES" 2>&1 | grep -v -e 'Failed to import' \
+      | tee "$work/$name.eval.log" | grep '^|'
+  done
+fi
 (cd "$work" && find . -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' \) -size -4M -print0 \
   | tar -czf "$out/sweep.tar.gz" --null -T -)
 ls -la "$out"
