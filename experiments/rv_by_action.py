@@ -115,7 +115,7 @@ def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act
     return run(jax.random.key(seed))
 
 
-def score_policy(cfg, network, params, policy: str, episode) -> dict:
+def score_policy(cfg, network, params, episode) -> dict:
     """R_V and alpha R_A (the trainer's hook, ``rollout_length``-step rollouts of the episode,
     groups of ``rv_group_envs`` environments) and the episode statistics of one policy."""
     from ecl_jax.pretrain.objectives import make_intrinsic_reward_fn
@@ -123,7 +123,7 @@ def score_policy(cfg, network, params, policy: str, episode) -> dict:
     from ecl_jax.rl.ppo import Transition
     from ecl_jax.sim.motion import MOVE_FORWARD
 
-    rgb, seeds, action, pose, gain, collided = episode
+    rgb, seeds, action, _, gain, collided = episode
     t = int(cfg.ppo.rollout_length)
     chunks = action.shape[0] // t
     if chunks < 1:
@@ -206,9 +206,8 @@ def main(argv=None) -> int:
     unknown = sorted(set(policies) - set(POLICIES))
     if unknown:
         raise ValueError(f"--policies={args.policies!r}: {unknown} not among {POLICIES}")
-    if args.checkpoint and not _checkpoint_steps(args.checkpoint):
-        raise ValueError(f"--checkpoint={args.checkpoint!r}: no checkpoint under "
-                         f"{args.checkpoint}/checkpoints")
+    if args.checkpoint:
+        _latest_checkpoint(args.checkpoint)        # a clear error before any work
 
     from ecl_jax.pretrain import build_env, get_preset
     from ecl_jax.pretrain.network import make_network
@@ -255,7 +254,7 @@ def main(argv=None) -> int:
         for policy in policies + (["learned"] if args.checkpoint else []):
             episode = scripted_episode(env, policy, -(-args.episodes // g) * g, base.env.max_steps,
                                        args.seed, act_fn if policy == "learned" else None)
-            r = score_policy(base, network, params, policy, episode)
+            r = score_policy(base, network, params, episode)
             print(f"| {policy} | {r['area']:.2f} | {r['rv']:.3f} | {r['ra']:.3f} | "
                   f"{np.nansum([r['rv'], r['ra']]):.3f} | {r['forward']:.2f} | "
                   f"{r['collisions']:.1f} |", flush=True)
@@ -270,8 +269,7 @@ def _with_trained_f_theta(params, directory: str):
 
     _, variables = load_encoders(directory)["f_theta"]
     params = unfreeze(params)
-    shapes = lambda tree: (jax.tree.structure(tree), [np.shape(x) for x in jax.tree.leaves(tree)])
-    if shapes(variables["params"]) != shapes(params["params"]["f_theta"]):
+    if not _same_shapes(variables["params"], params["params"]["f_theta"]):
         raise ValueError(f"--encoders={directory!r}: its F_theta does not match this config's "
                          "(pass the run's model overrides)")
     params["params"]["f_theta"] = variables["params"]
@@ -285,22 +283,27 @@ def _run_config(base, run_dir: str):
 
     from ecl_jax.rl.configs import flatten, override_config
 
-    steps = _checkpoint_steps(run_dir)
-    if not steps:
-        raise ValueError(f"--checkpoint={run_dir!r}: no checkpoint under {run_dir}/checkpoints")
-    path = os.path.join(os.path.abspath(run_dir), "checkpoints", str(steps[-1]), "config")
+    path = os.path.join(_latest_checkpoint(run_dir), "config")
     saved = flatten(ocp.Checkpointer(ocp.JsonCheckpointHandler()).restore(path)["trainer"])
     fields = flatten(base.to_dict())
     return override_config(base, {k: tuple(v) if isinstance(fields[k], tuple) else v
                                   for k, v in saved.items() if k in fields})
 
 
-def _checkpoint_steps(run_dir: str) -> list[int]:
-    """The updates of the complete checkpoints under ``run_dir/checkpoints``, in order."""
+def _latest_checkpoint(run_dir: str) -> str:
+    """The folder of the latest checkpoint under ``run_dir/checkpoints`` (``ValueError`` if
+    there is none)."""
     root = os.path.join(os.path.abspath(run_dir), "checkpoints")
-    if not os.path.isdir(root):
-        return []
-    return sorted(int(d) for d in os.listdir(root) if d.isdigit())
+    steps = sorted(int(d) for d in os.listdir(root) if d.isdigit()) if os.path.isdir(root) else []
+    if not steps:
+        raise ValueError(f"--checkpoint={run_dir!r}: no checkpoint under {root}")
+    return os.path.join(root, str(steps[-1]))
+
+
+def _same_shapes(a, b) -> bool:
+    """Whether two pytrees have the same structure and leaf shapes."""
+    shapes = lambda tree: (jax.tree.structure(tree), [np.shape(x) for x in jax.tree.leaves(tree)])
+    return shapes(a) == shapes(b)
 
 
 def _checkpoint_params(params, run_dir: str):
@@ -308,13 +311,10 @@ def _checkpoint_params(params, run_dir: str):
     checked against ``params``)."""
     import orbax.checkpoint as ocp
 
-    steps = _checkpoint_steps(run_dir)
-    if not steps:
-        raise ValueError(f"--checkpoint={run_dir!r}: no checkpoint under {run_dir}/checkpoints")
-    state = os.path.join(os.path.abspath(run_dir), "checkpoints", str(steps[-1]), "state")
-    saved = ocp.StandardCheckpointer().restore(state)["params"]
-    shapes = lambda tree: (jax.tree.structure(tree), [np.shape(x) for x in jax.tree.leaves(tree)])
-    if shapes(saved) != shapes(params):
+    # A raw restore of the params only: rl.checkpoint.Checkpointer needs a whole TrainState
+    # (optimiser, actors) as its target, which this diagnostic never builds.
+    saved = ocp.StandardCheckpointer().restore(os.path.join(_latest_checkpoint(run_dir), "state"))["params"]
+    if not _same_shapes(saved, params):
         raise ValueError(f"--checkpoint={run_dir!r}: its network does not match this config's "
                          "(pass the run's overrides)")
     return jax.tree.map(jnp.asarray, saved)
