@@ -80,6 +80,48 @@ def test_known_depth_image_projects_into_the_right_cells():
     assert int(jnp.sum(m2.grid[..., OBSTACLE])) == 0 and int(jnp.sum(m2.grid[..., EXPLORED] > 0)) > 0
 
 
+def _np_explored(depth: np.ndarray, pose, camera: Camera, cfg: MapConfig) -> np.ndarray:
+    """(S, S) bool over the whole map: cell centres in the horizontal field of view whose
+    z-depth is within their pixel column's deepest depth (capped at ``explored_range``)."""
+    half = cfg.size // 2
+    x = (np.arange(cfg.size) - half + 0.5) * cfg.cell_size
+    dx, dy = x[None, :] - pose[0], x[:, None] - pose[1]
+    fwd = np.cos(pose[2]) * dx + np.sin(pose[2]) * dy
+    left = -np.sin(pose[2]) * dx + np.cos(pose[2]) * dy
+    col = (1.0 - left / np.where(fwd > 0, fwd, 1.0) / camera.tan_half_hfov) * camera.width / 2
+    reach = np.minimum(depth.max(axis=0), cfg.explored_range)
+    inside = (fwd > 0) & (col >= 0) & (col < camera.width)
+    return inside & (fwd <= reach[np.clip(np.floor(col).astype(int), 0, camera.width - 1)])
+
+
+@pytest.mark.parametrize("heading", [0.0, 0.6, np.pi / 4, 2.2, -3 * np.pi / 4, np.pi])
+def test_far_corners_of_the_view_stay_in_the_update_window(heading):
+    """Hits at the corners of the field of view, explored cells out to the range and a step
+    of ``max_step`` forward all land in the map, whichever way the agent faces (the window
+    is placed ahead of the agent, not centred on it)."""
+    cam = Camera(height=6, width=24)
+    cfg = MapConfig(size=400, explored_range=5.0)
+    rng = np.random.default_rng(2)
+    depth = rng.uniform(4.0, cam.max_depth - 0.01, cam.shape).astype(np.float32)
+    depth[:, ::5] = cam.max_depth  # no hit: explored out to the range
+    probs = oracle(np.full(cam.shape, class_id("chair"), np.int32), depth)
+    prev = np.array([0.41, -0.33, heading], np.float32)
+    pose = prev + np.array([cfg.max_step * np.cos(heading), cfg.max_step * np.sin(heading), 0.0], np.float32)
+    update = jax.jit(lambda m, q: update_map2d(m, depth, probs, q, cam, cfg))
+    m = update(update(init_map2d(cfg), prev), pose)
+    grid = np.asarray(m.grid)
+    ref = _np_points(depth.astype(np.float64), pose.astype(np.float64), cam)
+    hit = depth < cam.max_depth - 1e-4
+    chair = FIRST_CLASS + OBJECT_CATEGORIES.index("chair")
+    new = {tuple(c) for c in _np_cells(ref, cfg)[hit & (ref[..., 2] <= cfg.semantic_max_height)]}
+    assert len(new) > 30 and new <= {tuple(c) for c in np.argwhere(grid[..., chair] == 255)}
+    explored = _np_explored(depth, pose.astype(np.float64), cam, cfg)
+    got = grid[..., EXPLORED] > 0
+    assert np.all(got[explored]) and explored.sum() > 5000
+    path = prev[:2] + np.linspace(0.0, 1.0, cfg.trajectory_samples)[:, None] * (pose[:2] - prev[:2])
+    assert np.all(np.asarray(m.visited)[tuple(_np_cells(path, cfg).T)] == 255)
+
+
 @pytest.fixture(scope="module")
 def room():
     """The hand-built room of test_env and an environment in it, with a start facing the pillar."""

@@ -32,7 +32,9 @@ class MapConfig:
     into the class channels (ceilings are not). Explored space reaches
     ``explored_range`` of z-depth along every pixel column. ``semantic_topk`` classes
     per pixel (the most probable) are written to the class channels. The agent's
-    trajectory is drawn with ``trajectory_samples`` points per step.
+    trajectory is drawn with ``trajectory_samples`` points per step; ``max_step`` bounds
+    the agent's move between two updates (trajectory points farther than that behind it
+    may fall outside the update's window and are dropped).
     """
 
     size: int = covering_size(HouseConfig().max_extent, 0.05)
@@ -42,6 +44,7 @@ class MapConfig:
     explored_range: float = 5.0
     semantic_topk: int = 2
     trajectory_samples: int = 8
+    max_step: float = 1.0
     num_classes: int = NUM_OBJECT_CLASSES
 
     def __post_init__(self) -> None:
@@ -65,6 +68,8 @@ class MapConfig:
             fail("semantic_topk", f"must be an integer in [1, num_classes={self.num_classes}]")
         if not isinstance(self.trajectory_samples, int) or not 1 <= self.trajectory_samples <= 64:
             fail("trajectory_samples", "must be an integer in [1, 64]")
+        if not 0.0 < self.max_step <= 5.0:
+            fail("max_step", "must be in (0, 5] m")
 
     @property
     def num_channels(self) -> int:

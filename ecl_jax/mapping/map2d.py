@@ -22,11 +22,11 @@ a pass over the whole batch of maps per step under ``vmap`` (a ``where`` over ev
 map), more than the rest of the update. Instead the raw arrays (``cells``, ``trail``)
 carry a per-cell ``stamp`` (uint8) and the map an ``epoch`` (1..255) that a reset
 advances; a cell whose stamp is not the current epoch reads as empty (the
-properties mask it). An update touches only (a) the square window around the agent
-that holds everything it can see (stale cells there are zeroed and stamped first)
-and (b) a band of rows that sweeps the map every ``ceil(S / sweep_rows)`` <= 200
-updates and zeroes stale cells, so no stale cell lives until its epoch number comes
-round again (255 episodes take at least 255 updates). Memory: S^2 (K + 2) bytes,
+properties mask it). An update touches only (a) a square window, placed ahead of the
+agent along its heading, that holds everything it can see (stale cells there are zeroed
+and stamped first) and (b) a band of rows that sweeps the map every
+``ceil(S / sweep_rows)`` <= 200 updates and zeroes stale cells, so no stale cell lives
+until its epoch number comes round again (255 episodes take at least 255 updates). Memory: S^2 (K + 2) bytes,
 14.1 MB for the default S = 912, K = 15.
 
 Per update, from depth, pose and class probabilities:
@@ -120,11 +120,30 @@ def cell_center(cell: jax.Array, cfg: MapConfig) -> jax.Array:
     return jnp.stack([(cell[..., 1] - half + 0.5) * cfg.cell_size, (cell[..., 0] - half + 0.5) * cfg.cell_size], -1)
 
 
+def view_disc(camera: Camera, cfg: MapConfig) -> tuple[float, float]:
+    """(offset, radius) m of a disc centred ``offset`` ahead of the agent (along its heading)
+    that holds every point an update can write: the triangle of the camera's horizontal field
+    of view out to ``max(explored_range, max_depth)`` of z-depth, and the ``max_step`` disc
+    around the agent that the trajectory segment lies in. The disc passes through the
+    triangle's two far corners and the point ``max_step`` behind the agent; where that is no
+    smaller than the agent-centred disc (wide fields of view), that one is used
+    (offset 0)."""
+    depth = max(cfg.explored_range, camera.max_depth)
+    half_width = depth * camera.tan_half_hfov
+    centred = math.hypot(depth, half_width)
+    step = cfg.max_step
+    offset = (depth ** 2 + half_width ** 2 - step ** 2) / (2.0 * (depth + step))
+    if offset + step >= centred:
+        return 0.0, max(centred, step)
+    return offset, offset + step
+
+
 def view_window(camera: Camera, cfg: MapConfig) -> int:
-    """Side (cells) of the square window around the agent that holds every cell an update
-    can write: hits (z-depth below ``max_depth``) and explored cells (``explored_range``)."""
-    reach = max(cfg.explored_range, camera.max_depth) * math.sqrt(1.0 + camera.tan_half_hfov ** 2)
-    return 2 * (math.ceil(reach / cfg.cell_size) + 1) + 1
+    """Side (cells) of the square window that an update reads and writes: it holds
+    :func:`view_disc` (about 0.47 of the agent-centred square's cells at the default 79
+    degree field of view)."""
+    _, radius = view_disc(camera, cfg)
+    return 2 * (math.ceil(radius / cfg.cell_size) + 1) + 1
 
 
 def sweep_rows(cfg: MapConfig) -> int:
@@ -182,9 +201,11 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
     stamp = jax.lax.dynamic_update_slice(m.stamp, jnp.full((rows, s), epoch), (r0, 0))
     sweep = jnp.where(m.sweep + rows < s, m.sweep + rows, 0)
 
-    # (a) The view window around the agent, refreshed, then written.
+    # (a) The view window (ahead of the agent), refreshed, then written.
     n = view_window(camera, cfg)
-    start = jnp.clip(to_cell(pose[:2], cfg) - n // 2, 0, s - n)
+    offset, _ = view_disc(camera, cfg)
+    centre = pose[:2] + offset * jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
+    start = jnp.clip(to_cell(centre, cfg) - n // 2, 0, s - n)
     wst = jax.lax.dynamic_slice(stamp, (start[0], start[1]), (n, n))
     wok = wst == epoch
     win = jnp.where(wok[..., None], jax.lax.dynamic_slice(cells, (start[0], start[1], 0), (n, n, kc)), jnp.uint8(0))
