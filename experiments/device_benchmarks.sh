@@ -4,6 +4,8 @@
 # Usage, from the project root on that machine:
 #   bash experiments/device_benchmarks.sh render:150 env:120     # suite[:timeout seconds], in order
 #   PRETRAIN_RUN=420 bash experiments/device_benchmarks.sh pretrain:150   # then the 819k-frame run
+#   REF_TAR=ref.tar bash experiments/device_benchmarks.sh mapping:200   # each suite also from
+#     the tree in ref.tar (git archive <previous commit> -o ref.tar), first: the same-call reference
 # Wheels for what the GPU image lacks come from .whl/ (bash ../shared/tools/device-wheels.sh tqdm imageio).
 set -uo pipefail
 out=${OUT:-bench_out}
@@ -13,8 +15,17 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 # Only the small result files travel back (checkpoints stay on the machine).
 pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name '*.txt' \
   -o -name '*.png' -o -name '*.md' -o -name '*.py' \) -size -4M -print0 | tar -czf "$out/bench.tar.gz" --null -T -); }
+if [ -n "${REF_TAR:-}" ]; then
+  mkdir -p /tmp/ref_tree && tar -xf "$REF_TAR" -C /tmp/ref_tree || exit 1
+fi
 for item in "$@"; do
   s=${item%%:*}; t=${item#*:}; [ "$t" = "$item" ] && t=600
+  if [ -n "${REF_TAR:-}" ]; then
+    echo "=== suite $s, reference tree $REF_TAR (timeout ${t}s) ==="
+    (cd /tmp/ref_tree && PYTHONPATH=/tmp/site:/tmp/ref_tree timeout "$t" python3 experiments/benchmark.py --suite="$s" \
+      --json="$work/ref_$s.json" ${BENCH_ARGS:-} 2>&1 | grep -v -e 'Failed to import' | tee "$work/ref_$s.log")
+    pack
+  fi
   echo "=== suite $s (timeout ${t}s) ==="
   start=$(date +%s)
   timeout "$t" python3 experiments/benchmark.py --suite="$s" --json="$work/$s.json" ${BENCH_ARGS:-} 2>&1 \
