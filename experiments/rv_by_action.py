@@ -115,11 +115,20 @@ def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act
     return run(jax.random.key(seed))
 
 
-def score_policy(cfg, network, params, episode) -> dict:
-    """R_V and alpha R_A (the trainer's hook, ``rollout_length``-step rollouts of the episode,
-    groups of ``rv_group_envs`` environments) and the episode statistics of one policy."""
+def policy_reward_fn(cfg, network):
+    """The trainer's R_V / R_A hook without centring, jitted once for every policy
+    :func:`score_policy` scores."""
     from ecl_jax.pretrain.objectives import make_intrinsic_reward_fn
     from ecl_jax.rl.configs import override_config
+
+    return jax.jit(make_intrinsic_reward_fn(override_config(cfg, {"ecl.center_rewards": False}),
+                                            network, axis_name=None))
+
+
+def score_policy(cfg, reward_fn, params, episode) -> dict:
+    """R_V and alpha R_A (``reward_fn`` from :func:`policy_reward_fn` over ``rollout_length``-step
+    rollouts of the episode, groups of ``rv_group_envs`` environments) and the episode
+    statistics of one policy."""
     from ecl_jax.rl.ppo import Transition
     from ecl_jax.sim.motion import MOVE_FORWARD
 
@@ -133,8 +142,6 @@ def score_policy(cfg, network, params, episode) -> dict:
         x = x[:chunks * t].reshape((chunks, t) + x.shape[1:])
         return jnp.swapaxes(x, 0, 1).reshape((t, chunks * x.shape[2]) + x.shape[3:])
 
-    per_frame = override_config(cfg, {"ecl.center_rewards": False})
-    reward_fn = jax.jit(make_intrinsic_reward_fn(per_frame, network, axis_name=None))
     rollout = Transition(obs={"rgb": rollouts(rgb), "aug_seed": rollouts(seeds)},
                          action=rollouts(action), log_prob=None, value=None, reward=None, done=None,
                          truncation=None, action_mask=None,
@@ -251,10 +258,11 @@ def main(argv=None) -> int:
         print("|---|---|---|---|---|---|---|")
         g = base.ecl.rv_group_envs
         act_fn = _act_fn(network, params) if args.checkpoint else None
+        reward_fn = policy_reward_fn(base, network)
         for policy in policies + (["learned"] if args.checkpoint else []):
             episode = scripted_episode(env, policy, -(-args.episodes // g) * g, base.env.max_steps,
                                        args.seed, act_fn if policy == "learned" else None)
-            r = score_policy(base, network, params, episode)
+            r = score_policy(base, reward_fn, params, episode)
             print(f"| {policy} | {r['area']:.2f} | {r['rv']:.3f} | {r['ra']:.3f} | "
                   f"{np.nansum([r['rv'], r['ra']]):.3f} | {r['forward']:.2f} | "
                   f"{r['collisions']:.1f} |", flush=True)
