@@ -340,6 +340,8 @@ def test_bad_inputs_raise_naming_the_field():
         CloudConfig(window=0)
     with pytest.raises(ValueError, match=r"MapConfig.cell_size=0.0: must be in \[0.01, 0.5\] m"):
         MapConfig(cell_size=0.0)
+    with pytest.raises(ValueError, match=r"MapConfig.max_step=0.0: must be in \(0, 5\] m"):
+        MapConfig(max_step=0.0)
     with pytest.raises(ValueError, match="MapConfig.size=64: must be at least"):
         update_map2d(init_map2d(MapConfig(size=64)), depth, oracle(np.zeros(CAM.shape, np.int32), depth),
                      jnp.zeros(3), CAM, MapConfig(size=64))
