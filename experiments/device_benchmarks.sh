@@ -15,23 +15,24 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 # Only the small result files travel back (checkpoints stay on the machine).
 pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name '*.txt' \
   -o -name '*.png' -o -name '*.md' -o -name '*.py' \) -size -4M -print0 | tar -czf "$out/bench.tar.gz" --null -T -); }
+# bench SUITE SECONDS NAME WHAT: one suite from the current directory's tree into $work/NAME.{json,log}.
+bench() {
+  echo "=== suite $1, $4 (timeout $2s) ===" | tee "$work/$3.log"
+  local start; start=$(date +%s)
+  timeout "$2" python3 experiments/benchmark.py --suite="$1" --json="$work/$3.json" ${BENCH_ARGS:-} 2>&1 \
+    | grep -v -e 'Failed to import' | tee -a "$work/$3.log"
+  echo "=== suite $1, $4: rc ${PIPESTATUS[0]}, $(( $(date +%s) - start ))s ===" | tee -a "$work/$3.log"
+  pack
+}
 if [ -n "${REF_TAR:-}" ]; then
   mkdir -p /tmp/ref_tree && tar -xf "$REF_TAR" -C /tmp/ref_tree || exit 1
 fi
 for item in "$@"; do
   s=${item%%:*}; t=${item#*:}; [ "$t" = "$item" ] && t=600
   if [ -n "${REF_TAR:-}" ]; then
-    echo "=== suite $s, reference tree $REF_TAR (timeout ${t}s) ==="
-    (cd /tmp/ref_tree && PYTHONPATH=/tmp/site:/tmp/ref_tree timeout "$t" python3 experiments/benchmark.py --suite="$s" \
-      --json="$work/ref_$s.json" ${BENCH_ARGS:-} 2>&1 | grep -v -e 'Failed to import' | tee "$work/ref_$s.log")
-    pack
+    (cd /tmp/ref_tree && PYTHONPATH=/tmp/site:/tmp/ref_tree bench "$s" "$t" "ref_$s" "reference tree $REF_TAR")
   fi
-  echo "=== suite $s (timeout ${t}s) ==="
-  start=$(date +%s)
-  timeout "$t" python3 experiments/benchmark.py --suite="$s" --json="$work/$s.json" ${BENCH_ARGS:-} 2>&1 \
-    | grep -v -e 'Failed to import' | tee "$work/$s.log"
-  echo "=== suite $s: rc ${PIPESTATUS[0]}, $(( $(date +%s) - start ))s ===" | tee -a "$work/$s.log"
-  pack
+  bench "$s" "$t" "$s" "this tree"
 done
 if [ -n "${PRETRAIN_RUN:-}" ]; then
   echo "=== pretraining run, paper preset (timeout ${PRETRAIN_RUN}s) ==="

@@ -26,8 +26,8 @@ properties mask it). An update touches only (a) a square window, placed ahead of
 agent along its heading, that holds everything it can see (stale cells there are zeroed
 and stamped first) and (b) a band of rows that sweeps the map every
 ``ceil(S / sweep_rows)`` <= 200 updates and zeroes stale cells, so no stale cell lives
-until its epoch number comes round again (255 episodes take at least 255 updates). Memory: S^2 (K + 2) bytes,
-14.1 MB for the default S = 912, K = 15.
+until its epoch number comes round again (255 episodes take at least 255 updates).
+Memory: S^2 (K + 2) bytes, 14.1 MB for the default S = 912, K = 15.
 
 Per update, from depth, pose and class probabilities:
 
