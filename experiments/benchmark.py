@@ -288,6 +288,36 @@ def agent_suite(args) -> list[dict]:
                                args.agent_scenes, args.agent_name, args.agent_segmenter, min_time=args.min_time)
 
 
+def _scatter_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("scatter suite")
+    g.add_argument("--scatter-batch", type=int, default=1024, help="maps updated at once (vmap)")
+    g.add_argument("--scatter-updates", type=int, default=49152, help="cells written per map")
+    g.add_argument("--scatter-cells", type=int, default=181 * 181 * 15,
+                   help="cells per map (default: M2D's update window, 181 x 181 x 15 channels)")
+    g.add_argument("--scatter-distinct", type=int, default=2000,
+                   help="distinct cells hit per map in the 'clustered' pattern")
+
+
+@suite("scatter", _scatter_flags)
+def scatter_suite(args) -> list[dict]:
+    """``zeros(cells).at[idx].max(1)`` per map, by dtype: M2D's scatter-max is uint8; int32 and
+    float32 are the references. 'clustered' indices repeat ``--scatter-distinct`` cells (the
+    contended case: many rays hit the same wall cells), 'spread' ones are uniform."""
+    b, u, c = args.scatter_batch, args.scatter_updates, args.scatter_cells
+    key_a, key_b = jax.random.split(jax.random.key(0))
+    patterns = {"clustered": (jax.random.randint(key_a, (b, u), 0, args.scatter_distinct) * 7) % c,
+                "spread": jax.random.randint(key_b, (b, u), 0, c)}
+    rows = []
+    for name, index in patterns.items():
+        for dtype in (jnp.uint8, jnp.int32, jnp.float32):
+            fn = jax.jit(jax.vmap(lambda i, v, dt=dtype: jnp.zeros((c,), dt).at[i].max(v)))
+            seconds = time_call(fn, index, jnp.ones((b, u), dtype), min_time=args.min_time)
+            rows.append({"pattern": name, "dtype": jnp.dtype(dtype).name, "batch": b, "updates": u,
+                         "cells": c, "ms": 1e3 * seconds, "gupdates_per_s": b * u / seconds / 1e9})
+            print(f"scatter-max {name:9s} {rows[-1]['dtype']:7s}: {rows[-1]['ms']:.2f} ms", flush=True)
+    return rows
+
+
 def _mapping_suite():
     import benchmark_mapping
 

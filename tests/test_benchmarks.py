@@ -128,6 +128,17 @@ def test_pretrain_suite(tmp_path):
     assert math.isfinite(row["loss"])
 
 
+def test_scatter_suite(tmp_path):
+    result = run_suite(tmp_path, "scatter", "--scatter-batch=2", "--scatter-updates=64", "--scatter-cells=300",
+                       "--scatter-distinct=10")
+    rows = result["rows"]
+    assert [(r["pattern"], r["dtype"]) for r in rows] == [
+        (p, d) for p in ("clustered", "spread") for d in ("uint8", "int32", "float32")]
+    for row in rows:
+        assert (row["batch"], row["updates"], row["cells"]) == (2, 64, 300)
+        assert_speeds(row, ["ms", "gupdates_per_s"])
+
+
 def test_scaling_suite_on_two_cpu_devices(run_on_two_cpu_devices):
     """The scaling suite on 2 host devices at the tiny pretraining config: a row per device
     count, replicas identical, efficiency against the same run's one-device row."""
