@@ -31,8 +31,10 @@ if [ -n "${EVAL_EPISODES:-}" ]; then
   for item in "$@"; do
     name=${item%%=*}
     echo "=== $name: final policy against scripted ones ($EVAL_EPISODES episodes)"
-    timeout "${EVAL_TIMEOUT:-150}" "${PY:-python3}" experiments/rv_by_action.py --checkpoint="$work/$name/e2cl" \
-      --rollouts=32 --frames=1024 --episodes="$EVAL_EPISODES" 2>&1 | grep -v -e 'Failed to import' \
+    # The walk and the bouncer only (spin and forward-0.8 never lead), a small by-move table:
+    # 64 episodes of 500 steps take about 200 s on an H100.
+    timeout "${EVAL_TIMEOUT:-240}" "${PY:-python3}" experiments/rv_by_action.py --checkpoint="$work/$name/e2cl" \
+      --rollouts=32 --frames=256 --episodes="$EVAL_EPISODES" --policies=walk,bounce 2>&1 | grep -v -e 'Failed to import' \
       | tee "$work/$name.eval.log" | grep '^|'
   done
 fi
