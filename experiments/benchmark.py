@@ -304,6 +304,11 @@ def scatter_suite(args) -> list[dict]:
     float32 are the references. 'clustered' indices repeat ``--scatter-distinct`` cells (the
     contended case: many rays hit the same wall cells), 'spread' ones are uniform."""
     b, u, c = args.scatter_batch, args.scatter_updates, args.scatter_cells
+    for flag in ("batch", "updates", "cells", "distinct"):
+        value = getattr(args, f"scatter_{flag}")
+        if value <= 0 or (flag == "distinct" and value > c):
+            raise ValueError(f"--scatter-{flag}={value}: must be > 0" + (f" and <= --scatter-cells={c}"
+                                                                         if flag == "distinct" else ""))
     key_a, key_b = jax.random.split(jax.random.key(0))
     patterns = {"clustered": (jax.random.randint(key_a, (b, u), 0, args.scatter_distinct) * 7) % c,
                 "spread": jax.random.randint(key_b, (b, u), 0, c)}

@@ -137,6 +137,8 @@ def test_scatter_suite(tmp_path):
     for row in rows:
         assert (row["batch"], row["updates"], row["cells"]) == (2, 64, 300)
         assert_speeds(row, ["ms", "gupdates_per_s"])
+    with pytest.raises(ValueError, match="--scatter-distinct=400: must be > 0 and <= --scatter-cells=300"):
+        benchmark.main(["--suite=scatter", "--scatter-cells=300", "--scatter-distinct=400"])
 
 
 def test_scaling_suite_on_two_cpu_devices(run_on_two_cpu_devices):
