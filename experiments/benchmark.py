@@ -292,8 +292,9 @@ def _scatter_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("scatter suite")
     g.add_argument("--scatter-batch", type=int, default=1024, help="maps updated at once (vmap)")
     g.add_argument("--scatter-updates", type=int, default=49152, help="cells written per map")
-    g.add_argument("--scatter-cells", type=int, default=181 * 181 * 15,
-                   help="cells per map (default: M2D's update window, 181 x 181 x 15 channels)")
+    g.add_argument("--scatter-cells", type=int, default=None,
+                   help="cells per map (default: M2D's update window for the default camera and MapConfig, "
+                        "view_window^2 x K = 181 x 181 x 15)")
     g.add_argument("--scatter-distinct", type=int, default=2000,
                    help="distinct cells hit per map in the 'clustered' pattern")
 
@@ -303,12 +304,19 @@ def scatter_suite(args) -> list[dict]:
     """``zeros(cells).at[idx].max(1)`` per map, by dtype: M2D's scatter-max is uint8; int32 and
     float32 are the references. 'clustered' indices repeat ``--scatter-distinct`` cells (the
     contended case: many rays hit the same wall cells), 'spread' ones are uniform."""
+    from ecl_jax.mapping.config import MapConfig
+    from ecl_jax.mapping.map2d import view_window
+    from ecl_jax.render import Camera
+
+    if args.scatter_cells is None:
+        map_cfg = MapConfig()
+        args.scatter_cells = view_window(Camera(), map_cfg) ** 2 * map_cfg.num_channels
     b, u, c = args.scatter_batch, args.scatter_updates, args.scatter_cells
-    for flag in ("batch", "updates", "cells", "distinct"):
-        value = getattr(args, f"scatter_{flag}")
-        if value <= 0 or (flag == "distinct" and value > c):
-            raise ValueError(f"--scatter-{flag}={value}: must be > 0" + (f" and <= --scatter-cells={c}"
-                                                                         if flag == "distinct" else ""))
+    for flag in ("batch", "updates", "cells"):
+        if getattr(args, f"scatter_{flag}") <= 0:
+            raise ValueError(f"--scatter-{flag}={getattr(args, f'scatter_{flag}')}: must be > 0")
+    if not 0 < args.scatter_distinct <= c:
+        raise ValueError(f"--scatter-distinct={args.scatter_distinct}: must be > 0 and <= --scatter-cells={c}")
     key_a, key_b = jax.random.split(jax.random.key(0))
     patterns = {"clustered": (jax.random.randint(key_a, (b, u), 0, args.scatter_distinct) * 7) % c,
                 "spread": jax.random.randint(key_b, (b, u), 0, c)}
