@@ -36,30 +36,6 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def collect(env, num_envs: int, steps: int, seed: int):
-    """Random-walk rollout ``[T, B]``: rgb, aug_seed, action, pose (the frame *after* each
-    action: ``obs[t]`` is produced by ``action[t]``)."""
-    from ecl_jax.pretrain.env import EXPLORE_ACTIONS
-
-    moves = jnp.asarray(EXPLORE_ACTIONS)
-
-    @jax.jit
-    def run(key):
-        k_reset, k_act = jax.random.split(key)
-        state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
-
-        def step(state, k):
-            action = moves[jax.random.randint(k, (num_envs,), 0, moves.size)]
-            state = jax.vmap(env.step)(state, action)
-            obs = state.obs
-            return state, (obs["rgb"], obs["aug_seed"], action, obs["pose"], state.done)
-
-        _, out = jax.lax.scan(step, state, jax.random.split(k_act, steps))
-        return out
-
-    return run(jax.random.key(seed))
-
-
 POLICIES = ("walk", "spin", "forward", "bounce")
 
 
@@ -68,7 +44,8 @@ def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act
     ``walk`` uniform actions; ``spin`` always TURN_LEFT; ``forward`` MOVE_FORWARD with
     probability 0.8, else a uniform turn; ``bounce`` forward until a step collides, then 1-6
     turns one way (a wall-bouncing explorer). Returns ``[T, B]`` rgb, aug_seed, action, pose
-    (the frame *after* each action), explored-area gain (m^2) and a collided flag.
+    (the frame *after* each action: ``obs[t]`` is produced by ``action[t]``), explored-area gain
+    (m^2), a collided flag and done.
     ``policy="learned"`` samples from ``act_fn(rgb [B, H, W, 3], key) -> action [B]``."""
     from ecl_jax.pretrain.env import EXPLORE_ACTIONS
     from ecl_jax.sim.motion import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
@@ -107,7 +84,7 @@ def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act
             turns = jnp.where(collided, start, turns - jnp.sign(turns))
             obs = state.obs
             return (state, turns), (obs["rgb"], obs["aug_seed"], action, obs["pose"],
-                                    state.metrics["explored_area"], collided)
+                                    state.metrics["explored_area"], collided, state.done)
 
         _, out = jax.lax.scan(step, (state, turns), jax.random.split(k_act, steps))
         return out
@@ -132,7 +109,7 @@ def score_policy(cfg, reward_fn, params, episode) -> dict:
     from ecl_jax.rl.ppo import Transition
     from ecl_jax.sim.motion import MOVE_FORWARD
 
-    rgb, seeds, action, _, gain, collided = episode
+    rgb, seeds, action, _, gain, collided, _ = episode
     t = int(cfg.ppo.rollout_length)
     chunks = action.shape[0] // t
     if chunks < 1:
@@ -155,21 +132,25 @@ def score_policy(cfg, reward_fn, params, episode) -> dict:
             "collisions": float(np.asarray(collided).sum(0).mean())}
 
 
-def rv_by_move(cfg, network, params, rgb, seeds, action, pose, done) -> dict:
-    """Mean R_V of the frames each kind of move produced, and how many there were. R_V comes
-    from the trainer's own reward hook, per frame (``rv_frame="current"``: ``obs[t]``'s)."""
-    from ecl_jax.pretrain.objectives import make_intrinsic_reward_fn
+def per_frame_rv_fn(cfg, network):
+    """The trainer's R_V hook per frame (``rv_frame="current"``: ``obs[t]``'s R_V), without R_A
+    or centring, jitted once for every rollout length :func:`rv_by_move` sees."""
     from ecl_jax.rl.configs import override_config
+
+    return policy_reward_fn(override_config(cfg, {"ecl.rv_frame": "current", "ecl.use_ra": False}),
+                            network)
+
+
+def rv_by_move(rv_fn, params, rgb, seeds, action, pose, done) -> dict:
+    """Mean R_V (``rv_fn`` from :func:`per_frame_rv_fn`) of the frames each kind of move
+    produced, and how many there were."""
     from ecl_jax.rl.ppo import Transition
     from ecl_jax.sim.motion import MOVE_FORWARD
 
-    per_frame = override_config(cfg, {"ecl.rv_frame": "current", "ecl.use_ra": False,
-                                      "ecl.center_rewards": False})
-    reward_fn = jax.jit(make_intrinsic_reward_fn(per_frame, network, axis_name=None))
     rollout = Transition(obs={"rgb": rgb, "aug_seed": seeds}, action=action, log_prob=None, value=None,
                          reward=None, done=None, truncation=None, action_mask=None,
                          reset=jnp.zeros(action.shape, bool), aux=None)
-    rv = np.asarray(reward_fn(params, rollout)["rv"])                 # [T, B]
+    rv = np.asarray(rv_fn(params, rollout)["rv"])                 # [T, B]
     pose, action, done = np.asarray(pose), np.asarray(action), np.asarray(done).astype(bool)
     moved = np.linalg.norm(np.diff(pose[..., :2], axis=0), axis=-1) > 1e-4     # [T-1, B]
     a, r, ok = action[1:], rv[1:], ~done[1:] & ~done[:-1]
@@ -214,7 +195,7 @@ def main(argv=None) -> int:
     if unknown:
         raise ValueError(f"--policies={args.policies!r}: {unknown} not among {POLICIES}")
     if args.checkpoint:
-        _latest_checkpoint(args.checkpoint)        # a clear error before any work
+        saved_config, saved_state = _read_checkpoint(args.checkpoint)     # a clear error before any work
 
     from ecl_jax.pretrain import build_env, get_preset
     from ecl_jax.pretrain.network import make_network
@@ -222,7 +203,7 @@ def main(argv=None) -> int:
 
     base = get_preset(args.preset)
     if args.checkpoint:
-        base = _run_config(base, args.checkpoint)
+        base = _run_config(base, saved_config)
     elif args.preset == "paper":
         base = override_config(base, {"env.height": 64, "env.width": 64, "env.num_scenes": 5,
                                       "env.num_episodes": 256})
@@ -235,17 +216,16 @@ def main(argv=None) -> int:
     print("| T | group N | R_V forward (moved) | R_V forward (collided) | R_V turn | frames (moved / collided / turn) "
           "| confusable share |")
     print("|---|---|---|---|---|---|---|")
-    params = None
+    params = network.init(jax.random.key(args.seed), (), _dummy_obs(env), jnp.ones(1, bool))
+    if args.encoders:
+        params = _with_trained_f_theta(params, args.encoders)
+    if args.checkpoint:
+        params = _checkpoint_params(params, saved_state, args.checkpoint)
+    rv_fn = per_frame_rv_fn(base, network)
     for t in (int(x) for x in args.rollouts.split(",")):
         num_envs = max(base.ecl.rv_group_envs, args.frames // t)
-        rgb, seeds, action, pose, done = collect(env, num_envs, t, args.seed)
-        if params is None:
-            params = network.init(jax.random.key(args.seed), (), _dummy_obs(env), jnp.ones(1, bool))
-            if args.encoders:
-                params = _with_trained_f_theta(params, args.encoders)
-            if args.checkpoint:
-                params = _checkpoint_params(params, args.checkpoint)
-        res = rv_by_move(base, network, params, rgb, seeds, action, pose, done)
+        rgb, seeds, action, pose, _, _, done = scripted_episode(env, "walk", num_envs, t, args.seed)
+        res = rv_by_move(rv_fn, params, rgb, seeds, action, pose, done)
         vals = list(res.values())
         confusable = confusable_share(base, network, params, rgb, seeds)
         print(f"| {t} | {base.ecl.rv_group_envs * t} | " + " | ".join(f"{v:.3f}" for v, _ in vals)
@@ -284,28 +264,25 @@ def _with_trained_f_theta(params, directory: str):
     return params
 
 
-def _run_config(base, run_dir: str):
-    """``base`` with every field of the config saved in ``run_dir``'s latest checkpoint, so
-    that its network and env are rebuilt as trained."""
-    import orbax.checkpoint as ocp
+def _read_checkpoint(run_dir: str):
+    """``(config, state)`` saved in the latest checkpoint under ``run_dir/checkpoints``."""
+    from ecl_jax.rl.checkpoint import read_latest
 
+    try:
+        _, config, state = read_latest(os.path.join(run_dir, "checkpoints"))
+    except ValueError as e:
+        raise ValueError(f"--checkpoint={run_dir!r}: {e}") from None
+    return config, state
+
+
+def _run_config(base, saved: dict):
+    """``base`` with every field of a checkpoint's saved trainer config, so that its network
+    and env are rebuilt as trained."""
     from ecl_jax.rl.configs import flatten, override_config
 
-    path = os.path.join(_latest_checkpoint(run_dir), "config")
-    saved = flatten(ocp.Checkpointer(ocp.JsonCheckpointHandler()).restore(path)["trainer"])
     fields = flatten(base.to_dict())
     return override_config(base, {k: tuple(v) if isinstance(fields[k], tuple) else v
-                                  for k, v in saved.items() if k in fields})
-
-
-def _latest_checkpoint(run_dir: str) -> str:
-    """The folder of the latest checkpoint under ``run_dir/checkpoints`` (``ValueError`` if
-    there is none)."""
-    root = os.path.join(os.path.abspath(run_dir), "checkpoints")
-    steps = sorted(int(d) for d in os.listdir(root) if d.isdigit()) if os.path.isdir(root) else []
-    if not steps:
-        raise ValueError(f"--checkpoint={run_dir!r}: no checkpoint under {root}")
-    return os.path.join(root, str(steps[-1]))
+                                  for k, v in flatten(saved["trainer"]).items() if k in fields})
 
 
 def _same_shapes(a, b) -> bool:
@@ -314,18 +291,12 @@ def _same_shapes(a, b) -> bool:
     return shapes(a) == shapes(b)
 
 
-def _checkpoint_params(params, run_dir: str):
-    """The network variables of the latest checkpoint under ``run_dir/checkpoints`` (shapes
-    checked against ``params``)."""
-    import orbax.checkpoint as ocp
-
-    # A raw restore of the params only: rl.checkpoint.Checkpointer needs a whole TrainState
-    # (optimiser, actors) as its target, which this diagnostic never builds.
-    saved = ocp.StandardCheckpointer().restore(os.path.join(_latest_checkpoint(run_dir), "state"))["params"]
-    if not _same_shapes(saved, params):
+def _checkpoint_params(params, saved_state, run_dir: str):
+    """The network variables of a checkpoint's state (shapes checked against ``params``)."""
+    if not _same_shapes(saved_state["params"], params):
         raise ValueError(f"--checkpoint={run_dir!r}: its network does not match this config's "
                          "(pass the run's overrides)")
-    return jax.tree.map(jnp.asarray, saved)
+    return jax.tree.map(jnp.asarray, saved_state["params"])
 
 
 def _act_fn(network, params):

@@ -10,7 +10,7 @@ import pytest
 
 from ecl_jax.models import ActorCritic, FlatEncoder
 from ecl_jax.rl import Trainer, default_config, maybe_initialize_distributed
-from ecl_jax.rl.checkpoint import Checkpointer, keys_to_data
+from ecl_jax.rl.checkpoint import Checkpointer, keys_to_data, read_latest
 from ecl_jax.rl.train_loop import NonFiniteError, check_finite, run
 from ecl_jax.rl.toy_envs import TMaze
 
@@ -58,6 +58,13 @@ def test_kill_and_resume_is_bitwise(tmp_path):
     assert rows[-1]["env_steps"] == 6 * 8 * 8 and "perf/steps_per_sec" in rows[-1]
     assert {"loss/policy", "loss/value", "loss/entropy", "reward/env", "grad_norm"} <= set(rows[0])
     assert os.listdir(tmp_path / "resumed" / "tb")
+    # Tools read the latest checkpoint without a target: its step, config and params as saved.
+    step, saved_cfg, saved = read_latest(tmp_path / "full" / "checkpoints")
+    assert step == 6 and saved_cfg["trainer"]["ppo"]["lr"] == cfg.ppo.lr
+    for x, y in zip(jax.tree.leaves(saved["params"]), jax.tree.leaves(full.state.params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    with pytest.raises(ValueError, match="no checkpoint in"):
+        read_latest(tmp_path / "full" / "tb")
 
 
 def test_mismatched_checkpoint_fails_loudly(tmp_path):

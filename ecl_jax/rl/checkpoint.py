@@ -131,3 +131,25 @@ class Checkpointer:
     def close(self) -> None:
         self.manager.wait_until_finished()
         self.manager.close()
+
+
+def read_latest(directory: str | os.PathLike) -> tuple[int, dict, Any]:
+    """``(step, config, state)`` of the latest checkpoint in ``directory``, read without a
+    target (for tools that never build a ``TrainState``): ``config`` as saved (``{"trainer":
+    ..., **extra}``), ``state`` as a tree of numpy arrays (PRNG keys as raw key data).
+
+    Raises ``ValueError`` if ``directory`` holds no checkpoint.
+    """
+    directory = os.path.abspath(os.fspath(directory))
+    step = None
+    if os.path.isdir(directory):
+        options = ocp.CheckpointManagerOptions(read_only=True)
+        handlers = {"state": ocp.StandardCheckpointHandler(), "config": ocp.JsonCheckpointHandler()}
+        with ocp.CheckpointManager(directory, options=options, item_handlers=handlers) as manager:
+            step = manager.latest_step()
+            if step is not None:
+                saved = manager.restore(step, args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
+    if step is None:
+        raise ValueError(f"no checkpoint in {directory}")
+    return step, dict(saved["config"]), saved["state"]
