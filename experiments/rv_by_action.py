@@ -16,9 +16,9 @@ episode each, their frames cut into the trainer's ``T = ppo.rollout_length`` rol
 each policy the mean R_V and R_A (what PPO on R_Exp maximises) next to the area it explores per
 episode (what the issue's coverage goal measures). If the policy that explores most does not
 also score the highest R_Exp, no optimiser of R_Exp will beat the random walk on coverage.
-``--checkpoint=<workdir>/<run>`` scores that run's trained pi_theta too (row ``learned``,
-actions sampled from its logits, from the same starts as the scripted policies), with F_theta
-and the whole config (env, network, R_V groups; flags still override) from that checkpoint.
+``--checkpoint=<workdir>/<run>`` scores that run's trained pi_theta too (row ``learned``, also
+with ``--policies=``; actions sampled from its logits, from the same starts as the scripted
+policies), with F_theta and the whole config (env, network, R_V groups; flags still override) from that checkpoint.
 If the learned policy out-scores the best explorer while seeing less floor, R_Exp's optimum
 is not coverage; if it scores lower, PPO has not found the better behaviour.
 
@@ -230,7 +230,7 @@ def main(argv=None) -> int:
         confusable = confusable_share(base, network, params, rgb, seeds)
         print(f"| {t} | {base.ecl.rv_group_envs * t} | " + " | ".join(f"{v:.3f}" for v, _ in vals)
               + " | " + " / ".join(str(n) for _, n in vals) + f" | {confusable:.3f} |", flush=True)
-    if policies:
+    if policies or args.checkpoint:
         print(f"\n# scripted policies: {args.episodes} episodes of {base.env.max_steps} steps each, "
               f"R_V / R_A over {base.ppo.rollout_length}-step rollouts (alpha {base.ecl.alpha})")
         print("| policy | area per episode (m^2) | R_V | alpha R_A | R_Exp | forward share "

@@ -75,10 +75,12 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     assert forward == 0.0 and collisions == 0.0 and area > 0 and np.isfinite(r_exp), policy
     assert policy["bounce"][4] > 0.2 and policy["bounce"][0] > 0, policy
     assert abs(r_exp - (rv + ra)) < 2e-3, policy
-    # The run's own pi_theta (latest checkpoint) is scored beside a scripted policy.
+    # The run's own pi_theta (latest checkpoint) is scored, also with no scripted policy.
     assert rv_by_action.main(["--preset=tiny", "--frames=64", "--rollouts=16", "--episodes=2",
-                              "--policies=walk", f"--checkpoint={tmp_path / 'e2cl'}"]) == 0
-    learned = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| learned |")]
+                              "--policies=", f"--checkpoint={tmp_path / 'e2cl'}"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    learned = [line for line in out if line.startswith("| learned |")]
+    assert not [line for line in out if line.startswith("| walk |")], out
     area, rv, ra, r_exp, forward, collisions = (float(v) for v in learned[0].split("|")[2:8])
     assert area > 0 and np.isfinite(r_exp) and 0 <= forward <= 1 and collisions >= 0, learned
     with pytest.raises(ValueError, match="--checkpoint"):
