@@ -18,7 +18,8 @@ episode (what the issue's coverage goal measures). If the policy that explores m
 also score the highest R_Exp, no optimiser of R_Exp will beat the random walk on coverage.
 ``--checkpoint=<workdir>/<run>`` scores that run's trained pi_theta too (row ``learned``, also
 with ``--policies=``; actions sampled from its logits, from the same starts as the scripted
-policies), with F_theta and the whole config (env, network, R_V groups; flags still override) from that checkpoint.
+policies), with F_theta and the whole config (env, network, R_V groups; flags still override)
+from that checkpoint.
 If the learned policy out-scores the best explorer while seeing less floor, R_Exp's optimum
 is not coverage; if it scores lower, PPO has not found the better behaviour.
 
@@ -150,7 +151,7 @@ def rv_by_move(rv_fn, params, rgb, seeds, action, pose, done) -> dict:
     rollout = Transition(obs={"rgb": rgb, "aug_seed": seeds}, action=action, log_prob=None, value=None,
                          reward=None, done=None, truncation=None, action_mask=None,
                          reset=jnp.zeros(action.shape, bool), aux=None)
-    rv = np.asarray(rv_fn(params, rollout)["rv"])                 # [T, B]
+    rv = np.asarray(rv_fn(params, rollout)["rv"])                     # [T, B]
     pose, action, done = np.asarray(pose), np.asarray(action), np.asarray(done).astype(bool)
     moved = np.linalg.norm(np.diff(pose[..., :2], axis=0), axis=-1) > 1e-4     # [T-1, B]
     a, r, ok = action[1:], rv[1:], ~done[1:] & ~done[:-1]
