@@ -68,6 +68,11 @@ def tree_diff(saved: Any, target: Any, limit: int = 20) -> list[str]:
     return diffs[:limit] + ([f"... {len(diffs) - limit} more"] if len(diffs) > limit else [])
 
 
+def _item_handlers() -> dict:
+    """The two items of every checkpoint: the state tree and the JSON config."""
+    return {"state": ocp.StandardCheckpointHandler(), "config": ocp.JsonCheckpointHandler()}
+
+
 class Checkpointer:
     """Save and restore ``TrainState`` checkpoints in ``directory``.
 
@@ -84,10 +89,8 @@ class Checkpointer:
         self.directory = os.path.abspath(os.fspath(directory))
         self.config_dict = {"trainer": config.to_dict(), **dict(extra_config or {})}
         options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
-        handlers = {"state": ocp.StandardCheckpointHandler(),
-                    "config": ocp.JsonCheckpointHandler()}
         self.manager = ocp.CheckpointManager(self.directory, options=options,
-                                             item_handlers=handlers)
+                                             item_handlers=_item_handlers())
 
     def latest_step(self) -> Optional[int]:
         return self.manager.latest_step()
@@ -136,7 +139,7 @@ class Checkpointer:
 def read_latest(directory: str | os.PathLike) -> tuple[int, dict, Any]:
     """``(step, config, state)`` of the latest checkpoint in ``directory``, read without a
     target (for tools that never build a ``TrainState``): ``config`` as saved (``{"trainer":
-    ..., **extra}``), ``state`` as a tree of numpy arrays (PRNG keys as raw key data).
+    ..., **extra}``), ``state`` as a tree of arrays on the default device (PRNG keys as raw key data).
 
     Raises ``ValueError`` if ``directory`` holds no checkpoint.
     """
@@ -144,8 +147,7 @@ def read_latest(directory: str | os.PathLike) -> tuple[int, dict, Any]:
     step = None
     if os.path.isdir(directory):
         options = ocp.CheckpointManagerOptions(read_only=True)
-        handlers = {"state": ocp.StandardCheckpointHandler(), "config": ocp.JsonCheckpointHandler()}
-        with ocp.CheckpointManager(directory, options=options, item_handlers=handlers) as manager:
+        with ocp.CheckpointManager(directory, options=options, item_handlers=_item_handlers()) as manager:
             step = manager.latest_step()
             if step is not None:
                 saved = manager.restore(step, args=ocp.args.Composite(
