@@ -6,36 +6,50 @@
 #     t128="--config.ppo.num_envs=64 --config.ppo.rollout_length=128 --config.ecl.rv_group_envs=2" ...
 # Each argument is NAME="overrides"; PRESET (default paper) picks the base config. With
 # EVAL_EPISODES=N each finished variant's final policy is then scored against scripted ones
-# over N episodes from the same starts (experiments/rv_by_action.py --checkpoint).
+# over N episodes from the same starts (experiments/rv_by_action.py --checkpoint):
+# EVAL_POLICIES (default walk,bounce; empty: the learned policy only) picks the scripted ones,
+# EVAL_PARALLEL=1 scores the variants side by side, and EVAL_ONLY=1 skips the training and
+# scores the checkpoints an earlier call left in /tmp/sweep (a warm machine keeps them).
 set -uo pipefail
 out=${OUT:-sweep_out}
 work=/tmp/sweep
 source experiments/device_setup.sh
-pids=()
-for item in "$@"; do
-  name=${item%%=*}; overrides=${item#*=}
-  # shellcheck disable=SC2086
-  timeout "${TIMEOUT:-420}" "${PY:-python3}" experiments/pretrain_ecl.py --workdir="$work/$name" --preset="${PRESET:-paper}" \
-    --run=e2cl --config.run.progress_bar=False $overrides > "$work/$name.log" 2>&1 &
-  pids+=($!)
-done
-for i in "${!pids[@]}"; do
-  wait "${pids[$i]}"; echo "=== ${1%%=*}... variant $i: rc $? ==="
-done
-for item in "$@"; do
-  name=${item%%=*}
-  echo "=== $name: ${item#*=}"
-  grep -v -e 'Failed to import' "$work/$name.log" | tail -6
-done
+if [ -z "${EVAL_ONLY:-}" ]; then
+  pids=()
+  for item in "$@"; do
+    name=${item%%=*}; overrides=${item#*=}
+    # shellcheck disable=SC2086
+    timeout "${TIMEOUT:-420}" "${PY:-python3}" experiments/pretrain_ecl.py --workdir="$work/$name" --preset="${PRESET:-paper}" \
+      --run=e2cl --config.run.progress_bar=False $overrides > "$work/$name.log" 2>&1 &
+    pids+=($!)
+  done
+  for i in "${!pids[@]}"; do
+    wait "${pids[$i]}"; echo "=== ${1%%=*}... variant $i: rc $? ==="
+  done
+  for item in "$@"; do
+    name=${item%%=*}
+    echo "=== $name: ${item#*=}"
+    grep -v -e 'Failed to import' "$work/$name.log" | tail -6
+  done
+fi
+score() {  # the final policy of variant $1 against the scripted ones
+  # The walk and the bouncer by default (spin and forward-0.8 never lead), a small by-move
+  # table: 64 episodes of 500 steps of both take about 200 s on an H100.
+  timeout "${EVAL_TIMEOUT:-240}" "${PY:-python3}" experiments/rv_by_action.py --checkpoint="$work/$1/e2cl" \
+    --rollouts=32 --frames=256 --episodes="$EVAL_EPISODES" --policies="${EVAL_POLICIES-walk,bounce}" 2>&1 \
+    | grep -v -e 'Failed to import' > "$work/$1.eval.log"
+}
 if [ -n "${EVAL_EPISODES:-}" ]; then
+  pids=()
+  for item in "$@"; do
+    name=${item%%=*}
+    if [ -n "${EVAL_PARALLEL:-}" ]; then score "$name" & pids+=($!); else score "$name"; fi
+  done
+  for pid in "${pids[@]}"; do wait "$pid"; done
   for item in "$@"; do
     name=${item%%=*}
     echo "=== $name: final policy against scripted ones ($EVAL_EPISODES episodes)"
-    # The walk and the bouncer only (spin and forward-0.8 never lead), a small by-move table:
-    # 64 episodes of 500 steps take about 200 s on an H100.
-    timeout "${EVAL_TIMEOUT:-240}" "${PY:-python3}" experiments/rv_by_action.py --checkpoint="$work/$name/e2cl" \
-      --rollouts=32 --frames=256 --episodes="$EVAL_EPISODES" --policies=walk,bounce 2>&1 | grep -v -e 'Failed to import' \
-      | tee "$work/$name.eval.log" | grep '^|'
+    grep '^|' "$work/$name.eval.log" || tail -5 "$work/$name.eval.log"
   done
 fi
 (cd "$work" && find . -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' \) -size -4M -print0 \
