@@ -21,7 +21,9 @@ with ``--policies=``; actions sampled from its logits, from the same starts as t
 policies), with F_theta and the whole config (env, network, R_V groups; flags still override)
 from that checkpoint.
 If the learned policy out-scores the best explorer while seeing less floor, R_Exp's optimum
-is not coverage; if it scores lower, PPO has not found the better behaviour.
+is not coverage; if it scores lower, PPO has not found the better behaviour. With ``walk``
+among the policies, the last column is each policy's area minus the walk's, episode by
+episode from the same starts, with its standard error: whether a lead is more than noise.
 
     python experiments/rv_by_action.py --checkpoint=runs/ecl/e2cl --rollouts=32 --episodes=64
 """
@@ -126,7 +128,8 @@ def score_policy(cfg, reward_fn, params, episode) -> dict:
                          reset=jnp.zeros((t, chunks * action.shape[1]), bool), aux=None)
     terms = reward_fn(params, rollout)
     action = np.asarray(action)
-    return {"area": float(np.asarray(gain).sum(0).mean()),
+    area = np.asarray(gain).sum(0)                                           # [B] m^2
+    return {"area": float(area.mean()), "area_per_episode": area,
             "rv": float(np.mean(terms["rv"])) if "rv" in terms else float("nan"),
             "ra": float(np.mean(terms["ra"])) if "ra" in terms else float("nan"),
             "forward": float(np.mean(action == MOVE_FORWARD)),
@@ -235,8 +238,9 @@ def main(argv=None) -> int:
         print(f"\n# scripted policies: {args.episodes} episodes of {base.env.max_steps} steps each, "
               f"R_V / R_A over {base.ppo.rollout_length}-step rollouts (alpha {base.ecl.alpha})")
         print("| policy | area per episode (m^2) | R_V | alpha R_A | R_Exp | forward share "
-              "| collisions per episode |")
-        print("|---|---|---|---|---|---|---|")
+              "| collisions per episode | area s.e. | area - walk's, same starts (m^2) |")
+        print("|---|---|---|---|---|---|---|---|---|")
+        walk_area = None
         g = base.ecl.rv_group_envs
         act_fn = _act_fn(network, params) if args.checkpoint else None
         reward_fn = policy_reward_fn(base, network)
@@ -244,10 +248,26 @@ def main(argv=None) -> int:
             episode = scripted_episode(env, policy, -(-args.episodes // g) * g, base.env.max_steps,
                                        args.seed, act_fn if policy == "learned" else None)
             r = score_policy(base, reward_fn, params, episode)
+            area = r["area_per_episode"]
+            if policy == "walk":
+                walk_area = area
+            paired = "" if walk_area is None or policy == "walk" else _mean_and_se(area - walk_area)
             print(f"| {policy} | {r['area']:.2f} | {r['rv']:.3f} | {r['ra']:.3f} | "
                   f"{np.nansum([r['rv'], r['ra']]):.3f} | {r['forward']:.2f} | "
-                  f"{r['collisions']:.1f} |", flush=True)
+                  f"{r['collisions']:.1f} | {_se(area):.2f} | {paired} |", flush=True)
     return 0
+
+
+def _se(x: np.ndarray) -> float:
+    """Standard error of the mean of ``x`` (nan for fewer than two values)."""
+    return float(np.std(x, ddof=1) / np.sqrt(x.size)) if x.size > 1 else float("nan")
+
+
+def _mean_and_se(x: np.ndarray) -> str:
+    """``"+1.23 ± 0.45"``: the mean of ``x`` and its standard error. The scripted policies and
+    the learned one start from the same poses (one reset key), so per-episode differences pair
+    each episode with the walk's from the same start."""
+    return f"{x.mean():+.2f} ± {_se(x):.2f}"
 
 
 def _with_trained_f_theta(params, directory: str):

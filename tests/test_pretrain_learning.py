@@ -59,7 +59,7 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     encoders = str(tmp_path / "e2cl" / "encoders")
     tables = {}
     for name, extra in (("initial", ["--policies="]),
-                        ("trained", [f"--encoders={encoders}", "--policies=spin,bounce", "--episodes=2"])):
+                        ("trained", [f"--encoders={encoders}", "--policies=walk,spin,bounce", "--episodes=2"])):
         assert rv_by_action.main(["--preset=tiny", "--frames=64", "--rollouts=16", *extra]) == 0
         out = capsys.readouterr().out.splitlines()
         row = [line for line in out if line.startswith("| 16 |")]
@@ -69,8 +69,14 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     assert tables["initial"] != tables["trained"]
     # Scripted policies: spinning never moves forward nor collides; both see some floor and
     # score a finite R_Exp.
-    policy = {line.split("|")[1].strip(): [float(v) for v in line.split("|")[2:8]]
-              for line in out if line.startswith(("| spin |", "| bounce |"))}
+    rows = {line.split("|")[1].strip(): line.split("|")[2:-1]
+            for line in out if line.startswith(("| walk |", "| spin |", "| bounce |"))}
+    policy = {name: [float(v) for v in row[:6]] for name, row in rows.items()}
+    # The last column pairs each episode with the walk's from the same start: its mean is the
+    # difference of the two areas.
+    assert rows["walk"][-1].strip() == "", rows
+    diff, se = (float(v) for v in rows["bounce"][-1].split("±"))
+    assert abs(diff - (policy["bounce"][0] - policy["walk"][0])) < 0.02 and se >= 0, rows
     area, rv, ra, r_exp, forward, collisions = policy["spin"]
     assert forward == 0.0 and collisions == 0.0 and area > 0 and np.isfinite(r_exp), policy
     assert policy["bounce"][4] > 0.2 and policy["bounce"][0] > 0, policy
