@@ -10,6 +10,10 @@
 # EVAL_POLICIES (default walk,bounce; empty: the learned policy only) picks the scripted ones,
 # EVAL_PARALLEL=1 scores the variants side by side, and EVAL_ONLY=1 skips the training and
 # scores the checkpoints an earlier call left in /tmp/sweep (a warm machine keeps them).
+# PARAMS_BACK=1 also brings each variant's params and config back (rl.checkpoint.export_params,
+# $OUT/NAME_params.tar.gz, about 12 MB at the paper config) to be scored on the CPU instead:
+#   tar -xzf NAME_params.tar.gz -C runs && python experiments/rv_by_action.py --checkpoint=runs/NAME/e2cl ...
+# (the CPU reproduces the GPU's walk and bouncer areas from the same starts exactly).
 set -uo pipefail
 out=${OUT:-sweep_out}
 work=/tmp/sweep
@@ -50,6 +54,14 @@ if [ -n "${EVAL_EPISODES:-}" ]; then
     name=${item%%=*}
     echo "=== $name: final policy against scripted ones ($EVAL_EPISODES episodes)"
     grep '^|' "$work/$name.eval.log" || tail -5 "$work/$name.eval.log"
+  done
+fi
+if [ -n "${PARAMS_BACK:-}" ]; then
+  for item in "$@"; do
+    name=${item%%=*}
+    "${PY:-python3}" -c "import sys; from ecl_jax.rl.checkpoint import export_params; export_params(*sys.argv[1:])" \
+      "$work/$name/e2cl/checkpoints" "$work/params/$name/e2cl/checkpoints" 2>&1 | grep -v -e 'Failed to import' \
+      && (cd "$work/params" && tar -czf "$out/${name}_params.tar.gz" "$name")
   done
 fi
 (cd "$work" && find . -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' \) -size -4M -print0 \

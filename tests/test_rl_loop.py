@@ -10,7 +10,7 @@ import pytest
 
 from ecl_jax.models import ActorCritic, FlatEncoder
 from ecl_jax.rl import Trainer, default_config, maybe_initialize_distributed
-from ecl_jax.rl.checkpoint import Checkpointer, keys_to_data, read_latest
+from ecl_jax.rl.checkpoint import Checkpointer, export_params, keys_to_data, read_latest
 from ecl_jax.rl.train_loop import NonFiniteError, check_finite, run
 from ecl_jax.rl.toy_envs import TMaze
 
@@ -65,6 +65,14 @@ def test_kill_and_resume_is_bitwise(tmp_path):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     with pytest.raises(ValueError, match="no checkpoint in"):
         read_latest(tmp_path / "full" / "tb")
+    # A params-only copy (to evaluate elsewhere) reads back the same params and config.
+    assert export_params(tmp_path / "full" / "checkpoints", tmp_path / "slim") == 6
+    step, slim_cfg, slim = read_latest(tmp_path / "slim")
+    assert step == 6 and slim_cfg == saved_cfg and set(slim) == {"params"}
+    for x, y in zip(jax.tree.leaves(slim["params"]), jax.tree.leaves(full.state.params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    with pytest.raises(ValueError, match="already holds"):
+        export_params(tmp_path / "full" / "checkpoints", tmp_path / "slim")
 
 
 def test_mismatched_checkpoint_fails_loudly(tmp_path):

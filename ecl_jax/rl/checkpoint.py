@@ -6,6 +6,9 @@ run continues bitwise) and ``config`` (JSON of the trainer config plus any extra
 the environment's). Orbax writes to a temporary folder and renames it when complete, so a
 checkpoint is either whole or absent; the last ``max_to_keep`` are kept.
 
+:func:`read_latest` reads the latest checkpoint without a target (for tools), and
+:func:`export_params` copies its params and config alone, to evaluate a run elsewhere.
+
 Restoring checks the saved tree (paths, shapes, dtypes) and config against the current ones
 and raises ``ValueError`` listing every difference.
 """
@@ -155,3 +158,24 @@ def read_latest(directory: str | os.PathLike) -> tuple[int, dict, Any]:
     if step is None:
         raise ValueError(f"no checkpoint in {directory}")
     return step, dict(saved["config"]), saved["state"]
+
+
+def export_params(directory: str | os.PathLike, destination: str | os.PathLike) -> int:
+    """Copy the params and config of the latest checkpoint in ``directory`` into a new
+    checkpoint in ``destination`` that holds nothing else (no optimiser or actor state), so
+    that a run trained on one machine can be evaluated on another (a ResNet-18's Adam state
+    triples what travels). :func:`read_latest` reads the copy, whose state is
+    ``{"params": ...}``; :meth:`Checkpointer.restore` cannot resume from it. Returns the step.
+
+    Raises ``ValueError`` if ``directory`` holds no checkpoint or ``destination`` already does.
+    """
+    step, config, state = read_latest(directory)
+    destination = os.path.abspath(os.fspath(destination))
+    with ocp.CheckpointManager(destination, item_handlers=_item_handlers()) as manager:
+        if manager.latest_step() is not None:
+            raise ValueError(f"{destination} already holds a checkpoint")
+        manager.save(step, args=ocp.args.Composite(
+            state=ocp.args.StandardSave({"params": state["params"]}),
+            config=ocp.args.JsonSave(config)))
+        manager.wait_until_finished()
+    return step
