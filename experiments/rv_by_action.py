@@ -22,8 +22,9 @@ policies), with F_theta and the whole config (env, network, R_V groups; flags st
 from that checkpoint.
 If the learned policy out-scores the best explorer while seeing less floor, R_Exp's optimum
 is not coverage; if it scores lower, PPO has not found the better behaviour. With ``walk``
-among the policies, the last column is each policy's area minus the walk's, episode by
-episode from the same starts, with its standard error: whether a lead is more than noise.
+among the policies (scored first), the last column is each policy's area minus the walk's,
+episode by episode from the same starts, with its standard error: whether a lead is more than
+noise.
 
     python experiments/rv_by_action.py --checkpoint=runs/ecl/e2cl --rollouts=32 --episodes=64
 """
@@ -244,7 +245,8 @@ def main(argv=None) -> int:
         g = base.ecl.rv_group_envs
         act_fn = _act_fn(network, params) if args.checkpoint else None
         reward_fn = policy_reward_fn(base, network)
-        for policy in policies + (["learned"] if args.checkpoint else []):
+        walk_first = sorted(policies, key=lambda name: name != "walk")     # the pairs' reference
+        for policy in walk_first + (["learned"] if args.checkpoint else []):
             episode = scripted_episode(env, policy, -(-args.episodes // g) * g, base.env.max_steps,
                                        args.seed, act_fn if policy == "learned" else None)
             r = score_policy(base, reward_fn, params, episode)
