@@ -61,16 +61,15 @@ def test_kill_and_resume_is_bitwise(tmp_path):
     # Tools read the latest checkpoint without a target: its step, config and params as saved.
     step, saved_cfg, saved = read_latest(tmp_path / "full" / "checkpoints")
     assert step == 6 and saved_cfg["trainer"]["ppo"]["lr"] == cfg.ppo.lr
-    for x, y in zip(jax.tree.leaves(saved["params"]), jax.tree.leaves(full.state.params)):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     with pytest.raises(ValueError, match="no checkpoint in"):
         read_latest(tmp_path / "full" / "tb")
     # A params-only copy (to evaluate elsewhere) reads back the same params and config.
     assert export_params(tmp_path / "full" / "checkpoints", tmp_path / "slim") == 6
     step, slim_cfg, slim = read_latest(tmp_path / "slim")
     assert step == 6 and slim_cfg == saved_cfg and set(slim) == {"params"}
-    for x, y in zip(jax.tree.leaves(slim["params"]), jax.tree.leaves(full.state.params)):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    for tree in (saved, slim):
+        for x, y in zip(jax.tree.leaves(tree["params"]), jax.tree.leaves(full.state.params)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     with pytest.raises(ValueError, match="already holds"):
         export_params(tmp_path / "full" / "checkpoints", tmp_path / "slim")
 

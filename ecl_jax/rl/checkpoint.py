@@ -142,7 +142,8 @@ class Checkpointer:
 def read_latest(directory: str | os.PathLike) -> tuple[int, dict, Any]:
     """``(step, config, state)`` of the latest checkpoint in ``directory``, read without a
     target (for tools that never build a ``TrainState``): ``config`` as saved (``{"trainer":
-    ..., **extra}``), ``state`` as a tree of arrays on the default device (PRNG keys as raw key data).
+    ..., **extra}``), ``state`` as a tree of arrays on the default device (PRNG keys as raw
+    key data).
 
     Raises ``ValueError`` if ``directory`` holds no checkpoint.
     """
@@ -150,7 +151,8 @@ def read_latest(directory: str | os.PathLike) -> tuple[int, dict, Any]:
     step = None
     if os.path.isdir(directory):
         options = ocp.CheckpointManagerOptions(read_only=True)
-        with ocp.CheckpointManager(directory, options=options, item_handlers=_item_handlers()) as manager:
+        with ocp.CheckpointManager(directory, options=options,
+                                   item_handlers=_item_handlers()) as manager:
             step = manager.latest_step()
             if step is not None:
                 saved = manager.restore(step, args=ocp.args.Composite(
