@@ -96,3 +96,18 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     with pytest.raises(ValueError, match="--encoders"):
         rv_by_action.main(["--preset=tiny", "--frames=64", "--rollouts=16", f"--encoders={encoders}",
                            "--config.model.width=4"])
+    # The linear probe scores the trained F_theta next to a freshly initialised one, on frames
+    # of held-out test scenes.
+    import probe_encoder
+
+    result_json = tmp_path / "probe.json"
+    assert probe_encoder.main([f"--encoders=trained={encoders}", "--envs=4", "--steps=32", "--stride=2",
+                               "--eval-scenes=2", f"--json={result_json}"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    maps = {line.split("|")[1].strip(): float(line.split("|")[2]) for line in out
+            if line.startswith(("| random init |", "| trained |"))}
+    assert set(maps) == {"random init", "trained"} and all(0 < v <= 1 for v in maps.values()), out
+    saved = json.loads(result_json.read_text())["results"]
+    assert [r["encoder"] for r in saved] == ["random init", "trained"]
+    with pytest.raises(SystemExit):
+        probe_encoder.main(["--encoders=trained"])                         # no PATH

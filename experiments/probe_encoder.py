@@ -1,0 +1,109 @@
+"""Linear-probe mAP of pretrained F_theta encoders (ecl_jax.pretrain.probe): the stand-in for the
+paper's Table V, where E2-CL's evidence over random wandering is the representation it trains.
+
+    python experiments/probe_encoder.py --encoders=e2cl=runs/ecl/e2cl/encoders,walk=runs/ecl/random_walk/encoders
+
+Every encoder, and a randomly initialised F_theta of the same architecture (row ``random
+init``), sees the same frames: a random walk in the training scenes of the first encoder's
+config (the probe is fitted there) and in ``--eval-scenes`` scenes of the ``test`` split (the
+probe is scored there; those scenes were never trained on). A class is "in view" when it
+covers at least ``--min-fraction`` of the frame. Prints a markdown table; ``--json`` saves it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def _parse_encoders(text: str) -> list[tuple[str, str]]:
+    pairs = []
+    for item in filter(None, text.split(",")):
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise ValueError(f"--encoders item {item!r}: must be NAME=PATH (PATH an encoders directory)")
+        pairs.append((name, path))
+    if not pairs:
+        raise ValueError("--encoders: give at least one NAME=PATH")
+    return pairs
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--encoders", required=True, help="NAME=PATH,... (<workdir>/<run>/encoders)")
+    parser.add_argument("--envs", type=int, default=32, help="random-walk episodes per split")
+    parser.add_argument("--steps", type=int, default=200, help="steps per episode")
+    parser.add_argument("--stride", type=int, default=4, help="keep every stride-th frame")
+    parser.add_argument("--eval-scenes", type=int, default=5, help="test-split scenes (paper: 5)")
+    parser.add_argument("--min-fraction", type=float, default=0.02,
+                        help="share of the frame's pixels for a class to count as in view")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", default="", help="also write the results here")
+    args = parser.parse_args(argv)
+    if not 0.0 < args.min_fraction < 1.0:
+        parser.error(f"--min-fraction={args.min_fraction}: must be in (0, 1)")
+    try:
+        encoders = _parse_encoders(args.encoders)
+    except ValueError as e:
+        parser.error(str(e))
+
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+    import jax
+    import jax.numpy as jnp
+    import ml_collections
+
+    from ecl_jax.pretrain import build_env, load_encoder
+    from ecl_jax.pretrain.probe import collect_probe_frames, encode_frames, probe
+    from ecl_jax.scenes.classes import OBJECT_CATEGORIES
+
+    config_path = os.path.join(encoders[0][1], "config.json")
+    if not os.path.exists(config_path):
+        parser.error(f"{config_path}: no config saved beside the first encoders")
+    with open(config_path, encoding="utf-8") as f:
+        cfg = ml_collections.ConfigDict(json.load(f))
+    test_cfg = ml_collections.ConfigDict(cfg.to_dict())
+    test_cfg.env.split, test_cfg.env.num_scenes = "test", args.eval_scenes
+
+    key = jax.random.PRNGKey(args.seed)
+    k_train, k_test, k_init = jax.random.split(key, 3)
+    frames = {}
+    for split, c, k in (("train", cfg, k_train), ("test", test_cfg, k_test)):
+        rgb, counts = collect_probe_frames(build_env(c), args.envs, args.steps, args.stride, k)
+        frames[split] = (rgb, counts >= args.min_fraction * rgb.shape[1] * rgb.shape[2])
+        print(f"# {split}: {c.env.num_scenes} scenes, {len(rgb)} frames of {rgb.shape[1]}x{rgb.shape[2]}, "
+              f"{frames[split][1].any(1).mean():.2f} with an object in view", flush=True)
+
+    module, _ = load_encoder(os.path.join(encoders[0][1], "f_theta"))
+    random_vars = module.init(k_init, jnp.zeros((1,) + frames["train"][0].shape[1:], jnp.float32))
+    rows = [("random init", module, random_vars)]
+    rows += [(name, *load_encoder(os.path.join(path, "f_theta"))) for name, path in encoders]
+
+    results = []
+    for name, mod, variables in rows:
+        feats = {s: encode_frames(mod, variables, frames[s][0]) for s in frames}
+        r = probe(feats["train"], frames["train"][1], feats["test"], frames["test"][1])
+        results.append({"encoder": name, "map": r["map"], "prevalence": r["prevalence"],
+                        "ap": dict(zip(OBJECT_CATEGORIES, map(float, r["ap"]))),
+                        "positives": dict(zip(OBJECT_CATEGORIES, map(int, r["positives"]))),
+                        "feature_dim": int(feats["train"].shape[1])})
+    positives = results[0]["positives"]
+    shown = [c for c in OBJECT_CATEGORIES if positives[c] > 0]
+    print(f"\n# linear probe, object classes in view (>= {args.min_fraction:.0%} of the frame): fitted on "
+          f"{len(frames['train'][0])} training-scene frames, AP on {len(frames['test'][0])} test-scene frames; "
+          f"random scores give mAP {results[0]['prevalence']:.3f}")
+    print("| encoder | mAP | " + " | ".join(shown) + " |")
+    print("|---|---|" + "---|" * len(shown))
+    for r in results:
+        print(f"| {r['encoder']} | {r['map']:.3f} | " + " | ".join(f"{r['ap'][c]:.2f}" for c in shown) + " |")
+    print("| test positives | | " + " | ".join(str(positives[c]) for c in shown) + " |")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump({"args": vars(args), "results": results}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
