@@ -14,10 +14,16 @@
 # $OUT/NAME_params.tar.gz, about 12 MB at the paper config) to be scored on the CPU instead:
 #   tar -xzf NAME_params.tar.gz -C runs && python experiments/rv_by_action.py --checkpoint=runs/NAME/e2cl ...
 # (the CPU reproduces the GPU's walk and bouncer areas from the same starts exactly).
+# A variant whose overrides hold --run=random_walk trains the random-walk baseline instead.
+# PROBE=1 then fits the linear probe of experiments/probe_encoder.py on every variant's F_theta
+# (the first variant's config gives the frames), its table in $work/probe.log.
 set -uo pipefail
 out=${OUT:-sweep_out}
 work=/tmp/sweep
 source experiments/device_setup.sh
+run_dir() {  # the run directory variant $1 trained (e2cl, or random_walk)
+  if [ -d "$work/$1/random_walk" ]; then echo "$work/$1/random_walk"; else echo "$work/$1/e2cl"; fi
+}
 if [ -z "${EVAL_ONLY:-}" ]; then
   pids=()
   for item in "$@"; do
@@ -39,7 +45,7 @@ fi
 score() {  # the final policy of variant $1 against the scripted ones
   # The walk and the bouncer by default (spin and forward-0.8 never lead), a small by-move
   # table: 64 episodes of 500 steps of both take about 200 s on an H100.
-  timeout "${EVAL_TIMEOUT:-240}" "${PY:-python3}" experiments/rv_by_action.py --checkpoint="$work/$1/e2cl" \
+  timeout "${EVAL_TIMEOUT:-240}" "${PY:-python3}" experiments/rv_by_action.py --checkpoint="$(run_dir "$1")" \
     --rollouts=32 --frames=256 --episodes="$EVAL_EPISODES" --policies="${EVAL_POLICIES-walk,bounce}" 2>&1 \
     | grep -v -e 'Failed to import' > "$work/$1.eval.log"
 }
@@ -56,11 +62,18 @@ if [ -n "${EVAL_EPISODES:-}" ]; then
     grep '^|' "$work/$name.eval.log" || tail -5 "$work/$name.eval.log"
   done
 fi
+if [ -n "${PROBE:-}" ]; then
+  encoders=""
+  for item in "$@"; do name=${item%%=*}; encoders="$encoders${encoders:+,}$name=$(run_dir "$name")/encoders"; done
+  echo "=== linear probe of F_theta: $encoders"
+  timeout "${PROBE_TIMEOUT:-200}" "${PY:-python3}" experiments/probe_encoder.py --encoders="$encoders" \
+    --json="$work/probe.json" 2>&1 | grep -v -e 'Failed to import' | tee "$work/probe.log"
+fi
 if [ -n "${PARAMS_BACK:-}" ]; then
   for item in "$@"; do
     name=${item%%=*}
     "${PY:-python3}" -c "import sys; from ecl_jax.rl.checkpoint import export_params; export_params(*sys.argv[1:])" \
-      "$work/$name/e2cl/checkpoints" "$work/params/$name/e2cl/checkpoints" 2>&1 | grep -v -e 'Failed to import' \
+      "$(run_dir "$name")/checkpoints" "$work/params/$name/$(basename "$(run_dir "$name")")/checkpoints" 2>&1 | grep -v -e 'Failed to import' \
       && (cd "$work/params" && tar -czf "$out/${name}_params.tar.gz" "$name")
   done
 fi
