@@ -1,5 +1,6 @@
 """ECL pretraining end to end on the real env (CPU, small): E2-CL + BA + GC learn, the run
-logs, checkpoints and exports both encoders, and its curves plot."""
+logs, checkpoints and exports both encoders, its curves plot, and the R_V diagnostic and the
+linear probe read what it saved."""
 
 from __future__ import annotations
 
