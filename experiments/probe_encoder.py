@@ -59,11 +59,18 @@ def main(argv=None) -> int:
     from ecl_jax.pretrain.probe import collect_probe_frames, encode_frames, probe
     from ecl_jax.scenes.classes import OBJECT_CATEGORIES
 
-    config_path = os.path.join(encoders[0][1], "config.json")
-    if not os.path.exists(config_path):
-        parser.error(f"{config_path}: no config saved beside the first encoders")
-    with open(config_path, encoding="utf-8") as f:
-        cfg = ml_collections.ConfigDict(json.load(f))
+    sizes = {}
+    for name, path in encoders:
+        config_path = os.path.join(path, "config.json")
+        if not os.path.exists(config_path):
+            parser.error(f"{config_path}: no config saved beside encoders {name!r}")
+        with open(config_path, encoding="utf-8") as f:
+            saved = json.load(f)
+        sizes[name] = (saved["env"]["height"], saved["env"]["width"])
+        if name == encoders[0][0]:
+            cfg = ml_collections.ConfigDict(saved)
+    if len(set(sizes.values())) > 1:
+        parser.error(f"--encoders: trained on different frame sizes {sizes}; probe one size at a time")
     test_cfg = ml_collections.ConfigDict(cfg.to_dict())
     test_cfg.env.split, test_cfg.env.num_scenes = "test", args.eval_scenes
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
 
 import jax
@@ -112,3 +113,11 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     assert [r["encoder"] for r in saved] == ["random init", "trained"]
     with pytest.raises(SystemExit):
         probe_encoder.main(["--encoders=trained"])                         # no PATH
+    other = tmp_path / "other_encoders"
+    shutil.copytree(encoders, other)
+    saved_cfg = json.loads((other / "config.json").read_text())
+    saved_cfg["env"]["height"] *= 2
+    (other / "config.json").write_text(json.dumps(saved_cfg))
+    with pytest.raises(SystemExit):                                        # frames of another size
+        probe_encoder.main([f"--encoders=trained={encoders},other={other}"])
+    assert "different frame sizes" in capsys.readouterr().err
