@@ -71,9 +71,9 @@ if [ -n "${PROBE:-}" ]; then
 fi
 if [ -n "${PARAMS_BACK:-}" ]; then
   for item in "$@"; do
-    name=${item%%=*}
+    name=${item%%=*}; run=$(run_dir "$name")
     "${PY:-python3}" -c "import sys; from ecl_jax.rl.checkpoint import export_params; export_params(*sys.argv[1:])" \
-      "$(run_dir "$name")/checkpoints" "$work/params/$name/$(basename "$(run_dir "$name")")/checkpoints" 2>&1 | grep -v -e 'Failed to import' \
+      "$run/checkpoints" "$work/params/$name/$(basename "$run")/checkpoints" 2>&1 | grep -v -e 'Failed to import' \
       && (cd "$work/params" && tar -czf "$out/${name}_params.tar.gz" "$name")
   done
 fi

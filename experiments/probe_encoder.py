@@ -59,18 +59,17 @@ def main(argv=None) -> int:
     from ecl_jax.pretrain.probe import collect_probe_frames, encode_frames, probe
     from ecl_jax.scenes.classes import OBJECT_CATEGORIES
 
-    sizes = {}
+    configs = []
     for name, path in encoders:
         config_path = os.path.join(path, "config.json")
         if not os.path.exists(config_path):
             parser.error(f"{config_path}: no config saved beside encoders {name!r}")
         with open(config_path, encoding="utf-8") as f:
-            saved = json.load(f)
-        sizes[name] = (saved["env"]["height"], saved["env"]["width"])
-        if name == encoders[0][0]:
-            cfg = ml_collections.ConfigDict(saved)
+            configs.append(json.load(f))
+    sizes = {name: (c["env"]["height"], c["env"]["width"]) for (name, _), c in zip(encoders, configs)}
     if len(set(sizes.values())) > 1:
         parser.error(f"--encoders: trained on different frame sizes {sizes}; probe one size at a time")
+    cfg = ml_collections.ConfigDict(configs[0])
     test_cfg = ml_collections.ConfigDict(cfg.to_dict())
     test_cfg.env.split, test_cfg.env.num_scenes = "test", args.eval_scenes
 
@@ -83,10 +82,10 @@ def main(argv=None) -> int:
         print(f"# {split}: {c.env.num_scenes} scenes, {len(rgb)} frames of {rgb.shape[1]}x{rgb.shape[2]}, "
               f"{frames[split][1].any(1).mean():.2f} with an object in view", flush=True)
 
-    module, _ = load_encoder(os.path.join(encoders[0][1], "f_theta"))
+    trained = [(name, *load_encoder(os.path.join(path, "f_theta"))) for name, path in encoders]
+    module = trained[0][1]
     random_vars = module.init(k_init, jnp.zeros((1,) + frames["train"][0].shape[1:], jnp.float32))
-    rows = [("random init", module, random_vars)]
-    rows += [(name, *load_encoder(os.path.join(path, "f_theta"))) for name, path in encoders]
+    rows = [("random init", module, random_vars)] + trained
 
     results = []
     for name, mod, variables in rows:
