@@ -21,8 +21,10 @@ demo: $(VENV)/.installed
 	$(PY) experiments/eval_objectnav.py --agent=fbe --split=val --scenes=$(OUT)/scenes/val \
 		--episodes=20 --res=64x64 --batch=20 --segmenter=oracle --out=$(OUT)/eval/fbe
 
+# Two workers (CI has 2 cores), each taking whole test files so that module fixtures compile
+# once: 11.5 min against 15.6 serially on 2 cores (2026-12-14).
 test: $(VENV)/.installed
-	$(PY) -m pytest -q -p no:cacheprovider
+	$(PY) -m pytest -q -p no:cacheprovider -n 2 --dist loadfile
 
 clean:
 	rm -rf $(OUT)
