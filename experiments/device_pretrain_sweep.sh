@@ -13,7 +13,8 @@
 # PARAMS_BACK=1 also brings each variant's params and config back (rl.checkpoint.export_params,
 # $OUT/NAME_params.tar.gz, about 12 MB at the paper config) to be scored on the CPU instead:
 #   tar -xzf NAME_params.tar.gz -C runs && python experiments/rv_by_action.py --checkpoint=runs/NAME/e2cl ...
-# (the CPU reproduces the GPU's walk and bouncer areas from the same starts exactly).
+# (the CPU reproduces the GPU's walk and bouncer areas from the same starts exactly), or probed
+# there: python experiments/probe_encoder.py --encoders=NAME=runs/NAME/e2cl,walk=runs/walk/random_walk
 # A variant whose overrides hold --run=random_walk trains the random-walk baseline instead.
 # PROBE=1 then fits the linear probe of experiments/probe_encoder.py on every variant's F_theta
 # (the first variant's config gives the frames), its table in $work/probe.log.

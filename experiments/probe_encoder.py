@@ -2,6 +2,11 @@
 paper's Table V, where E2-CL's evidence over random wandering is the representation it trains.
 
     python experiments/probe_encoder.py --encoders=e2cl=runs/ecl/e2cl/encoders,walk=runs/ecl/random_walk/encoders
+    python experiments/probe_encoder.py --encoders=e2cl=runs/ecl/e2cl        # its latest checkpoint
+
+PATH is a run's ``encoders`` directory or the run directory itself (``<workdir>/<run>``), whose
+latest checkpoint gives F_theta: a run cut short, or the params-only copy that
+``rl.checkpoint.export_params`` makes for another machine.
 
 Every encoder, and a randomly initialised F_theta of the same architecture (row ``random
 init``), sees the same frames: a random walk in the training scenes of the first encoder's
@@ -23,7 +28,7 @@ def _parse_encoders(text: str) -> list[tuple[str, str]]:
     for item in filter(None, text.split(",")):
         name, sep, path = item.partition("=")
         if not sep or not name or not path:
-            raise ValueError(f"--encoders item {item!r}: must be NAME=PATH (PATH an encoders directory)")
+            raise ValueError(f"--encoders item {item!r}: must be NAME=PATH (PATH an encoders or run directory)")
         pairs.append((name, path))
     if not pairs:
         raise ValueError("--encoders: give at least one NAME=PATH")
@@ -33,7 +38,7 @@ def _parse_encoders(text: str) -> list[tuple[str, str]]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--encoders", required=True, help="NAME=PATH,... (<workdir>/<run>/encoders)")
+    parser.add_argument("--encoders", required=True, help="NAME=PATH,... (<workdir>/<run>/encoders, or <workdir>/<run>)")
     parser.add_argument("--envs", type=int, default=32, help="random-walk episodes per split")
     parser.add_argument("--steps", type=int, default=200, help="steps per episode")
     parser.add_argument("--stride", type=int, default=4, help="keep every stride-th frame")
@@ -55,17 +60,27 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import ml_collections
 
-    from ecl_jax.pretrain import build_env, load_encoder
+    from ecl_jax.pretrain import build_env, checkpoint_encoders, load_encoder
     from ecl_jax.pretrain.probe import collect_probe_frames, encode_frames, probe
     from ecl_jax.scenes.classes import OBJECT_CATEGORIES
 
-    configs = []
+    configs, trained = [], []
     for name, path in encoders:
-        config_path = os.path.join(path, "config.json")
-        if not os.path.exists(config_path):
-            parser.error(f"{config_path}: no config saved beside encoders {name!r}")
-        with open(config_path, encoding="utf-8") as f:
-            configs.append(json.load(f))
+        if os.path.exists(os.path.join(path, "f_theta", "module.json")):
+            config_path = os.path.join(path, "config.json")
+            if not os.path.exists(config_path):
+                parser.error(f"{config_path}: no config saved beside encoders {name!r}")
+            with open(config_path, encoding="utf-8") as f:
+                configs.append(json.load(f))
+            trained.append((name, *load_encoder(os.path.join(path, "f_theta"))))
+        elif os.path.isdir(os.path.join(path, "checkpoints")):
+            update, run_cfg, parts = checkpoint_encoders(path)
+            print(f"# {name}: F_theta of update {update} ({path}/checkpoints)", flush=True)
+            configs.append(run_cfg.to_dict())
+            trained.append((name, *parts["f_theta"]))
+        else:
+            parser.error(f"--encoders {name}={path}: neither an encoders directory (f_theta/module.json) "
+                         "nor a run directory (checkpoints/)")
     sizes = {name: (c["env"]["height"], c["env"]["width"]) for (name, _), c in zip(encoders, configs)}
     if len(set(sizes.values())) > 1:
         parser.error(f"--encoders: trained on different frame sizes {sizes}; probe one size at a time")
@@ -82,7 +97,6 @@ def main(argv=None) -> int:
         print(f"# {split}: {c.env.num_scenes} scenes, {len(rgb)} frames of {rgb.shape[1]}x{rgb.shape[2]}, "
               f"{frames[split][1].any(1).mean():.2f} with an object in view", flush=True)
 
-    trained = [(name, *load_encoder(os.path.join(path, "f_theta"))) for name, path in encoders]
     module = trained[0][1]
     random_vars = module.init(k_init, jnp.zeros((1,) + frames["train"][0].shape[1:], jnp.float32))
     rows = [("random init", module, random_vars)] + trained

@@ -202,13 +202,13 @@ def main(argv=None) -> int:
     if args.checkpoint:
         saved_config, saved_state = _read_checkpoint(args.checkpoint)     # a clear error before any work
 
-    from ecl_jax.pretrain import build_env, get_preset
+    from ecl_jax.pretrain import build_env, config_from_saved, get_preset
     from ecl_jax.pretrain.network import make_network
     from ecl_jax.rl.configs import override_config
 
     base = get_preset(args.preset)
     if args.checkpoint:
-        base = _run_config(base, saved_config)
+        base = config_from_saved(saved_config["trainer"], base)
     elif args.preset == "paper":
         base = override_config(base, {"env.height": 64, "env.width": 64, "env.num_scenes": 5,
                                       "env.num_episodes": 256})
@@ -296,16 +296,6 @@ def _read_checkpoint(run_dir: str):
     except ValueError as e:
         raise ValueError(f"--checkpoint={run_dir!r}: {e}") from None
     return config, state
-
-
-def _run_config(base, saved: dict):
-    """``base`` with every field of a checkpoint's saved trainer config, so that its network
-    and env are rebuilt as trained."""
-    from ecl_jax.rl.configs import flatten, override_config
-
-    fields = flatten(base.to_dict())
-    return override_config(base, {k: tuple(v) if isinstance(fields[k], tuple) else v
-                                  for k, v in flatten(saved["trainer"]).items() if k in fields})
 
 
 def _same_shapes(a, b) -> bool:

@@ -13,8 +13,8 @@ import jax
 import numpy as np
 import pytest
 
-from ecl_jax.pretrain import (build_env, load_encoders, load_metrics, plot_curves,
-                              summarize_runs, tiny_config, train)
+from ecl_jax.pretrain import (build_env, checkpoint_encoders, export_encoders, load_encoders,
+                              load_metrics, plot_curves, summarize_runs, tiny_config, train)
 from ecl_jax.pretrain.report import format_summary
 
 
@@ -47,6 +47,17 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     np.testing.assert_allclose(f_theta.apply(variables, rgb),
                                f_theta.apply({"params": params["params"]["f_theta"]}, rgb))
     assert enc["f_phi"][0].features == tuple(cfg.model.pointnet)
+    # The latest checkpoint gives the same encoders (read in memory, or exported to disk).
+    update, ckpt_cfg, from_ckpt = checkpoint_encoders(str(tmp_path / "e2cl"))
+    assert update == cfg.ppo.num_updates and ckpt_cfg.to_dict() == cfg.to_dict()
+    assert export_encoders(str(tmp_path / "e2cl"), str(tmp_path / "exported")) == update
+    exported = load_encoders(str(tmp_path / "exported"))
+    for name in ("f_theta", "f_phi"):
+        assert from_ckpt[name][0] == enc[name][0] == exported[name][0], name
+        for other in (from_ckpt, exported):
+            jax.tree.map(np.testing.assert_array_equal, other[name][1], enc[name][1])
+    with pytest.raises(ValueError, match="no checkpoint"):
+        checkpoint_encoders(str(tmp_path))
     # Summary and curves.
     summary = summarize_runs({"e2cl": str(tmp_path / "e2cl")}, cfg)
     json.dumps(summary)
@@ -103,14 +114,19 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     import probe_encoder
 
     result_json = tmp_path / "probe.json"
-    assert probe_encoder.main([f"--encoders=trained={encoders}", "--envs=4", "--steps=32", "--stride=2",
-                               "--eval-scenes=2", f"--json={result_json}"]) == 0
+    # A run directory stands for its latest checkpoint's F_theta: here the same as the export.
+    assert probe_encoder.main([f"--encoders=trained={encoders},checkpoint={tmp_path / 'e2cl'}", "--envs=4",
+                               "--steps=32", "--stride=2", "--eval-scenes=2", f"--json={result_json}"]) == 0
     out = capsys.readouterr().out.splitlines()
     maps = {line.split("|")[1].strip(): float(line.split("|")[2]) for line in out
-            if line.startswith(("| random init |", "| trained |"))}
-    assert set(maps) == {"random init", "trained"} and all(0 < v <= 1 for v in maps.values()), out
+            if line.startswith(("| random init |", "| trained |", "| checkpoint |"))}
+    assert set(maps) == {"random init", "trained", "checkpoint"}, out
+    assert all(0 < v <= 1 for v in maps.values()) and maps["checkpoint"] == maps["trained"], out
     saved = json.loads(result_json.read_text())["results"]
-    assert [r["encoder"] for r in saved] == ["random init", "trained"]
+    assert [r["encoder"] for r in saved] == ["random init", "trained", "checkpoint"]
+    with pytest.raises(SystemExit):                                        # neither kind of directory
+        probe_encoder.main([f"--encoders=trained={tmp_path}"])
+    assert "neither an encoders directory" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         probe_encoder.main(["--encoders=trained"])                         # no PATH
     other = tmp_path / "other_encoders"

@@ -11,10 +11,13 @@ Layout of ``<dir>`` (written by :func:`save_encoders` at the end of a pretrainin
 
 The files are host-local (written by one process, numpy arrays), so a multi-host run writes
 them from its main process only; the run's full ``TrainState`` checkpoints (orbax, under
-``<workdir>/checkpoints``) stay the way to resume.
+``<workdir>/checkpoints``) stay the way to resume. The encoders of any checkpoint (a run cut
+short, an earlier update, or the params-only copy of :func:`ecl_jax.rl.checkpoint.export_params`)
+are read with :func:`checkpoint_encoders` and written in this layout with :func:`export_encoders`.
 
     module, variables = load_encoder("<workdir>/encoders/f_theta")
     features = module.apply(variables, rgb_float)          # [B, D]
+    update, cfg, encoders = checkpoint_encoders("<workdir>/e2cl")   # its latest checkpoint
 """
 
 from __future__ import annotations
@@ -104,3 +107,50 @@ def save_encoders(directory: str, network, params: Any, config=None) -> None:
 def load_encoders(directory: str) -> dict:
     """``{"f_theta": (module, variables), "f_phi": (module, variables)}`` of a run."""
     return {name: load_encoder(os.path.join(directory, name)) for name in ("f_theta", "f_phi")}
+
+
+def config_from_saved(saved_trainer: dict, base=None):
+    """The experiment config a checkpoint was trained with: ``base`` (default: the paper
+    preset) with every field of the checkpoint's saved trainer config
+    (``read_latest(...)[1]["trainer"]``); fields the checkpoint predates keep ``base``'s."""
+    from ecl_jax.pretrain.config import default_config
+    from ecl_jax.rl.configs import flatten, override_config
+
+    base = default_config() if base is None else base
+    fields = flatten(base.to_dict())
+    return override_config(base, {k: tuple(v) if isinstance(fields[k], tuple) else v
+                                  for k, v in flatten(saved_trainer).items() if k in fields})
+
+
+def _read_run(run_dir: str):
+    """``(update, config, network, params)`` of the latest checkpoint of a run directory."""
+    from ecl_jax.pretrain.network import make_network
+    from ecl_jax.rl.checkpoint import read_latest
+
+    update, saved, state = read_latest(os.path.join(os.fspath(run_dir), "checkpoints"))
+    cfg = config_from_saved(saved["trainer"])
+    network = make_network(cfg, (cfg.env.height, cfg.env.width))
+    return update, cfg, network, state["params"]
+
+
+def checkpoint_encoders(run_dir: str):
+    """``(update, config, {"f_theta": (module, variables), "f_phi": (module, variables)})`` of
+    the latest checkpoint under ``<run_dir>/checkpoints`` (``run_dir`` is ``<workdir>/<run>``,
+    e.g. ``runs/ecl/e2cl``): the encoders as :func:`load_encoders` gives them, for a run that
+    did not finish or whose ``encoders`` directory did not travel.
+
+    Raises ``ValueError`` if ``run_dir`` holds no checkpoint.
+    """
+    update, cfg, network, params = _read_run(run_dir)
+    p = params["params"]
+    return update, cfg, {"f_theta": (network.f_theta, {"params": p["f_theta"]}),
+                         "f_phi": (network.f_phi, {"params": p["f_phi"]})}
+
+
+def export_encoders(run_dir: str, directory: str) -> int:
+    """Writes the encoders, heads and config of ``run_dir``'s latest checkpoint under
+    ``directory`` in the layout above (what :func:`save_encoders` writes at the end of a run).
+    Returns the checkpoint's update."""
+    update, cfg, network, params = _read_run(run_dir)
+    save_encoders(directory, network, params, cfg)
+    return update
