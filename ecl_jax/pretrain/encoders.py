@@ -92,12 +92,20 @@ def load_encoder(path: str):
     return module, _restore_tree(os.path.join(path, "params.msgpack"))
 
 
+def _split_encoders(network, params: Any) -> dict:
+    """``{"f_theta": (module, variables), "f_phi": (module, variables)}`` of an
+    :class:`~ecl_jax.pretrain.network.E2CLNetwork` and its variables dict."""
+    p = params["params"]
+    return {"f_theta": (network.f_theta, {"params": p["f_theta"]}),
+            "f_phi": (network.f_phi, {"params": p["f_phi"]})}
+
+
 def save_encoders(directory: str, network, params: Any, config=None) -> None:
     """F_theta, F_phi and the heads of an :class:`~ecl_jax.pretrain.network.E2CLNetwork`'s
     ``params`` (the trainer's variables dict) under ``directory``."""
     p = params["params"]
-    save_encoder(os.path.join(directory, "f_theta"), network.f_theta, {"params": p["f_theta"]})
-    save_encoder(os.path.join(directory, "f_phi"), network.f_phi, {"params": p["f_phi"]})
+    for name, (module, variables) in _split_encoders(network, params).items():
+        save_encoder(os.path.join(directory, name), module, variables)
     _save_tree(os.path.join(directory, "heads.msgpack"), {k: p[k] for k in HEADS if k in p})
     if config is not None:
         with open(os.path.join(directory, "config.json"), "w", encoding="utf-8") as f:
@@ -142,9 +150,7 @@ def checkpoint_encoders(run_dir: str):
     Raises ``ValueError`` if ``run_dir`` holds no checkpoint.
     """
     update, cfg, network, params = _read_run(run_dir)
-    p = params["params"]
-    return update, cfg, {"f_theta": (network.f_theta, {"params": p["f_theta"]}),
-                         "f_phi": (network.f_phi, {"params": p["f_phi"]})}
+    return update, cfg, _split_encoders(network, params)
 
 
 def export_encoders(run_dir: str, directory: str) -> int:
