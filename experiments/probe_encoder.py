@@ -60,31 +60,24 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import ml_collections
 
-    from ecl_jax.pretrain import build_env, checkpoint_encoders, load_encoder
+    from ecl_jax.pretrain import build_env, read_encoders
     from ecl_jax.pretrain.probe import collect_probe_frames, encode_frames, probe
     from ecl_jax.scenes.classes import OBJECT_CATEGORIES
 
     configs, trained = [], []
     for name, path in encoders:
-        if os.path.exists(os.path.join(path, "f_theta", "module.json")):
-            config_path = os.path.join(path, "config.json")
-            if not os.path.exists(config_path):
-                parser.error(f"{config_path}: no config saved beside encoders {name!r}")
-            with open(config_path, encoding="utf-8") as f:
-                configs.append(json.load(f))
-            trained.append((name, *load_encoder(os.path.join(path, "f_theta"))))
-        elif os.path.isdir(os.path.join(path, "checkpoints")):
-            update, run_cfg, parts = checkpoint_encoders(path)
+        try:
+            run_cfg, parts, update = read_encoders(path)
+        except ValueError as e:
+            parser.error(f"--encoders {name}={path}: {e}")
+        if update is not None:
             print(f"# {name}: F_theta of update {update} ({path}/checkpoints)", flush=True)
-            configs.append(run_cfg.to_dict())
-            trained.append((name, *parts["f_theta"]))
-        else:
-            parser.error(f"--encoders {name}={path}: neither an encoders directory (f_theta/module.json) "
-                         "nor a run directory (checkpoints/)")
-    sizes = {name: (c["env"]["height"], c["env"]["width"]) for (name, _), c in zip(encoders, configs)}
+        configs.append(run_cfg)
+        trained.append((name, *parts["f_theta"]))
+    sizes = {name: (c.env.height, c.env.width) for (name, _), c in zip(encoders, configs)}
     if len(set(sizes.values())) > 1:
         parser.error(f"--encoders: trained on different frame sizes {sizes}; probe one size at a time")
-    cfg = ml_collections.ConfigDict(configs[0])
+    cfg = configs[0]
     test_cfg = ml_collections.ConfigDict(cfg.to_dict())
     test_cfg.env.split, test_cfg.env.num_scenes = "test", args.eval_scenes
 

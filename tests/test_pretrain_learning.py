@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from ecl_jax.pretrain import (build_env, checkpoint_encoders, export_encoders, load_encoders,
-                              load_metrics, plot_curves, summarize_runs, tiny_config, train)
+                              load_metrics, plot_curves, read_encoders, summarize_runs,
+                              tiny_config, train)
 from ecl_jax.pretrain.report import format_summary
 
 
@@ -58,6 +59,16 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
             jax.tree.map(np.testing.assert_array_equal, other[name][1], enc[name][1])
     with pytest.raises(ValueError, match="no checkpoint"):
         checkpoint_encoders(str(tmp_path))
+    # Either kind of directory reads back with the run's config.
+    for path, want_update in ((tmp_path / "e2cl", update), (tmp_path / "exported", None)):
+        read_cfg, read, read_update = read_encoders(path)
+        assert read_update == want_update and read_cfg.to_dict() == cfg.to_dict(), path
+        jax.tree.map(np.testing.assert_array_equal, read["f_theta"][1], enc["f_theta"][1])
+    (tmp_path / "exported" / "config.json").unlink()
+    with pytest.raises(ValueError, match="no config saved"):
+        read_encoders(tmp_path / "exported")
+    with pytest.raises(ValueError, match="neither an encoders directory"):
+        read_encoders(tmp_path)
     # Summary and curves.
     summary = summarize_runs({"e2cl": str(tmp_path / "e2cl")}, cfg)
     json.dumps(summary)

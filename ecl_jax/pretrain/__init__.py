@@ -9,7 +9,8 @@ data-parallel training step, with F_theta and F_phi exported for the later stage
 from ecl_jax.pretrain.augment import AugmentConfig, augment, augment_batch
 from ecl_jax.pretrain.config import default_config, get_preset, tiny_config, validate
 from ecl_jax.pretrain.encoders import (checkpoint_encoders, config_from_saved, export_encoders,
-                                       load_encoder, load_encoders, save_encoder, save_encoders)
+                                       load_encoder, load_encoders, read_encoders, save_encoder,
+                                       save_encoders)
 from ecl_jax.pretrain.env import ExplorationEnv, build_env
 from ecl_jax.pretrain.network import E2CLNetwork, PointEncoder, VisualEncoder, make_network
 from ecl_jax.pretrain.objectives import (make_aux_loss_fn, make_ecl_loss,
@@ -23,7 +24,7 @@ __all__ = [
     "AugmentConfig", "E2CLNetwork", "ExplorationEnv", "PointEncoder", "VisualEncoder",
     "augment", "augment_batch", "build_env", "checkpoint_encoders", "config_from_saved",
     "default_config", "export_encoders", "get_preset", "load_encoder",
-    "load_encoders", "load_metrics", "make_aux_loss_fn", "make_ecl_loss",
+    "load_encoders", "load_metrics", "read_encoders", "make_aux_loss_fn", "make_ecl_loss",
     "make_intrinsic_reward_fn", "make_network", "make_parts", "make_trainer",
     "masked_ecl_loss", "plot_curves", "random_walk_config", "run_experiment", "save_encoder",
     "save_encoders", "summarize", "summarize_runs", "tiny_config", "train", "validate",
