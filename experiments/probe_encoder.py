@@ -9,7 +9,8 @@ latest checkpoint gives F_theta: a run cut short, or the params-only copy that
 ``rl.checkpoint.export_params`` makes for another machine.
 
 Every encoder, and a randomly initialised F_theta of the same architecture (row ``random
-init``), sees the same frames: a random walk in the training scenes of the first encoder's
+init``), sees the same frames: a random walk (``--frames-policy``: another scripted policy of
+``ecl_jax.pretrain.scripted``, e.g. ``bounce``) in the training scenes of the first encoder's
 config (the probe is fitted there) and in ``--eval-scenes`` scenes of the ``test`` split (the
 probe is scored there; those scenes were never trained on). A class is "in view" when it
 covers at least ``--min-fraction`` of the frame. Prints a markdown table; ``--json`` saves it.
@@ -45,6 +46,8 @@ def main(argv=None) -> int:
     parser.add_argument("--eval-scenes", type=int, default=5, help="test-split scenes (paper: 5)")
     parser.add_argument("--min-fraction", type=float, default=0.02,
                         help="share of the frame's pixels for a class to count as in view")
+    parser.add_argument("--frames-policy", default="walk",
+                        help="the scripted policy whose frames the probe sees (walk, spin, forward, bounce)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default="", help="also write the results here")
     args = parser.parse_args(argv)
@@ -62,8 +65,13 @@ def main(argv=None) -> int:
 
     from ecl_jax.pretrain import build_env, read_encoders
     from ecl_jax.pretrain.probe import collect_probe_frames, encode_frames, probe
+    from ecl_jax.pretrain.scripted import check_policy
     from ecl_jax.scenes.classes import OBJECT_CATEGORIES
 
+    try:
+        check_policy(args.frames_policy)
+    except ValueError as e:
+        parser.error(f"--frames-policy: {e}")
     configs, trained = [], []
     for name, path in encoders:
         try:
@@ -85,9 +93,10 @@ def main(argv=None) -> int:
     k_train, k_test, k_init = jax.random.split(key, 3)
     frames = {}
     for split, c, k in (("train", cfg, k_train), ("test", test_cfg, k_test)):
-        rgb, counts = collect_probe_frames(build_env(c), args.envs, args.steps, args.stride, k)
+        rgb, counts = collect_probe_frames(build_env(c), args.envs, args.steps, args.stride, k,
+                                           policy=args.frames_policy)
         frames[split] = (rgb, counts >= args.min_fraction * rgb.shape[1] * rgb.shape[2])
-        print(f"# {split}: {c.env.num_scenes} scenes, {len(rgb)} frames of {rgb.shape[1]}x{rgb.shape[2]}, "
+        print(f"# {split}: {c.env.num_scenes} scenes, {len(rgb)} {args.frames_policy} frames of {rgb.shape[1]}x{rgb.shape[2]}, "
               f"{frames[split][1].any(1).mean():.2f} with an object in view", flush=True)
 
     module = trained[0][1]

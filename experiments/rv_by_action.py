@@ -39,24 +39,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-POLICIES = ("walk", "spin", "forward", "bounce")
+from ecl_jax.pretrain.scripted import POLICIES
 
 
 def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act_fn=None):
-    """One full episode (``steps = env.max_steps`` steps, from a fresh reset) of a scripted policy:
-    ``walk`` uniform actions; ``spin`` always TURN_LEFT; ``forward`` MOVE_FORWARD with
-    probability 0.8, else a uniform turn; ``bounce`` forward until a step collides, then 1-6
-    turns one way (a wall-bouncing explorer). Returns ``[T, B]`` rgb, aug_seed, action, pose
-    (the frame *after* each action: ``obs[t]`` is produced by ``action[t]``), explored-area gain
-    (m^2), a collided flag and done.
+    """One full episode (``steps = env.max_steps`` steps, from a fresh reset) of a scripted policy
+    (:mod:`ecl_jax.pretrain.scripted`: ``walk``, ``spin``, ``forward``, ``bounce``). Returns
+    ``[T, B]`` rgb, aug_seed, action, pose (the frame *after* each action: ``obs[t]`` is
+    produced by ``action[t]``), explored-area gain (m^2), a collided flag and done.
     ``policy="learned"`` samples from ``act_fn(rgb [B, H, W, 3], key) -> action [B]``."""
-    from ecl_jax.pretrain.env import EXPLORE_ACTIONS
-    from ecl_jax.sim.motion import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+    from ecl_jax.pretrain.scripted import check_policy, scripted_step
 
-    if policy not in POLICIES + ("learned",) or (policy == "learned") != (act_fn is not None):
-        raise ValueError(f"policy={policy!r}: must be one of {POLICIES}, or 'learned' with an act_fn")
-    moves = jnp.asarray(EXPLORE_ACTIONS)
+    check_policy(policy, act_fn)
 
     @jax.jit
     def run(key):
@@ -65,27 +59,7 @@ def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act
         turns = jnp.zeros(num_envs, jnp.int32)
 
         def step(carry, k):
-            state, turns = carry
-            k_walk, k_turn, k_len, k_fwd = jax.random.split(k, 4)
-            uniform = moves[jax.random.randint(k_walk, (num_envs,), 0, moves.size)]
-            turn = jnp.where(jax.random.bernoulli(k_turn, 0.5, (num_envs,)), TURN_LEFT, TURN_RIGHT)
-            if policy == "learned":
-                action = act_fn(state.obs["rgb"], k_walk)
-            elif policy == "walk":
-                action = uniform
-            elif policy == "spin":
-                action = jnp.full(num_envs, TURN_LEFT)
-            elif policy == "forward":
-                action = jnp.where(jax.random.bernoulli(k_fwd, 0.8, (num_envs,)), MOVE_FORWARD, turn)
-            else:   # bounce: turns > 0 keeps turning; the sign of `turns` is the direction
-                action = jnp.where(turns > 0, TURN_LEFT, jnp.where(turns < 0, TURN_RIGHT, MOVE_FORWARD))
-            before = state.obs["pose"][:, :2]
-            state = jax.vmap(env.step)(state, action)
-            collided = (action == MOVE_FORWARD) & (
-                jnp.linalg.norm(state.obs["pose"][:, :2] - before, axis=-1) < 1e-4)
-            length = jax.random.randint(k_len, (num_envs,), 1, 7)
-            start = jnp.where(turn == TURN_LEFT, length, -length)
-            turns = jnp.where(collided, start, turns - jnp.sign(turns))
+            state, turns, action, collided = scripted_step(env, policy, *carry, k, act_fn)
             obs = state.obs
             return (state, turns), (obs["rgb"], obs["aug_seed"], action, obs["pose"],
                                     state.metrics["explored_area"], collided, state.done)

@@ -140,6 +140,9 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     assert "neither an encoders directory" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         probe_encoder.main(["--encoders=trained"])                         # no PATH
+    with pytest.raises(SystemExit):
+        probe_encoder.main([f"--encoders=trained={encoders}", "--frames-policy=fly"])
+    assert "--frames-policy" in capsys.readouterr().err
     other = tmp_path / "other_encoders"
     shutil.copytree(encoders, other)
     saved_cfg = json.loads((other / "config.json").read_text())

@@ -52,3 +52,62 @@ def test_collect_probe_frames_shapes_counts_and_determinism():
         collect_probe_frames(env, num_envs=2, steps=2, stride=3, key=key)
     with pytest.raises(ValueError, match="num_envs"):
         collect_probe_frames(env, num_envs=0, steps=2, stride=1, key=key)
+
+
+def test_scripted_policies_do_what_they_say():
+    from ecl_jax.pretrain.env import EXPLORE_ACTIONS
+    from ecl_jax.pretrain.scripted import POLICIES, scripted_step
+    from ecl_jax.sim.motion import MOVE_FORWARD, TURN_LEFT
+
+    env = build_env(tiny_config())
+    num_envs, steps = 3, 60
+
+    def episode(policy):
+        @jax.jit
+        def run(key):
+            state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+
+            def step(carry, k):
+                state, turns, action, collided = scripted_step(env, policy, *carry, k)
+                return (state, turns), (action, collided, state.obs["pose"][:, :2])
+
+            carry = (state, jax.numpy.zeros(num_envs, jax.numpy.int32))
+            return jax.lax.scan(step, carry, jax.random.split(jax.random.key(1), steps))[1]
+        return [np.asarray(x) for x in run(jax.random.key(0))]
+
+    runs = {p: episode(p) for p in POLICIES}
+    action, collided, _ = runs["walk"]
+    assert set(np.unique(action)) == set(np.asarray(EXPLORE_ACTIONS).tolist())
+    action, collided, xy = runs["spin"]
+    assert (action == TURN_LEFT).all() and not collided.any() and np.ptp(xy, axis=0).max() < 1e-5
+    action, collided, _ = runs["forward"]
+    assert 0.6 < (action == MOVE_FORWARD).mean() < 0.95
+    # The bouncer goes forward until a step collides, then turns 1-6 times one way.
+    action, collided, _ = runs["bounce"]
+    assert collided.any(0).all(), "every bouncer should meet a wall in 60 steps of a small house"
+    np.testing.assert_array_equal(collided, collided & (action == MOVE_FORWARD))
+    for b in range(num_envs):
+        t = 0
+        while t < steps:
+            assert action[t, b] == MOVE_FORWARD, (t, b, action[:, b])
+            if collided[t, b]:
+                n = 0
+                while t + 1 + n < steps and action[t + 1 + n, b] != MOVE_FORWARD:
+                    assert action[t + 1 + n, b] == action[t + 1, b], (t, b, action[:, b])
+                    n += 1
+                assert 1 <= n <= 6 or t + 1 + n == steps, (t, b, n, action[:, b])
+                t += n
+            t += 1
+    with pytest.raises(ValueError, match="policy"):
+        scripted_step(env, "fly", None, None, None)
+
+
+def test_collect_probe_frames_of_the_bouncer():
+    env = build_env(tiny_config())
+    key = jax.random.key(3)
+    walk = collect_probe_frames(env, num_envs=2, steps=12, stride=3, key=key)
+    bounce = collect_probe_frames(env, num_envs=2, steps=12, stride=3, key=key, policy="bounce")
+    assert bounce[0].shape == walk[0].shape and bounce[1].shape == walk[1].shape
+    assert not np.array_equal(bounce[0], walk[0])     # same starts, other moves
+    with pytest.raises(ValueError, match="policy"):
+        collect_probe_frames(env, num_envs=2, steps=12, stride=3, key=key, policy="fly")

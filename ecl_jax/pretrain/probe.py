@@ -2,10 +2,10 @@
 
 The paper's evidence for E2-CL over random wandering is the quality of the representation it
 trains (Table V: detection AP with the pretrained encoder), not the floor it covers. This is a
-CPU-sized stand-in for that measure: frames of a random walk in held-out scenes, the frozen
-F_theta's features, and one logistic regression per object class ("are at least
-``min_fraction`` of the pixels this class?"), scored by average precision on frames of scenes
-the probe was not fitted on.
+CPU-sized stand-in for that measure: frames of a random walk (or another scripted policy) in
+held-out scenes, the frozen F_theta's features, and one logistic regression per object class
+("are at least ``min_fraction`` of the pixels this class?"), scored by average precision on
+frames of scenes the probe was not fitted on.
 
     rgb, counts = collect_probe_frames(env, num_envs=32, steps=200, stride=4, key=key)
     features = encode_frames(module, variables, rgb)
@@ -25,19 +25,24 @@ import optax
 from ecl_jax.perception.segmenter import NUM_OBJECT_CLASSES, labels_of
 
 
-def collect_probe_frames(env, num_envs: int, steps: int, stride: int, key: jax.Array):
-    """Frames of a uniform random walk in ``env`` (an :class:`~ecl_jax.pretrain.env.ExplorationEnv`):
-    ``num_envs`` episodes of ``steps`` steps, every ``stride``-th frame kept (neighbouring frames
-    are near copies). Returns ``rgb [N, H, W, 3]`` uint8 and ``counts [N, C]`` int32, the pixels
-    of each of the C object classes (:data:`~ecl_jax.perception.segmenter.NUM_OBJECT_CLASSES`)
-    in each frame, with ``N = num_envs * (steps // stride)``."""
+def collect_probe_frames(env, num_envs: int, steps: int, stride: int, key: jax.Array,
+                         policy: str = "walk"):
+    """Frames of a scripted policy in ``env`` (an :class:`~ecl_jax.pretrain.env.ExplorationEnv`;
+    ``policy`` one of :data:`ecl_jax.pretrain.scripted.POLICIES`, default the uniform random
+    walk): ``num_envs`` episodes of ``steps`` steps, every ``stride``-th frame kept (neighbouring
+    frames are near copies). Returns ``rgb [N, H, W, 3]`` uint8 and ``counts [N, C]`` int32, the
+    pixels of each of the C object classes
+    (:data:`~ecl_jax.perception.segmenter.NUM_OBJECT_CLASSES`) in each frame, with
+    ``N = num_envs * (steps // stride)``."""
     from ecl_jax.pretrain.env import EXPLORE_ACTIONS
+    from ecl_jax.pretrain.scripted import check_policy, scripted_step
 
     for name, value in (("num_envs", num_envs), ("steps", steps), ("stride", stride)):
         if not isinstance(value, int) or value < 1:
             raise ValueError(f"{name}={value!r}: must be a positive integer")
     if stride > steps:
         raise ValueError(f"stride={stride}: must be at most steps={steps}")
+    check_policy(policy)
     moves = jnp.asarray(EXPLORE_ACTIONS)
 
     def frame(state):
@@ -46,19 +51,25 @@ def collect_probe_frames(env, num_envs: int, steps: int, stride: int, key: jax.A
         counts = jnp.sum(labels[..., None] == jnp.arange(NUM_OBJECT_CLASSES), axis=(1, 2))
         return state.obs["rgb"], counts.astype(jnp.int32)
 
+    def step(carry, k):
+        state, turns = carry
+        if policy == "walk":      # its own draw: the random stream of the probes in RESULTS.md
+            action = moves[jax.random.randint(k, (num_envs,), 0, moves.size)]
+            return (jax.vmap(env.step)(state, action), turns), None
+        state, turns, _, _ = scripted_step(env, policy, state, turns, k)
+        return (state, turns), None
+
     @jax.jit
     def run(key):
         k_reset, k_walk = jax.random.split(key)
         state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
 
-        def block(state, k):
-            def step(state, k):
-                action = moves[jax.random.randint(k, (num_envs,), 0, moves.size)]
-                return jax.vmap(env.step)(state, action), None
-            state, _ = jax.lax.scan(step, state, jax.random.split(k, stride))
-            return state, frame(state)
+        def block(carry, k):
+            carry, _ = jax.lax.scan(step, carry, jax.random.split(k, stride))
+            return carry, frame(carry[0])
 
-        _, (rgb, counts) = jax.lax.scan(block, state, jax.random.split(k_walk, steps // stride))
+        carry = (state, jnp.zeros(num_envs, jnp.int32))
+        _, (rgb, counts) = jax.lax.scan(block, carry, jax.random.split(k_walk, steps // stride))
         return rgb, counts                                                # [S, B, ...]
 
     rgb, counts = run(key)

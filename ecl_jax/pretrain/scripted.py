@@ -1,0 +1,70 @@
+"""Scripted exploration policies of the pretraining env, the yardsticks E2-CL is measured against.
+
+``walk`` takes uniform actions (the paper's random-wandering baseline); ``spin`` always turns
+left; ``forward`` moves forward with probability 0.8, else turns either way; ``bounce`` moves
+forward until a step collides, then turns 1-6 times one way (a wall-bouncing explorer, the
+best coverage of the four). ``"learned"`` samples from an ``act_fn``.
+
+    turns = jnp.zeros(num_envs, jnp.int32)
+    state, turns, action, collided = scripted_step(env, "bounce", state, turns, key)   # one step
+
+Used by ``experiments/rv_by_action.py`` (what R_Exp pays each behaviour) and by the linear
+probe's frames (``ecl_jax.pretrain.probe.collect_probe_frames``).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+POLICIES = ("walk", "spin", "forward", "bounce")
+
+
+def check_policy(policy: str, act_fn=None) -> None:
+    """Raises ``ValueError`` unless ``policy`` is one of :data:`POLICIES`, or ``"learned"``
+    together with an ``act_fn``."""
+    if policy not in POLICIES + ("learned",) or (policy == "learned") != (act_fn is not None):
+        raise ValueError(f"policy={policy!r}: must be one of {POLICIES}, or 'learned' with an act_fn")
+
+
+def scripted_step(env, policy: str, state, turns: jax.Array, key: jax.Array, act_fn=None):
+    """One step of ``num_envs`` batched episodes of ``env`` (an
+    :class:`~ecl_jax.pretrain.env.ExplorationEnv`) under ``policy``.
+
+    Args:
+      state: the batched env state (leading axis B).
+      turns: ``[B]`` int32, the bouncer's turns still to make (the sign is the direction);
+        start from zeros. The other policies carry it without reading it.
+      key: one PRNG key for this step.
+      act_fn: for ``policy="learned"``, ``act_fn(rgb [B, H, W, 3], key) -> action [B]``.
+    Returns:
+      ``(state, turns, action [B], collided [B] bool)``: the state after the step, the updated
+      turn counter, the action taken and whether it was a forward step that did not move.
+    """
+    from ecl_jax.pretrain.env import EXPLORE_ACTIONS
+    from ecl_jax.sim.motion import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+
+    check_policy(policy, act_fn)
+    moves = jnp.asarray(EXPLORE_ACTIONS)
+    num_envs = turns.shape[0]
+    k_walk, k_turn, k_len, k_fwd = jax.random.split(key, 4)
+    uniform = moves[jax.random.randint(k_walk, (num_envs,), 0, moves.size)]
+    turn = jnp.where(jax.random.bernoulli(k_turn, 0.5, (num_envs,)), TURN_LEFT, TURN_RIGHT)
+    if policy == "learned":
+        action = act_fn(state.obs["rgb"], k_walk)
+    elif policy == "walk":
+        action = uniform
+    elif policy == "spin":
+        action = jnp.full(num_envs, TURN_LEFT)
+    elif policy == "forward":
+        action = jnp.where(jax.random.bernoulli(k_fwd, 0.8, (num_envs,)), MOVE_FORWARD, turn)
+    else:   # bounce: turns > 0 keeps turning; the sign of `turns` is the direction
+        action = jnp.where(turns > 0, TURN_LEFT, jnp.where(turns < 0, TURN_RIGHT, MOVE_FORWARD))
+    before = state.obs["pose"][:, :2]
+    state = jax.vmap(env.step)(state, action)
+    collided = (action == MOVE_FORWARD) & (
+        jnp.linalg.norm(state.obs["pose"][:, :2] - before, axis=-1) < 1e-4)
+    length = jax.random.randint(k_len, (num_envs,), 1, 7)
+    start = jnp.where(turn == TURN_LEFT, length, -length)
+    turns = jnp.where(collided, start, turns - jnp.sign(turns))
+    return state, turns, action, collided
