@@ -11,8 +11,10 @@
 # EVAL_PARALLEL=1 scores the variants side by side, and EVAL_ONLY=1 skips the training and
 # scores the checkpoints an earlier call left in /tmp/sweep (a warm machine keeps them).
 # PARAMS_BACK=1 also brings each variant's params and config back (rl.checkpoint.export_params,
-# $OUT/NAME_params.tar.gz, about 12 MB at the paper config) to be scored on the CPU instead:
-#   tar -xzf NAME_params.tar.gz -C runs && python experiments/rv_by_action.py --checkpoint=runs/NAME/e2cl ...
+# about 21 MB at the paper config, split into $OUT/NAME_params.tar.gz.part-aa, -ab, ... of at
+# most 15 MiB, under the device tool's 16 MiB a file; two variants fit its 8 files and 64 MiB,
+# three just) to be scored on the CPU instead:
+#   cat NAME_params.tar.gz.part-* | tar -xzf - -C runs && python experiments/rv_by_action.py --checkpoint=runs/NAME/e2cl ...
 # (the CPU reproduces the GPU's walk and bouncer areas from the same starts exactly), or probed
 # there: python experiments/probe_encoder.py --encoders=NAME=runs/NAME/e2cl,walk=runs/walk/random_walk
 # A variant whose overrides hold --run=random_walk trains the random-walk baseline instead.
@@ -75,7 +77,7 @@ if [ -n "${PARAMS_BACK:-}" ]; then
     name=${item%%=*}; run=$(run_dir "$name")
     "${PY:-python3}" -c "import sys; from ecl_jax.rl.checkpoint import export_params; export_params(*sys.argv[1:])" \
       "$run/checkpoints" "$work/params/$name/$(basename "$run")/checkpoints" 2>&1 | grep -v -e 'Failed to import' \
-      && (cd "$work/params" && tar -czf "$out/${name}_params.tar.gz" "$name")
+      && (cd "$work/params" && tar -czf - "$name" | split -b 15m - "$out/${name}_params.tar.gz.part-")
   done
 fi
 (cd "$work" && find . -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' \) -size -4M -print0 \
