@@ -111,6 +111,7 @@ def plot_curves(runs: Mapping[str, str], path: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     data = {label: load_metrics(d) for label, d in runs.items()}
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
@@ -141,6 +142,7 @@ def plot_curves(runs: Mapping[str, str], path: str) -> None:
     for ax, title in zip(axes.flat, titles):
         ax.set_title(title)
         ax.set_xlabel("frames")
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))          # 200k, not 200000
         ax.grid(alpha=0.3)
         if ax.lines:
             ax.legend(fontsize=7)
