@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     configs, trained = [], []
     for name, path in encoders:
         try:
-            run_cfg, parts, update = read_encoders(path)
+            update, run_cfg, parts = read_encoders(path)
         except ValueError as e:
             parser.error(f"--encoders {name}={path}: {e}")
         if update is not None:

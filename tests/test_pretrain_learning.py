@@ -61,7 +61,7 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
         checkpoint_encoders(str(tmp_path))
     # Either kind of directory reads back with the run's config.
     for path, want_update in ((tmp_path / "e2cl", update), (tmp_path / "exported", None)):
-        read_cfg, read, read_update = read_encoders(path)
+        read_update, read_cfg, read = read_encoders(path)
         assert read_update == want_update and read_cfg.to_dict() == cfg.to_dict(), path
         jax.tree.map(np.testing.assert_array_equal, read["f_theta"][1], enc["f_theta"][1])
     (tmp_path / "exported" / "config.json").unlink()

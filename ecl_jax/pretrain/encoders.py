@@ -18,7 +18,7 @@ are read with :func:`checkpoint_encoders` and written in this layout with :func:
     module, variables = load_encoder("<workdir>/encoders/f_theta")
     features = module.apply(variables, rgb_float)          # [B, D]
     update, cfg, encoders = checkpoint_encoders("<workdir>/e2cl")   # its latest checkpoint
-    cfg, encoders, update = read_encoders(path)    # either kind of directory
+    update, cfg, encoders = read_encoders(path)     # either kind of directory
 """
 
 from __future__ import annotations
@@ -164,10 +164,10 @@ def export_encoders(run_dir: str, directory: str) -> int:
 
 
 def read_encoders(path: str):
-    """``(config, encoders, update)`` of either kind of directory: an encoders directory in the
-    layout above (``update`` is None) or a run directory with checkpoints (its latest one,
-    :func:`checkpoint_encoders`). ``encoders`` is ``{"f_theta": (module, variables), "f_phi":
-    ...}``; ``config`` is the run's experiment config.
+    """``(update, config, encoders)``, as :func:`checkpoint_encoders` gives them, of either kind
+    of directory: an encoders directory in the layout above (``update`` is None) or a run
+    directory with checkpoints (its latest one). ``encoders`` is ``{"f_theta": (module,
+    variables), "f_phi": ...}``; ``config`` is the run's experiment config.
 
     Raises ``ValueError`` naming ``path`` if it is neither, or if an encoders directory has no
     ``config.json``.
@@ -179,9 +179,8 @@ def read_encoders(path: str):
             raise ValueError(f"{config_path}: no config saved beside the encoders in {path!r}")
         with open(config_path, encoding="utf-8") as f:
             cfg = config_from_saved(json.load(f))
-        return cfg, load_encoders(path), None
+        return None, cfg, load_encoders(path)
     if os.path.isdir(os.path.join(path, "checkpoints")):
-        update, cfg, encoders = checkpoint_encoders(path)
-        return cfg, encoders, update
+        return checkpoint_encoders(path)
     raise ValueError(f"{path!r}: neither an encoders directory (f_theta/module.json) nor a run "
                      "directory (checkpoints/)")
