@@ -70,14 +70,18 @@ def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act
     return run(jax.random.key(seed))
 
 
-def policy_reward_fn(cfg, network):
+def policy_reward_fn(cfg, network, use_ra: bool = True):
     """The trainer's R_V / R_A hook without centring, jitted once for every policy
-    :func:`score_policy` scores."""
+    :func:`score_policy` scores. R_V and (with ``use_ra``) R_A are on whatever the run's
+    switches were (a random-walk run or a coverage-only one has neither), so every run is
+    scored on the paper's R_Exp under its own F_theta."""
     from ecl_jax.pretrain.objectives import make_intrinsic_reward_fn
     from ecl_jax.rl.configs import override_config
 
-    return jax.jit(make_intrinsic_reward_fn(override_config(cfg, {"ecl.center_rewards": False}),
-                                            network, axis_name=None))
+    paper_terms = {"ecl.center_rewards": False, "ecl.explore": "e2cl", "ecl.use_rv": True,
+                   "ecl.use_ra": use_ra}
+    return jax.jit(make_intrinsic_reward_fn(override_config(cfg, paper_terms), network,
+                                            axis_name=None))
 
 
 def score_policy(cfg, reward_fn, params, episode) -> dict:
@@ -116,8 +120,8 @@ def per_frame_rv_fn(cfg, network):
     or centring, jitted once for every rollout length :func:`rv_by_move` sees."""
     from ecl_jax.rl.configs import override_config
 
-    return policy_reward_fn(override_config(cfg, {"ecl.rv_frame": "current", "ecl.use_ra": False}),
-                            network)
+    return policy_reward_fn(override_config(cfg, {"ecl.rv_frame": "current"}), network,
+                            use_ra=False)
 
 
 def rv_by_move(rv_fn, params, rgb, seeds, action, pose, done) -> dict:

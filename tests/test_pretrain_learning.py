@@ -19,6 +19,32 @@ from ecl_jax.pretrain import (build_env, checkpoint_encoders, export_encoders, l
 from ecl_jax.pretrain.report import format_summary
 
 
+def test_coverage_reward_pays_the_newly_seen_floor():
+    """The optional coverage term (not in the paper): reward = coverage_reward x the step's
+    explored_area gain, 0 by default; a negative weight is refused."""
+    from ecl_jax.pretrain.env import ExplorationEnv
+    from ecl_jax.rl.configs import override_config
+    from ecl_jax.sim import motion
+
+    cfg = override_config(tiny_config(), {"ecl.coverage_reward": 0.5})
+    env = build_env(cfg)
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.key(0), 3))
+    actions = [motion.MOVE_FORWARD, motion.TURN_LEFT, motion.TURN_LEFT, motion.MOVE_FORWARD] * 4
+    rewards, gains = [], []
+    for a in actions:
+        state = step(state, np.full(3, a, np.int32))
+        rewards.append(np.asarray(state.reward))
+        gains.append(np.asarray(state.metrics["explored_area"]))
+    rewards, gains = np.stack(rewards), np.stack(gains)
+    np.testing.assert_allclose(rewards, 0.5 * gains, rtol=1e-6)
+    assert gains.min() >= 0 and gains.sum() > 0.5
+    # The defaults are the paper's reward-free exploration; a negative weight is refused.
+    assert tiny_config().ecl.coverage_reward == 0.0
+    with pytest.raises(ValueError, match="coverage_reward=-0.1"):
+        ExplorationEnv(env.env, env.segmenter, coverage_reward=-0.1)
+
+
 def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     cfg = tiny_config()                       # 16x16, 8 envs x 16 steps, 40 updates
     env = build_env(cfg)
@@ -113,6 +139,24 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     assert not [line for line in out if line.startswith("| walk |")], out
     area, rv, ra, r_exp, forward, collisions = (float(v) for v in learned[0].split("|")[2:8])
     assert area > 0 and np.isfinite(r_exp) and 0 <= forward <= 1 and collisions >= 0, learned
+    # A run trained on neither R_V nor R_A (coverage only, or the random walk) is still
+    # scored on the paper's R_Exp under its F_theta.
+    from ecl_jax.pretrain import make_network
+    from ecl_jax.rl.configs import override_config
+    from ecl_jax.rl.ppo import Transition
+
+    t, b = cfg.ppo.rollout_length, cfg.ecl.rv_group_envs
+    rollout = Transition(obs={"rgb": np.zeros((t, b, cfg.env.height, cfg.env.width, 3), np.uint8),
+                              "aug_seed": np.arange(t * b, dtype=np.uint32).reshape(t, b)},
+                         action=np.ones((t, b), np.int32), log_prob=None, value=None, reward=None,
+                         done=None, truncation=None, action_mask=None,
+                         reset=np.zeros((t, b), bool), aux=None)
+    for switches in ({"ecl.use_rv": False, "ecl.use_ra": False, "ecl.coverage_reward": 1.0},
+                     {"ecl.explore": "random"}):
+        run_cfg = override_config(cfg, switches)
+        terms = rv_by_action.policy_reward_fn(run_cfg, make_network(run_cfg, (16, 16)))(
+            params, rollout)
+        assert set(terms) == {"rv", "ra"} and all(np.isfinite(v).all() for v in terms.values())
     with pytest.raises(ValueError, match="--checkpoint"):
         rv_by_action.main(["--preset=tiny", f"--checkpoint={tmp_path}"])
     with pytest.raises(ValueError, match="--policies"):

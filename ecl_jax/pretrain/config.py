@@ -89,6 +89,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.use_ecl = True
     c.alpha = 0.2                       # R_Exp = R_V + alpha R_A
     c.beta = 1.0                        # L_V = L_CE + beta L_ECL (our choice)
+    c.coverage_reward = 0.0             # per m^2 of newly seen floor, added to R_Exp (not in the paper)
     c.tau_v = 0.1                       # temperature of R_V (Eq. 1)
     c.tau = 0.1                         # temperature of L_ECL (Eq. 5)
     c.l = 4                             # BA/GC windows: l actions between l + 1 frames
@@ -208,7 +209,7 @@ def validate(cfg: ml_collections.ConfigDict, num_devices: int = 1) -> None:
     for name in ("use_rv", "use_ra", "use_ce", "use_ecl", "center_rewards", "fuse",
                  "egocentric", "rv_literal", "ra_literal_sign", "ecl_literal"):
         _check(isinstance(c[name], bool), f"ecl.{name}", c[name], "True or False")
-    for name in ("alpha", "beta"):
+    for name in ("alpha", "beta", "coverage_reward"):
         _check(_num(c[name]) and c[name] >= 0, f"ecl.{name}", c[name], "a number >= 0")
     for name in ("tau_v", "tau", "voxel_size"):
         _check(_num(c[name]) and c[name] > 0, f"ecl.{name}", c[name], "a number > 0")

@@ -7,8 +7,12 @@ explores:
 * **Actions**: MOVE_FORWARD, TURN_LEFT, TURN_RIGHT (the paper's ECL action space, Sec. IV-A);
   STOP is masked through ``info["action_mask"]``. Episodes end at ``max_steps`` (truncation)
   and restart as fresh episodes of the set.
-* **Reward**: 0. The only rewards are the trainer's intrinsic ones (R_V, R_A). ObjectNav's
-  shaped reward reads privileged goal distances and is dropped.
+* **Reward**: 0 by default (the paper's E2-CL: the only rewards are the trainer's intrinsic
+  ones, R_V and R_A). ObjectNav's shaped reward reads privileged goal distances and is
+  dropped. With ``coverage_reward = c > 0`` the reward of a step is ``c`` times the floor area
+  its new frame saw for the first time in the episode (``metrics["explored_area"]``, m^2): a
+  coverage term that is not in the paper (``ecl.coverage_reward``), read from the agent's
+  true pose and the scene's navigable floor, like the area metric.
 * **Observation** (what the rollout stores per frame; depth and the semantic image are used
   here and not kept): ``rgb`` (H, W, 3) uint8; ``pose`` (3,) relative to the episode start;
   ``points`` (P, 3 + C) float32, the frame's ``P = points_per_frame`` samples of
@@ -74,10 +78,12 @@ class ExplorationEnv(Env):
       points_per_frame: P, points sampled per frame (the paper's 512).
       area_cell: cell of the explored-area grid, m (a multiple of the navigation cell).
       explored_range: m, range of the seen-cell rule.
+      coverage_reward: reward per m^2 of newly seen floor (0: reward-free, the paper's).
     """
 
     def __init__(self, env, segmenter: Segmenter, points_per_frame: int = 512,
-                 area_cell: float = 0.25, explored_range: float = 5.0):
+                 area_cell: float = 0.25, explored_range: float = 5.0,
+                 coverage_reward: float = 0.0):
         self.env = env
         self.base = _base_env(env)
         self.camera = self.base.camera
@@ -90,6 +96,10 @@ class ExplorationEnv(Env):
                              f"navigation cell ({nav.cell_size} m)")
         if not 0.0 < explored_range <= 20.0:
             raise ValueError(f"explored_range={explored_range}: must be in (0, 20] m")
+        if not coverage_reward >= 0.0:
+            raise ValueError(f"coverage_reward={coverage_reward}: must be a number >= 0 "
+                             "(reward per m^2 of newly seen floor)")
+        self.coverage_reward = float(coverage_reward)
         self.area_cell = float(area_cell)
         self.explored_range = float(explored_range)
         self._nav_area = jnp.asarray(coarse_navigable_area(np.asarray(nav.navigable), factor,
@@ -172,7 +182,8 @@ class ExplorationEnv(Env):
                 "steps": inner.info["steps"], "key": key, "seen": seen,
                 "area_counted": jnp.where(fresh, 0.0, total).astype(jnp.float32),
                 "area": total.astype(jnp.float32)}
-        return State(pipeline_state=inner, obs=new_obs, reward=jnp.zeros((), jnp.float32),
+        reward = (self.coverage_reward * gain).astype(jnp.float32)
+        return State(pipeline_state=inner, obs=new_obs, reward=reward,
                      done=inner.done, metrics=metrics, info=info)
 
 
@@ -198,6 +209,6 @@ def build_env(cfg, progress: bool = False) -> ExplorationEnv:
                         min_visible_pixels=min(16, e.height * e.width))
     base = AutoResetWrapper(ObjectNavEnv(pool, episodes, env_cfg))
     return ExplorationEnv(base, make_segmenter(e.segmenter), e.points_per_frame, e.area_cell,
-                          e.explored_range)
+                          e.explored_range, coverage_reward=cfg.ecl.coverage_reward)
 
 
