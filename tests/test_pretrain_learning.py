@@ -29,7 +29,7 @@ def test_coverage_reward_pays_the_newly_seen_floor():
     cfg = override_config(tiny_config(), {"ecl.coverage_reward": 0.5})
     env = build_env(cfg)
     reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
-    state = reset(jax.random.split(jax.random.key(0), 3))
+    state = start = reset(jax.random.split(jax.random.key(0), 3))
     actions = [motion.MOVE_FORWARD, motion.TURN_LEFT, motion.TURN_LEFT, motion.MOVE_FORWARD] * 4
     rewards, gains = [], []
     for a in actions:
@@ -37,8 +37,12 @@ def test_coverage_reward_pays_the_newly_seen_floor():
         rewards.append(np.asarray(state.reward))
         gains.append(np.asarray(state.metrics["explored_area"]))
     rewards, gains = np.stack(rewards), np.stack(gains)
-    np.testing.assert_allclose(rewards, 0.5 * gains, rtol=1e-6)
-    assert gains.min() >= 0 and gains.sum() > 0.5
+    # The metric's first step also counts the start frame; the reward pays only the new cells.
+    first_frame = np.asarray(start.info["area"])
+    assert first_frame.min() > 0
+    np.testing.assert_allclose(rewards[0], 0.5 * (gains[0] - first_frame), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(rewards[1:], 0.5 * gains[1:], rtol=1e-5, atol=1e-6)
+    assert gains.min() >= 0 and gains[1:].sum() > 0.5
     # The defaults are the paper's reward-free exploration; a negative weight is refused.
     assert tiny_config().ecl.coverage_reward == 0.0
     with pytest.raises(ValueError, match="coverage_reward=-0.1"):

@@ -10,9 +10,10 @@ explores:
 * **Reward**: 0 by default (the paper's E2-CL: the only rewards are the trainer's intrinsic
   ones, R_V and R_A). ObjectNav's shaped reward reads privileged goal distances and is
   dropped. With ``coverage_reward = c > 0`` the reward of a step is ``c`` times the floor area
-  its new frame saw for the first time in the episode (``metrics["explored_area"]``, m^2): a
-  coverage term that is not in the paper (``ecl.coverage_reward``), read from the agent's
-  true pose and the scene's navigable floor, like the area metric.
+  its new frame saw for the first time in the episode (m^2; ``metrics["explored_area"]`` but
+  for the episode's first frame, which the metric counts and no action produced): a coverage
+  term that is not in the paper (``ecl.coverage_reward``), read from the agent's true pose and
+  the scene's navigable floor, like the area metric.
 * **Observation** (what the rollout stores per frame; depth and the semantic image are used
   here and not kept): ``rgb`` (H, W, 3) uint8; ``pose`` (3,) relative to the episode start;
   ``points`` (P, 3 + C) float32, the frame's ``P = points_per_frame`` samples of
@@ -138,7 +139,7 @@ class ExplorationEnv(Env):
     def step(self, state: State, action: jax.Array) -> State:
         inner = self.env.step(state.pipeline_state, action)
         return self._finish(inner, state.info["key"], state.info["seen"],
-                            state.info["area_counted"])
+                            state.info["area_counted"], state.info["area"])
 
     # Pieces ---------------------------------------------------------------------------------
     def seen_cells(self, scene: jax.Array, xy: jax.Array, yaw: jax.Array,
@@ -162,7 +163,8 @@ class ExplorationEnv(Env):
         reach = jnp.minimum(jnp.max(d, axis=0), self.explored_range)
         return in_view & (fwd <= reach[col])
 
-    def _finish(self, inner: State, key: jax.Array, seen: jax.Array, counted: jax.Array) -> State:
+    def _finish(self, inner: State, key: jax.Array, seen: jax.Array, counted: jax.Array,
+                seen_before: jax.Array = jnp.zeros((), jnp.float32)) -> State:
         key, k_seg, k_pts, k_aug = jax.random.split(key, 4)
         obs = inner.obs
         agent = inner.pipeline_state
@@ -182,8 +184,9 @@ class ExplorationEnv(Env):
                 "steps": inner.info["steps"], "key": key, "seen": seen,
                 "area_counted": jnp.where(fresh, 0.0, total).astype(jnp.float32),
                 "area": total.astype(jnp.float32)}
-        reward = (self.coverage_reward * gain).astype(jnp.float32)
-        return State(pipeline_state=inner, obs=new_obs, reward=reward,
+        # The reward leaves out the episode's first frame, which no action produced.
+        reward = self.coverage_reward * jnp.where(fresh, 0.0, total - seen_before)
+        return State(pipeline_state=inner, obs=new_obs, reward=reward.astype(jnp.float32),
                      done=inner.done, metrics=metrics, info=info)
 
 
