@@ -133,6 +133,8 @@ def plot_curves(runs: Mapping[str, str], path: str) -> None:
             axes[0, 2].plot(*zip(*pts), "o-", label=label, color=colors[label])
         curve(axes[1, 0], "reward/rv", label, rows, name=f"{label} R_V")
         curve(axes[1, 0], "reward/ra", label, rows, ls="--", name=f"{label} alpha R_A")
+        if any(r.get("reward/env") for r in rows):                  # ecl.coverage_reward > 0
+            curve(axes[1, 0], "reward/env", label, rows, ls="-.", name=f"{label} coverage")
         curve(axes[1, 1], "aux/ce", label, rows, name=f"{label} L_CE")
         curve(axes[1, 1], "aux/ecl", label, rows, ls="--", name=f"{label} L_ECL")
         curve(axes[1, 2], "perf/steps_per_sec", label, rows[1:])     # update 1 compiles
