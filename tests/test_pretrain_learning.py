@@ -20,8 +20,9 @@ from ecl_jax.pretrain.report import format_summary
 
 
 def test_coverage_reward_pays_the_newly_seen_floor():
-    """The optional coverage term (not in the paper): reward = coverage_reward x the step's
-    explored_area gain, 0 by default; a negative weight is refused."""
+    """The optional coverage term (not in the paper): reward = coverage_reward x the floor
+    the step's frame saw first (the explored_area gain, less the start frame's), 0 by default;
+    a negative weight is refused."""
     from ecl_jax.pretrain.env import ExplorationEnv
     from ecl_jax.rl.configs import override_config
     from ecl_jax.sim import motion

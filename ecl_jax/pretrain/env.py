@@ -164,7 +164,7 @@ class ExplorationEnv(Env):
         return in_view & (fwd <= reach[col])
 
     def _finish(self, inner: State, key: jax.Array, seen: jax.Array, counted: jax.Array,
-                seen_before: jax.Array = jnp.zeros((), jnp.float32)) -> State:
+                seen_before: jax.Array | float = 0.0) -> State:
         key, k_seg, k_pts, k_aug = jax.random.split(key, 4)
         obs = inner.obs
         agent = inner.pipeline_state
