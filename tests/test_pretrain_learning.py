@@ -159,7 +159,7 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     for switches in ({"ecl.use_rv": False, "ecl.use_ra": False, "ecl.coverage_reward": 1.0},
                      {"ecl.explore": "random"}):
         run_cfg = override_config(cfg, switches)
-        terms = rv_by_action.policy_reward_fn(run_cfg, make_network(run_cfg, (16, 16)))(
+        terms = rv_by_action.policy_reward_fn(run_cfg, make_network(run_cfg, (cfg.env.height, cfg.env.width)))(
             params, rollout)
         assert set(terms) == {"rv", "ra"} and all(np.isfinite(v).all() for v in terms.values())
     with pytest.raises(ValueError, match="--checkpoint"):

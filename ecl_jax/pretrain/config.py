@@ -89,7 +89,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.use_ecl = True
     c.alpha = 0.2                       # R_Exp = R_V + alpha R_A
     c.beta = 1.0                        # L_V = L_CE + beta L_ECL (our choice)
-    c.coverage_reward = 0.0             # per m^2 of newly seen floor, added to R_Exp (not in the paper)
+    c.coverage_reward = 0.0             # env reward per m^2 of newly seen floor, beside R_Exp (not in the paper)
     c.tau_v = 0.1                       # temperature of R_V (Eq. 1)
     c.tau = 0.1                         # temperature of L_ECL (Eq. 5)
     c.l = 4                             # BA/GC windows: l actions between l + 1 frames
