@@ -22,9 +22,10 @@ demo: $(VENV)/.installed
 		--episodes=20 --res=64x64 --batch=20 --segmenter=oracle --out=$(OUT)/eval/fbe
 
 # Two workers (CI has 2 cores), each taking whole test files so that module fixtures compile
-# once: 11.5 min against 15.6 serially on 2 cores (2026-12-14).
+# once, the slowest files first (tests/conftest.py): 11.6 min on 2 cores, against 13.2 with
+# xdist's default order and 15.6 serially (2026-12-14).
 test: $(VENV)/.installed
-	$(PY) -m pytest -q -p no:cacheprovider -n 2 --dist loadfile
+	$(PY) -m pytest -q -p no:cacheprovider -n 2 --dist loadfile --no-loadscope-reorder
 
 clean:
 	rm -rf $(OUT)

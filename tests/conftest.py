@@ -10,6 +10,23 @@ import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
+# The slowest files, slowest first (seconds of test time on 2 cores, 2026-12-14). `make test`
+# hands whole files to two workers in collection order (--dist loadfile --no-loadscope-reorder),
+# so starting these first keeps one of them from beginning last on a worker while the other
+# worker idles. The remaining files follow in their usual order.
+SLOW_FILES_FIRST = (
+    "test_benchmarks.py",  # 344 s
+    "test_pretrain_learning.py",  # 286 s
+    "test_pretrain.py",  # 94 s
+    "test_probe.py",  # 84 s
+    "test_notebooks.py",  # 69 s
+)
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(SLOW_FILES_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files keep their order inside
+
 
 @pytest.fixture
 def run_on_two_cpu_devices():
