@@ -261,6 +261,53 @@ def test_rgb_shading_follows_the_light():
     assert frame.rgb.dtype == jnp.uint8
 
 
+def _texture_reference(points: np.ndarray, cell: float, contrast: float) -> np.ndarray:
+    """numpy twin of ``texture_factor``: MurmurHash3's finaliser of each point's cube."""
+    cube = np.floor(points / cell).astype(np.int64).astype(np.uint32)
+    h = cube[..., 0] * np.uint32(0x8DA6B343) ^ cube[..., 1] * np.uint32(0xD8163841) ^ cube[..., 2] * np.uint32(0xCB1AB31F)
+    h = (h ^ (h >> np.uint32(16))) * np.uint32(0x85EBCA6B)
+    h = (h ^ (h >> np.uint32(13))) * np.uint32(0xC2B2AE35)
+    h = h ^ (h >> np.uint32(16))
+    return 1.0 - contrast * (h >> np.uint32(8)).astype(np.float64) / (1 << 24)
+
+
+def test_texture_is_fixed_in_the_world(zoo):
+    """With ``texture_cell`` every pixel's colour is its flat colour times the factor of the
+    cube that holds its hit point, the point taken from MuJoCo's C raycaster: so the same
+    surface point has the same colour from every pose. Contrast 0 is flat shading exactly."""
+    cell, contrast = 0.3, 0.5
+    camera = Camera(height=H, width=W)
+
+    def frames(config):
+        render = jax.jit(jax.vmap(make_renderer(camera, zoo.geometry.geom_type, config), in_axes=(None, 0)))
+        return jax.tree.map(np.asarray, render(zoo.geometry, jnp.asarray(zoo.poses)))
+
+    flat = frames(None)
+    textured = frames(RenderConfig(texture_cell=cell, texture_contrast=contrast))
+    np.testing.assert_array_equal(frames(RenderConfig(texture_cell=cell, texture_contrast=0.0)).rgb, flat.rgb)
+    np.testing.assert_array_equal(textured.geom, flat.geom)
+    checked, factors = 0, []
+    for pose, flat_rgb, tex_rgb, geom in zip(zoo.poses, flat.rgb, textured.rgb, flat.geom):
+        ref_t, ref_g = mj_ray_image(zoo.model, zoo.data, camera, pose.astype(np.float64))
+        origin, dirs = world_rays(camera, pose)
+        points = origin + np.where(np.isfinite(ref_t), ref_t, 0.0)[..., None] * dirs
+        # Away from cube faces, where the hit point's last float digits could pick either cube.
+        offset = np.abs(points / cell - np.round(points / cell)).min(axis=-1)
+        use = (ref_g == geom) & (ref_g >= 0) & (offset > 0.01)
+        factor = _texture_reference(points[use], cell, contrast)
+        expect = flat_rgb[use].astype(float) * factor[:, None]
+        assert np.abs(tex_rgb[use].astype(float) - expect).max() <= 1.5  # both rounded to uint8
+        checked += int(use.sum())
+        factors.append(factor)
+    factors = np.concatenate(factors)
+    assert checked > 0.5 * zoo.poses.shape[0] * H * W
+    assert factors.min() >= 1 - contrast and factors.max() <= 1.0 and factors.std() > 0.1
+    np.testing.assert_array_equal(textured.rgb[flat.geom < 0], flat.rgb[flat.geom < 0])
+    for bad in ({"texture_cell": -0.1}, {"texture_contrast": 1.5}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            RenderConfig(**bad)
+
+
 @pytest.mark.parametrize("type_code", [int(mujoco.mjtGeom.mjGEOM_HFIELD), int(mujoco.mjtGeom.mjGEOM_MESH),
                                        int(mujoco.mjtGeom.mjGEOM_SDF), int(mujoco.mjtGeom.mjGEOM_ARROW)])
 def test_refuses_unsupported_geom_types(type_code):

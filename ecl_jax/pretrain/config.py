@@ -63,6 +63,8 @@ def default_config() -> ml_collections.ConfigDict:
     e.points_per_frame = 512            # paper: 512 points sampled per frame
     e.area_cell = 0.25                  # m, cell of the explored-area grid (a multiple of 5 cm)
     e.explored_range = 5.0              # m, how far a ray counts a cell as seen
+    e.texture_cell = 0.0                # m, world-fixed albedo noise (RenderConfig); 0 = flat shading
+    e.texture_contrast = 0.4            # its strength: colours scaled by factors in [1 - this, 1]
 
     cfg.model = ml_collections.ConfigDict()
     m = cfg.model
@@ -192,6 +194,10 @@ def validate(cfg: ml_collections.ConfigDict, num_devices: int = 1) -> None:
            "env.area_cell", e.area_cell, "a multiple of the 0.05 m navigation cell in [0.05, 2]")
     _check(_num(e.explored_range) and 0 < e.explored_range <= 20, "env.explored_range",
            e.explored_range, "in (0, 20] m")
+    _check(_num(e.texture_cell) and 0 <= e.texture_cell <= 10, "env.texture_cell", e.texture_cell,
+           "in [0, 10] m (0: flat shading)")
+    _check(_num(e.texture_contrast) and 0 <= e.texture_contrast <= 1, "env.texture_contrast",
+           e.texture_contrast, "in [0, 1]")
     _check(m.resnet in RESNETS, "model.resnet", m.resnet, f"one of {RESNETS}")
     for name in ("width", "num_groups", "proj_hidden", "embed_dim", "grid"):
         _check(_int(m[name]) and m[name] > 0, f"model.{name}", m[name], "an int > 0")

@@ -194,6 +194,7 @@ def build_env(cfg, progress: bool = False) -> ExplorationEnv:
     """The exploration env of an experiment config (its ``env`` section): the split's scenes,
     a pool, an episode set, auto-reset ObjectNav, then :class:`ExplorationEnv`."""
     from ecl_jax.perception.segmenter import make_segmenter
+    from ecl_jax.render import RenderConfig
     from ecl_jax.scenes.build import generate_split
     from ecl_jax.scenes.config import HouseConfig
     from ecl_jax.scenes.pool import make_pool
@@ -210,7 +211,8 @@ def build_env(cfg, progress: bool = False) -> ExplorationEnv:
                                  pool_fingerprint=pool.fingerprint)
     env_cfg = EnvConfig(height=e.height, width=e.width, max_steps=e.max_steps,
                         min_visible_pixels=min(16, e.height * e.width))
-    base = AutoResetWrapper(ObjectNavEnv(pool, episodes, env_cfg))
+    render_cfg = RenderConfig(texture_cell=float(e.texture_cell), texture_contrast=float(e.texture_contrast))
+    base = AutoResetWrapper(ObjectNavEnv(pool, episodes, env_cfg, render_cfg))
     return ExplorationEnv(base, make_segmenter(e.segmenter), e.points_per_frame, e.area_cell,
                           e.explored_range, coverage_reward=cfg.ecl.coverage_reward)
 

@@ -126,6 +126,8 @@ class RenderConfig:
     ambient: float = 0.35
     diffuse: float = 0.65
     background: tuple[int, int, int] = (0, 0, 0)
+    texture_cell: float = 0.0
+    texture_contrast: float = 0.4
 
     def __post_init__(self) -> None:
         if self.mode not in ("reduce", "unroll"):
@@ -136,6 +138,30 @@ class RenderConfig:
             raise ValueError(f"RenderConfig chunk={self.chunk}, page_tests={self.page_tests}: must be >= 1")
         if float(np.linalg.norm(self.light_dir)) == 0.0:
             raise ValueError("RenderConfig.light_dir must be a non-zero vector")
+        if not self.texture_cell >= 0.0:
+            raise ValueError(f"RenderConfig.texture_cell={self.texture_cell!r}: must be >= 0 m (0: flat shading)")
+        if not 0.0 <= self.texture_contrast <= 1.0:
+            raise ValueError(f"RenderConfig.texture_contrast={self.texture_contrast!r}: must be in [0, 1]")
+
+
+# Surface points are moved this far into the surface before their texture cube is looked
+# up, so that a face lying on a cube boundary reads one cube, not float noise of two.
+_TEXTURE_INSET = 1e-3  # m
+
+
+def texture_factor(point, normal, cell: float, contrast: float):
+    """World-fixed value noise: the colour scale of surface points ``point`` (..., 3) in
+    metres, with unit normals ``normal`` (..., 3) facing the viewer. One factor in ``[1 -
+    contrast, 1]`` per axis-aligned cube of side ``cell`` (m), from a 32-bit hash of the
+    cube's integer coordinates (MurmurHash3's finaliser); shape (..., 1)."""
+    cube = jnp.floor((point - _TEXTURE_INSET * normal) / cell).astype(jnp.int32).astype(jnp.uint32)
+    h = (cube[..., 0] * jnp.uint32(0x8DA6B343) ^ cube[..., 1] * jnp.uint32(0xD8163841)
+         ^ cube[..., 2] * jnp.uint32(0xCB1AB31F))
+    h = (h ^ (h >> 16)) * jnp.uint32(0x85EBCA6B)
+    h = (h ^ (h >> 13)) * jnp.uint32(0xC2B2AE35)
+    h = h ^ (h >> 16)
+    unit = (h >> 8).astype(jnp.float32) / float(1 << 24)  # [0, 1)
+    return (1.0 - contrast * unit)[..., None]
 
 
 def check_geom_types(geom_type) -> None:
@@ -378,7 +404,10 @@ def _shade(camera: Camera, cfg: RenderConfig, type_table, t_img, slot, origin, r
     light = np.asarray(cfg.light_dir, np.float64)
     light = jnp.asarray(light / np.linalg.norm(light), jnp.float32)
     lambert = jnp.maximum(jnp.sum(normal * light, axis=-1, keepdims=True), 0.0)
-    color = jnp.clip(rgba[s][..., :3] * (cfg.ambient + cfg.diffuse * lambert), 0.0, 1.0)
+    albedo = rgba[s][..., :3]
+    if cfg.texture_cell > 0.0:
+        albedo = albedo * texture_factor(point, normal, cfg.texture_cell, cfg.texture_contrast)
+    color = jnp.clip(albedo * (cfg.ambient + cfg.diffuse * lambert), 0.0, 1.0)
     rgb = jnp.where(hit[..., None], jnp.round(color * 255.0), jnp.asarray(cfg.background, jnp.float32))
     return Frame(depth=depth.astype(jnp.float32), semantic=semantic, instance=instance,
                  rgb=rgb.astype(jnp.uint8), geom=slot.astype(jnp.int32))
