@@ -24,6 +24,7 @@ import ecl_jax.agents.modular  # noqa: F401  (registers fbe, random_sample)
 from ecl_jax.agents import get_agent, registered_agents
 from ecl_jax.mapping import MappingWrapper
 from ecl_jax.perception.segmenter import make_segmenter
+from ecl_jax.render import RenderConfig
 from ecl_jax.scenes.build import generate_split
 from ecl_jax.scenes.config import HouseConfig
 from ecl_jax.scenes.io import load_pool
@@ -60,7 +61,16 @@ def main(argv=None) -> int:
     parser.add_argument("--segmenter", default="oracle", choices=("oracle", "noisy"))
     parser.add_argument("--plots", type=int, default=4, help="top-down trajectory plots of the first N episodes")
     parser.add_argument("--no-video", action="store_true")
+    parser.add_argument("--texture-cell", type=float, default=0.0,
+                        help="side (m) of the world cubes of the albedo texture; 0: flat shading (default, "
+                             "as in every recorded figure)")
+    parser.add_argument("--texture-contrast", type=float, default=0.4,
+                        help="texture factors lie in [1 - contrast, 1] (default 0.4)")
     args = parser.parse_args(argv)
+    try:
+        render_config = RenderConfig(texture_cell=args.texture_cell, texture_contrast=args.texture_contrast)
+    except ValueError as err:
+        parser.error(str(err))
 
     os.makedirs(args.out, exist_ok=True)
     if args.scenes:
@@ -79,7 +89,8 @@ def main(argv=None) -> int:
     if args.episodes > episodes.num_episodes:
         raise ValueError(f"--episodes={args.episodes}: the episode set holds only {episodes.num_episodes}")
     env = MappingWrapper(ObjectNavEnv(pool, episodes, EnvConfig(height=args.res[0], width=args.res[1],
-                                                                max_steps=args.max_steps)),
+                                                                max_steps=args.max_steps),
+                                      render_config=render_config),
                          make_segmenter(args.segmenter))
     agent = get_agent(args.agent, env)
     start = time.perf_counter()
@@ -94,7 +105,8 @@ def main(argv=None) -> int:
              f"{args.res[0]}x{args.res[1]}, {pool.num_scenes} scenes")
     print(format_table(results, title))
     to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, segmenter=args.segmenter, split=args.split,
-            episodes=args.episodes, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint)
+            episodes=args.episodes, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint,
+            texture_cell=args.texture_cell, texture_contrast=args.texture_contrast)
     np.savez(os.path.join(args.out, "episodes.npz"), goal=goals, **per_episode)
     if frames is not None and not args.no_video:
         done0 = frames["done"][:, 0]

@@ -1,6 +1,7 @@
 """Renders one frame of a saved scene and writes depth, semantic, instance, RGB and camera files.
 
     python experiments/render.py --scenes=out/scenes/val --scene=0 --pose=3.2,4.5,1.57 --out=out/frame [--res=128x128]
+        [--texture-cell=0.5]   # world-fixed albedo texture (RenderConfig.texture_cell; default flat)
 
 Writes depth.npy (float32 metres), semantic.npy, instance.npy, geom.npy (int32),
 rgb.png and camera.json (intrinsics, camera pose in the scene's world frame).
@@ -13,6 +14,7 @@ import sys
 
 import numpy as np
 
+from ecl_jax.render import RenderConfig
 from ecl_jax.render.camera import DEFAULT_HFOV_DEG, DEFAULT_MAX_DISTANCE, Camera
 from ecl_jax.render.snapshot import load_scene_geometry, render_frame, write_frame
 
@@ -46,14 +48,24 @@ def main(argv=None) -> int:
     parser.add_argument("--hfov", type=float, default=DEFAULT_HFOV_DEG, help="horizontal field of view, degrees")
     parser.add_argument("--max-distance", type=float, default=DEFAULT_MAX_DISTANCE, help="far plane, metres")
     parser.add_argument("--raw-distance", action="store_true", help="ray length instead of z-depth")
+    parser.add_argument("--texture-cell", type=float, default=0.0,
+                        help="side (m) of the world cubes of the albedo texture; 0: flat shading (default)")
+    parser.add_argument("--texture-contrast", type=float, default=0.4,
+                        help="texture factors lie in [1 - contrast, 1] (default 0.4)")
     args = parser.parse_args(argv)
 
     camera = Camera(height=args.res[0], width=args.res[1], hfov_deg=args.hfov, max_distance=args.max_distance,
                     raw_distance=args.raw_distance)
     geometry, house, _ = load_scene_geometry(args.scenes, args.scene)
-    frame = render_frame(geometry, camera, args.pose)
+    try:
+        render_config = RenderConfig(texture_cell=args.texture_cell, texture_contrast=args.texture_contrast)
+    except ValueError as err:
+        parser.error(str(err))
+    frame = render_frame(geometry, camera, args.pose, render_config)
     paths = write_frame(args.out, frame, camera, args.pose,
-                        extra={"scenes": args.scenes, "scene": args.scene, "house_seed": house.seed})
+                        extra={"scenes": args.scenes, "scene": args.scene, "house_seed": house.seed,
+                               "texture_cell": render_config.texture_cell,
+                               "texture_contrast": render_config.texture_contrast})
     hit = frame.geom >= 0
     classes = np.unique(frame.semantic[hit])
     print(f"wrote {', '.join(paths)}: {hit.mean():.1%} of pixels hit, classes {classes.tolist()}, "

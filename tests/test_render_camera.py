@@ -57,3 +57,16 @@ def test_render_cli_writes_files(tmp_path):
     meta = json.loads((out / "camera.json").read_text())
     assert meta["intrinsics"]["width"] == 16 and np.allclose(meta["position"], [x, y, 0.88])
     assert ((depth >= 0.5) & (depth <= 5.0)).all() and (semantic > 0).any()
+    assert meta["texture_cell"] == 0.0
+
+    # --texture-cell reaches the renderer: same geometry, colours scaled by factors in [0.6, 1].
+    textured = tmp_path / "textured"
+    assert cli.main([f"--scenes={tmp_path / 'scenes'}", "--scene=0", f"--pose={x},{y},-0.5", f"--out={textured}",
+                     "--res=12x16", "--texture-cell=0.25"]) == 0
+    np.testing.assert_array_equal(np.load(textured / "geom.npy"), np.load(out / "geom.npy"))
+    flat = np.asarray(Image.open(out / "rgb.png")).astype(int)
+    tex = np.asarray(Image.open(textured / "rgb.png")).astype(int)
+    assert (tex <= flat + 1).all() and (tex >= 0.6 * flat - 1).all() and (tex < flat - 1).any()
+    assert json.loads((textured / "camera.json").read_text())["texture_cell"] == 0.25
+    with pytest.raises(SystemExit):
+        cli.main([f"--scenes={tmp_path / 'scenes'}", f"--pose={x},{y},0", f"--out={textured}", "--texture-cell=-1"])
