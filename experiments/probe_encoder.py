@@ -100,7 +100,7 @@ def main(argv=None) -> int:
               f"{frames[split][1].any(1).mean():.2f} with an object in view", flush=True)
 
     module = trained[0][1]
-    random_vars = module.init(k_init, jnp.zeros((1,) + frames["train"][0].shape[1:], jnp.float32))
+    random_vars = jax.jit(module.init)(k_init, jnp.zeros((1,) + frames["train"][0].shape[1:], jnp.float32))
     rows = [("random init", module, random_vars)] + trained
 
     results = []

@@ -32,6 +32,7 @@ noise.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 
@@ -47,16 +48,28 @@ def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act
     (:mod:`ecl_jax.pretrain.scripted`: ``walk``, ``spin``, ``forward``, ``bounce``). Returns
     ``[T, B]`` rgb, aug_seed, action, pose (the frame *after* each action: ``obs[t]`` is
     produced by ``action[t]``), explored-area gain (m^2), a collided flag and done.
-    ``policy="learned"`` samples from ``act_fn(rgb [B, H, W, 3], key) -> action [B]``."""
-    from ecl_jax.pretrain.scripted import check_policy, scripted_step
+    ``policy="learned"`` samples from ``act_fn(rgb [B, H, W, 3], key) -> action [B]``. The
+    scripted policies of one ``(env, num_envs, steps)`` share one compiled rollout."""
+    from ecl_jax.pretrain.scripted import POLICIES, check_policy
 
     check_policy(policy, act_fn)
+    index = -1 if policy == "learned" else POLICIES.index(policy)
+    run = _episode_fn(env, num_envs, steps, act_fn)
+    return run(jax.random.key(seed), jnp.int32(index))
+
+
+@functools.lru_cache(maxsize=None)
+def _episode_fn(env, num_envs: int, steps: int, act_fn=None):
+    """``run(key, policy index) -> episode`` of :func:`scripted_episode`, jitted (``act_fn``
+    given: the learned policy, the index unused)."""
+    from ecl_jax.pretrain.scripted import scripted_step
 
     @jax.jit
-    def run(key):
+    def run(key, index):
         k_reset, k_act = jax.random.split(key)
         state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
         turns = jnp.zeros(num_envs, jnp.int32)
+        policy = "learned" if act_fn is not None else index
 
         def step(carry, k):
             state, turns, action, collided = scripted_step(env, policy, *carry, k, act_fn)
@@ -67,7 +80,7 @@ def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act
         _, out = jax.lax.scan(step, (state, turns), jax.random.split(k_act, steps))
         return out
 
-    return run(jax.random.key(seed))
+    return run
 
 
 def policy_reward_fn(cfg, network, use_ra: bool = True):
@@ -161,7 +174,8 @@ def confusable_share(cfg, network, params, rgb, seeds) -> float:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--rollouts", default="32,128", help="comma-separated rollout lengths T")
+    parser.add_argument("--rollouts", default="32,128",
+                        help="comma-separated rollout lengths T of the by-move table (empty: no table)")
     parser.add_argument("--frames", type=int, default=4096, help="frames per rollout length (B = frames / T)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--preset", default="paper", help="base config (paper: at 64x64 and 5 scenes unless overridden)")
@@ -173,6 +187,12 @@ def main(argv=None) -> int:
                         help="a run directory (<workdir>/<run>): its latest checkpoint's pi_theta is scored "
                              "as policy 'learned' and its F_theta computes R_V (instead of --encoders)")
     args, rest = parser.parse_known_args(argv)
+    try:
+        lengths = [int(x) for x in args.rollouts.split(",") if x]
+    except ValueError:
+        lengths = [0]
+    if min(lengths, default=1) < 1:
+        raise ValueError(f"--rollouts={args.rollouts!r}: expected comma-separated lengths >= 1, or nothing")
     policies = [p for p in args.policies.split(",") if p]
     unknown = sorted(set(policies) - set(POLICIES))
     if unknown:
@@ -196,16 +216,17 @@ def main(argv=None) -> int:
     print(f"# {base.env.height}x{base.env.width}, {base.env.num_scenes} scenes, F_theta "
           f"{base.model.resnet}/w{base.model.width} ({args.checkpoint or args.encoders or 'initial'}), "
           f"tau_v {base.ecl.tau_v}, R_V group {base.ecl.rv_group_envs} envs", flush=True)
-    print("| T | group N | R_V forward (moved) | R_V forward (collided) | R_V turn | frames (moved / collided / turn) "
-          "| confusable share |")
-    print("|---|---|---|---|---|---|---|")
-    params = network.init(jax.random.key(args.seed), (), _dummy_obs(env), jnp.ones(1, bool))
+    if lengths:
+        print("| T | group N | R_V forward (moved) | R_V forward (collided) | R_V turn "
+              "| frames (moved / collided / turn) | confusable share |")
+        print("|---|---|---|---|---|---|---|")
+    params = _init_params(network, env, args.seed)
     if args.encoders:
         params = _with_trained_f_theta(params, args.encoders)
     if args.checkpoint:
         params = _checkpoint_params(params, saved_state, args.checkpoint)
     rv_fn = per_frame_rv_fn(base, network)
-    for t in (int(x) for x in args.rollouts.split(",")):
+    for t in lengths:
         num_envs = max(base.ecl.rv_group_envs, args.frames // t)
         rgb, seeds, action, pose, _, _, done = scripted_episode(env, "walk", num_envs, t, args.seed)
         res = rv_by_move(rv_fn, params, rgb, seeds, action, pose, done)
@@ -304,10 +325,13 @@ def _act_fn(network, params):
     return act
 
 
-def _dummy_obs(env) -> dict:
-    """One observation of ``env`` (shapes for ``network.init``), batch axis 1."""
-    obs = env.reset(jax.random.key(0)).obs
-    return jax.tree.map(lambda x: x[None], obs)
+def _init_params(network, env, seed: int):
+    """The network's initial variables for ``env``'s observations (batch 1). Jitted, on zeros
+    of the observation's shapes: the same values as initialising eagerly on a real reset, five
+    times faster on the CPU (eager runs compile every op)."""
+    shapes = jax.eval_shape(env.reset, jax.random.key(0)).obs
+    obs = jax.tree.map(lambda s: jnp.zeros((1,) + s.shape, s.dtype), shapes)
+    return jax.jit(network.init)(jax.random.key(seed), (), obs, jnp.ones(1, bool))
 
 
 if __name__ == "__main__":

@@ -137,11 +137,12 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     assert policy["bounce"][4] > 0.2 and policy["bounce"][0] > 0, policy
     assert abs(r_exp - (rv + ra)) < 2e-3, policy
     # The run's own pi_theta (latest checkpoint) is scored, also with no scripted policy.
-    assert rv_by_action.main(["--preset=tiny", "--frames=64", "--rollouts=16", "--episodes=2",
+    # Without a by-move table (--rollouts=) only the policies' table is printed.
+    assert rv_by_action.main(["--preset=tiny", "--rollouts=", "--episodes=2",
                               "--policies=", f"--checkpoint={tmp_path / 'e2cl'}"]) == 0
     out = capsys.readouterr().out.splitlines()
     learned = [line for line in out if line.startswith("| learned |")]
-    assert not [line for line in out if line.startswith("| walk |")], out
+    assert not [line for line in out if line.startswith(("| walk |", "| T |", "| 16 |"))], out
     area, rv, ra, r_exp, forward, collisions = (float(v) for v in learned[0].split("|")[2:8])
     assert area > 0 and np.isfinite(r_exp) and 0 <= forward <= 1 and collisions >= 0, learned
     # A run trained on neither R_V nor R_A (coverage only, or the random walk) is still
@@ -164,6 +165,8 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
         assert set(terms) == {"rv", "ra"} and all(np.isfinite(v).all() for v in terms.values())
     with pytest.raises(ValueError, match="--checkpoint"):
         rv_by_action.main(["--preset=tiny", f"--checkpoint={tmp_path}"])
+    with pytest.raises(ValueError, match="--rollouts"):
+        rv_by_action.main(["--preset=tiny", "--rollouts=16,0"])
     with pytest.raises(ValueError, match="--policies"):
         rv_by_action.main(["--preset=tiny", "--policies=walk,fly"])
     with pytest.raises(ValueError, match="--encoders"):

@@ -3,6 +3,7 @@ against features that do and do not carry the labels, and the random-walk frames
 
 from __future__ import annotations
 
+import chex
 import jax
 import numpy as np
 import pytest
@@ -36,9 +37,14 @@ def test_probe_finds_labels_that_features_carry():
     np.testing.assert_array_equal(good["positives"], labels[test].sum(0))
 
 
-def test_collect_probe_frames_shapes_counts_and_determinism():
-    cfg = tiny_config()
-    env = build_env(cfg)
+@pytest.fixture(scope="module")
+def tiny_env():
+    """The tiny preset's exploration env, shared so that compiled rollouts are reused."""
+    return build_env(tiny_config())
+
+
+def test_collect_probe_frames_shapes_counts_and_determinism(tiny_env):
+    cfg, env = tiny_config(), tiny_env
     key = jax.random.key(3)
     rgb, counts = collect_probe_frames(env, num_envs=2, steps=12, stride=3, key=key)
     h, w = cfg.env.height, cfg.env.width
@@ -54,28 +60,32 @@ def test_collect_probe_frames_shapes_counts_and_determinism():
         collect_probe_frames(env, num_envs=0, steps=2, stride=1, key=key)
 
 
-def test_scripted_policies_do_what_they_say():
+def test_scripted_policies_do_what_they_say(tiny_env):
     from ecl_jax.pretrain.env import EXPLORE_ACTIONS
     from ecl_jax.pretrain.scripted import POLICIES, scripted_step
     from ecl_jax.sim.motion import MOVE_FORWARD, TURN_LEFT
 
-    env = build_env(tiny_config())
+    env = tiny_env
     num_envs, steps = 3, 60
 
-    def episode(policy):
-        @jax.jit
-        def run(key):
-            state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+    def rollout(key, policy):
+        state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
 
-            def step(carry, k):
-                state, turns, action, collided = scripted_step(env, policy, *carry, k)
-                return (state, turns), (action, collided, state.obs["pose"][:, :2])
+        def step(carry, k):
+            state, turns, action, collided = scripted_step(env, policy, *carry, k)
+            return (state, turns), (action, collided, state.obs["pose"][:, :2])
 
-            carry = (state, jax.numpy.zeros(num_envs, jax.numpy.int32))
-            return jax.lax.scan(step, carry, jax.random.split(jax.random.key(1), steps))[1]
-        return [np.asarray(x) for x in run(jax.random.key(0))]
+        carry = (state, jax.numpy.zeros(num_envs, jax.numpy.int32))
+        return jax.lax.scan(step, carry, jax.random.split(jax.random.key(1), steps))[1]
 
-    runs = {p: episode(p) for p in POLICIES}
+    named = jax.jit(rollout, static_argnums=1)
+    runs = {p: [np.asarray(x) for x in named(jax.random.key(0), p)] for p in POLICIES}
+    # A traced index into POLICIES takes the same actions, with one compile for all four.
+    by_index = jax.jit(chex.assert_max_traces(rollout, n=1))
+    for i, p in enumerate(POLICIES):
+        action, collided, _ = by_index(jax.random.key(0), jax.numpy.int32(i))
+        np.testing.assert_array_equal(action, runs[p][0], err_msg=p)
+        np.testing.assert_array_equal(collided, runs[p][1], err_msg=p)
     action, collided, _ = runs["walk"]
     assert set(np.unique(action)) == set(np.asarray(EXPLORE_ACTIONS).tolist())
     action, collided, xy = runs["spin"]
@@ -102,8 +112,8 @@ def test_scripted_policies_do_what_they_say():
         scripted_step(env, "fly", None, None, None)
 
 
-def test_collect_probe_frames_of_the_bouncer():
-    env = build_env(tiny_config())
+def test_collect_probe_frames_of_the_bouncer(tiny_env):
+    env = tiny_env
     key = jax.random.key(3)
     walk = collect_probe_frames(env, num_envs=2, steps=12, stride=3, key=key)
     bounce = collect_probe_frames(env, num_envs=2, steps=12, stride=3, key=key, policy="bounce")

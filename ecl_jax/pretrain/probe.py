@@ -17,6 +17,8 @@ a few lines of JAX and numpy.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -34,8 +36,7 @@ def collect_probe_frames(env, num_envs: int, steps: int, stride: int, key: jax.A
     pixels of each of the C object classes
     (:data:`~ecl_jax.perception.segmenter.NUM_OBJECT_CLASSES`) in each frame, with
     ``N = num_envs * (steps // stride)``."""
-    from ecl_jax.pretrain.env import EXPLORE_ACTIONS
-    from ecl_jax.pretrain.scripted import check_policy, scripted_step
+    from ecl_jax.pretrain.scripted import check_policy
 
     for name, value in (("num_envs", num_envs), ("steps", steps), ("stride", stride)):
         if not isinstance(value, int) or value < 1:
@@ -43,6 +44,18 @@ def collect_probe_frames(env, num_envs: int, steps: int, stride: int, key: jax.A
     if stride > steps:
         raise ValueError(f"stride={stride}: must be at most steps={steps}")
     check_policy(policy)
+    rgb, counts = _probe_rollout(env, num_envs, steps, stride, policy)(key)
+    return (np.asarray(rgb).reshape((-1,) + rgb.shape[2:]),
+            np.asarray(counts).reshape(-1, NUM_OBJECT_CLASSES))
+
+
+@functools.lru_cache(maxsize=None)
+def _probe_rollout(env, num_envs: int, steps: int, stride: int, policy: str):
+    """``run(key) -> (rgb [S, B, H, W, 3], counts [S, B, C])`` of :func:`collect_probe_frames`,
+    jitted once per env, shape and policy (a later call with another key reuses it)."""
+    from ecl_jax.pretrain.env import EXPLORE_ACTIONS
+    from ecl_jax.pretrain.scripted import scripted_step
+
     moves = jnp.asarray(EXPLORE_ACTIONS)
 
     def frame(state):
@@ -72,9 +85,7 @@ def collect_probe_frames(env, num_envs: int, steps: int, stride: int, key: jax.A
         _, (rgb, counts) = jax.lax.scan(block, carry, jax.random.split(k_walk, steps // stride))
         return rgb, counts                                                # [S, B, ...]
 
-    rgb, counts = run(key)
-    return (np.asarray(rgb).reshape((-1,) + rgb.shape[2:]),
-            np.asarray(counts).reshape(-1, NUM_OBJECT_CLASSES))
+    return run
 
 
 def encode_frames(module, variables, rgb: np.ndarray, batch: int = 256) -> np.ndarray:

@@ -8,6 +8,10 @@ best coverage of the four). ``"learned"`` samples from an ``act_fn``.
     turns = jnp.zeros(num_envs, jnp.int32)
     state, turns, action, collided = scripted_step(env, "bounce", state, turns, key)   # one step
 
+``policy`` may also be a traced int32 index into :data:`POLICIES`, so that one compiled
+rollout serves every scripted policy (the string and its index give the same actions and
+areas; a pose may differ by float rounding where XLA folds the string's constant action).
+
 Used by ``experiments/rv_by_action.py`` (what R_Exp pays each behaviour) and by the linear
 probe's frames (``ecl_jax.pretrain.probe.collect_probe_frames``).
 """
@@ -32,6 +36,8 @@ def scripted_step(env, policy: str, state, turns: jax.Array, key: jax.Array, act
     :class:`~ecl_jax.pretrain.env.ExplorationEnv`) under ``policy``.
 
     Args:
+      policy: a name of :data:`POLICIES`, ``"learned"``, or an int32 index into :data:`POLICIES`
+        (may be traced).
       state: the batched env state (leading axis B).
       turns: ``[B]`` int32, the bouncer's turns still to make (the sign is the direction);
         start from zeros. The other policies carry it without reading it.
@@ -44,22 +50,25 @@ def scripted_step(env, policy: str, state, turns: jax.Array, key: jax.Array, act
     from ecl_jax.pretrain.env import EXPLORE_ACTIONS
     from ecl_jax.sim.motion import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 
-    check_policy(policy, act_fn)
+    if isinstance(policy, str):
+        check_policy(policy, act_fn)
     moves = jnp.asarray(EXPLORE_ACTIONS)
     num_envs = turns.shape[0]
     k_walk, k_turn, k_len, k_fwd = jax.random.split(key, 4)
     uniform = moves[jax.random.randint(k_walk, (num_envs,), 0, moves.size)]
     turn = jnp.where(jax.random.bernoulli(k_turn, 0.5, (num_envs,)), TURN_LEFT, TURN_RIGHT)
-    if policy == "learned":
+    if isinstance(policy, str) and policy == "learned":
         action = act_fn(state.obs["rgb"], k_walk)
-    elif policy == "walk":
-        action = uniform
-    elif policy == "spin":
-        action = jnp.full(num_envs, TURN_LEFT)
-    elif policy == "forward":
-        action = jnp.where(jax.random.bernoulli(k_fwd, 0.8, (num_envs,)), MOVE_FORWARD, turn)
-    else:   # bounce: turns > 0 keeps turning; the sign of `turns` is the direction
-        action = jnp.where(turns > 0, TURN_LEFT, jnp.where(turns < 0, TURN_RIGHT, MOVE_FORWARD))
+    else:
+        candidates = {
+            "walk": uniform,
+            "spin": jnp.full(num_envs, TURN_LEFT),
+            "forward": jnp.where(jax.random.bernoulli(k_fwd, 0.8, (num_envs,)), MOVE_FORWARD, turn),
+            # bounce: turns > 0 keeps turning; the sign of `turns` is the direction
+            "bounce": jnp.where(turns > 0, TURN_LEFT, jnp.where(turns < 0, TURN_RIGHT, MOVE_FORWARD)),
+        }
+        index = POLICIES.index(policy) if isinstance(policy, str) else policy
+        action = jnp.stack([candidates[name] for name in POLICIES])[index]
     before = state.obs["pose"][:, :2]
     state = jax.vmap(env.step)(state, action)
     collided = (action == MOVE_FORWARD) & (
