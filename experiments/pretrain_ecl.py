@@ -42,11 +42,12 @@ def main(argv=None) -> int:
     import jax
 
     from ecl_jax.pretrain import get_preset, random_walk_config, run_experiment, train
-    from ecl_jax.pretrain.config import total_frames
+    from ecl_jax.pretrain.config import total_frames, validate
     from ecl_jax.pretrain.report import format_summary, summarize_runs
     from ecl_jax.rl.configs import override_config
 
     cfg = override_config(get_preset(args.preset), rest)
+    validate(cfg, jax.device_count())                # a bad value fails here, before any work
     os.makedirs(args.workdir, exist_ok=True)
     with open(os.path.join(args.workdir, "config.json"), "w", encoding="utf-8") as f:
         json.dump(cfg.to_dict(), f, indent=1, default=list)

@@ -20,7 +20,7 @@ from ecl_jax.pretrain import (augment, augment_batch, load_encoders, make_aux_lo
                               window_actions, window_index, window_valid)
 from ecl_jax.pretrain.augment import AugmentConfig
 from ecl_jax.pretrain.config import PRESETS, get_preset
-from ecl_jax.pretrain.env import ACTION_MASK, POINT_FEATURES, coarse_navigable_area
+from ecl_jax.pretrain.env import ACTION_MASK, POINT_FEATURES, build_env, coarse_navigable_area
 from ecl_jax.pretrain.network import E2CLNetwork
 from ecl_jax.pretrain.objectives import gather_windows
 from ecl_jax.rl import Trainer, losses
@@ -116,6 +116,8 @@ def test_config_validation_names_the_field():
                          ("env.texture_cell", -0.5), ("env.texture_contrast", 2.0), ("aug.hue", 0.7)]:
         with pytest.raises(ValueError, match=field.replace(".", r"\.")):
             validate(override_config(tiny_config(), {field: value}))
+    with pytest.raises(ValueError, match=r"ecl\.tau_v=-1\.0"):     # before any scene is built
+        build_env(override_config(tiny_config(), {"ecl.tau_v": -1.0}))
 
 
 def test_augment_identity_shapes_and_determinism():

@@ -192,8 +192,10 @@ class ExplorationEnv(Env):
 
 def build_env(cfg, progress: bool = False) -> ExplorationEnv:
     """The exploration env of an experiment config (its ``env`` section): the split's scenes,
-    a pool, an episode set, auto-reset ObjectNav, then :class:`ExplorationEnv`."""
+    a pool, an episode set, auto-reset ObjectNav, then :class:`ExplorationEnv`. The config is
+    validated first (:func:`~ecl_jax.pretrain.config.validate`), before any scene is built."""
     from ecl_jax.perception.segmenter import make_segmenter
+    from ecl_jax.pretrain.config import validate
     from ecl_jax.render import RenderConfig
     from ecl_jax.scenes.build import generate_split
     from ecl_jax.scenes.config import HouseConfig
@@ -201,6 +203,8 @@ def build_env(cfg, progress: bool = False) -> ExplorationEnv:
     from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
     from ecl_jax.sim.episodes import generate_episodes
     from ecl_jax.sim.wrappers import AutoResetWrapper
+
+    validate(cfg)
 
     e = cfg.env
     house_cfg = HouseConfig(min_rooms=min(2, e.max_rooms), max_rooms=e.max_rooms)
