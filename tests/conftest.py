@@ -10,16 +10,16 @@ import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-# The slowest files, slowest first (seconds of test time on 2 cores, 2026-12-15). `make test`
+# The slowest files, slowest first (seconds of test time on 2 cores, 2026-12-14). `make test`
 # hands whole files to two workers in collection order (--dist loadfile --no-loadscope-reorder),
 # so starting these first keeps one of them from beginning last on a worker while the other
 # worker idles. The remaining files follow in their usual order.
 SLOW_FILES_FIRST = (
     "test_benchmarks.py",  # 344 s
-    "test_notebooks.py",  # about 270 s (two notebooks)
-    "test_pretrain_learning.py",  # 280 s
+    "test_pretrain_learning.py",  # 286 s
     "test_pretrain.py",  # 94 s
-    "test_probe.py",  # 45 s
+    "test_probe.py",  # 84 s
+    "test_notebooks.py",  # 69 s
 )
 
 
