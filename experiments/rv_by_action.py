@@ -187,12 +187,10 @@ def main(argv=None) -> int:
                         help="a run directory (<workdir>/<run>): its latest checkpoint's pi_theta is scored "
                              "as policy 'learned' and its F_theta computes R_V (instead of --encoders)")
     args, rest = parser.parse_known_args(argv)
-    try:
-        lengths = [int(x) for x in args.rollouts.split(",") if x]
-    except ValueError:
-        lengths = [0]
-    if min(lengths, default=1) < 1:
+    lengths = [x.strip() for x in args.rollouts.split(",") if x.strip()]
+    if not all(x.isdigit() and int(x) >= 1 for x in lengths):
         raise ValueError(f"--rollouts={args.rollouts!r}: expected comma-separated lengths >= 1, or nothing")
+    lengths = [int(x) for x in lengths]
     policies = [p for p in args.policies.split(",") if p]
     unknown = sorted(set(policies) - set(POLICIES))
     if unknown:
