@@ -3,24 +3,49 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 
 import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CACHE_DIR = pytest.StashKey[str]()
 
-# The slowest files, slowest first (seconds of test time on 2 cores, 2026-12-14). `make test`
+# The slowest files, slowest first (seconds of test time on 2 cores, 2026-12-15). `make test`
 # hands whole files to two workers in collection order (--dist loadfile --no-loadscope-reorder),
 # so starting these first keeps one of them from beginning last on a worker while the other
-# worker idles. The remaining files follow in their usual order.
+# worker idles. The remaining files follow in their usual order. The notebooks come after the
+# learning test, whose compiled training step the pretraining notebook loads from the cache.
 SLOW_FILES_FIRST = (
     "test_benchmarks.py",  # 344 s
-    "test_pretrain_learning.py",  # 286 s
+    "test_pretrain_learning.py",  # 280 s
     "test_pretrain.py",  # 94 s
-    "test_probe.py",  # 84 s
-    "test_notebooks.py",  # 69 s
+    "test_probe.py",  # 45 s
+    "test_notebooks.py",  # about 190 s (two notebooks)
 )
+
+
+def pytest_configure(config):
+    """One persistent XLA compilation cache for every process of a test run: the xdist workers,
+    the notebook kernels and the scripts the tests start inherit its folder, so a program that
+    one of them compiled (the tiny env, networks and training step appear in several files) is
+    loaded by the others. Compiling is most of the suite's time on 2 cores. The folder is new
+    for each run and removed after it; a JAX_COMPILATION_CACHE_DIR already set is kept."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return                      # the user's, or this run's (an xdist worker inherits it)
+    path = tempfile.mkdtemp(prefix="ecl_jax_test_xla_cache_")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = path
+    config.stash[CACHE_DIR] = path
+    if "jax" in sys.modules:        # imported before this hook (by a plugin): set it there too
+        sys.modules["jax"].config.update("jax_compilation_cache_dir", path)
+
+
+def pytest_unconfigure(config):
+    path = config.stash.get(CACHE_DIR, None)
+    if path:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 def pytest_collection_modifyitems(items):
