@@ -4,6 +4,8 @@ the renderer; tests/test_pretrain_learning.py runs the real env."""
 
 from __future__ import annotations
 
+import os
+import sys
 import textwrap
 
 import chex
@@ -118,6 +120,27 @@ def test_config_validation_names_the_field():
             validate(override_config(tiny_config(), {field: value}))
     with pytest.raises(ValueError, match=r"ecl\.tau_v=-1\.0"):     # before any scene is built
         build_env(override_config(tiny_config(), {"ecl.tau_v": -1.0}))
+
+
+def test_pretrain_launcher_refuses_bad_input_before_writing(tmp_path, capsys):
+    """experiments/pretrain_ecl.py stops on a bad flag, preset, field or value before it
+    creates the workdir (the learning test and the pretraining notebook run what it runs)."""
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"))
+    import pretrain_ecl
+
+    workdir = tmp_path / "run"
+    for extra, error in ((["--config.ecl.tau_v=-1.0"], r"ecl\.tau_v=-1\.0: must be a number > 0"),
+                         (["--config.ppo.num_envs=abc"], r"ppo\.num_envs='abc': must be of type int"),
+                         (["--config.ecl.nope=1"], r"ecl\.nope: unknown config field"),
+                         (["--preset=huge"], "unknown preset 'huge'")):
+        with pytest.raises(ValueError, match=error):
+            pretrain_ecl.main([f"--workdir={workdir}", "--preset=tiny", *extra])
+    for extra, error in ((["--updates=3"], "unrecognised arguments: --updates=3"),
+                         (["--run=walk"], "invalid choice: 'walk'")):
+        with pytest.raises(SystemExit):
+            pretrain_ecl.main([f"--workdir={workdir}", "--preset=tiny", *extra])
+        assert error in capsys.readouterr().err
+    assert not workdir.exists()
 
 
 def test_augment_identity_shapes_and_determinism():
