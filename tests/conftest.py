@@ -19,11 +19,11 @@ CACHE_DIR = pytest.StashKey[str]()
 # worker idles. The remaining files follow in their usual order. The notebooks come after the
 # learning test, whose compiled training step the pretraining notebook loads from the cache.
 SLOW_FILES_FIRST = (
-    "test_benchmarks.py",  # 344 s
-    "test_pretrain_learning.py",  # 280 s
-    "test_pretrain.py",  # 94 s
-    "test_probe.py",  # 45 s
-    "test_notebooks.py",  # about 190 s (two notebooks)
+    "test_benchmarks.py",  # 335 s
+    "test_pretrain_learning.py",  # 257 s
+    "test_pretrain.py",  # 98 s
+    "test_probe.py",  # 56 s
+    "test_notebooks.py",  # 230 s (two notebooks)
 )
 
 
