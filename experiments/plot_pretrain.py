@@ -33,7 +33,7 @@ def main(argv=None) -> int:
             parser.error(f"{root}: no e2cl/ or random_walk/ run with a metrics.jsonl")
         out = args.out or os.path.join(root, "pretrain_curves.png")
     else:
-        runs = dict(item.split("=", 1) for item in args.runs)
+        runs = dict(item.rsplit("=", 1) for item in args.runs)   # a label may hold "=" ("c = 10")
         out = args.out or "pretrain_curves.png"
     plot_curves(runs, out)
     print(out)

@@ -107,8 +107,12 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     assert "| e2cl |" in format_summary(summary)
     plot_curves({"e2cl": str(tmp_path / "e2cl")}, str(tmp_path / "curves.png"))
     assert (tmp_path / "curves.png").stat().st_size > 10_000
-    # The R_V-by-move diagnostic reads the trained F_theta (and refuses one of another shape).
     sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"))
+    import plot_pretrain                                                  # labels may hold "="
+
+    assert plot_pretrain.main([f"E2-CL, c = 0={tmp_path / 'e2cl'}", f"--out={tmp_path / 'cli.png'}"]) == 0
+    assert (tmp_path / "cli.png").stat().st_size > 10_000
+    # The R_V-by-move diagnostic reads the trained F_theta (and refuses one of another shape).
     import rv_by_action
 
     encoders = str(tmp_path / "e2cl" / "encoders")
