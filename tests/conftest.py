@@ -11,6 +11,8 @@ import tempfile
 import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# The scripts of experiments/ import each other as top-level modules; the tests import them so.
+sys.path.insert(0, os.path.join(REPO, "experiments"))
 CACHE_DIR = pytest.StashKey[str]()
 
 # The slowest files, slowest first (seconds of test time on 2 cores, 2026-12-15). `make test`

@@ -10,15 +10,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import sys
 
 import jax
 import pytest
 
-sys.path.insert(0, os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "experiments")))
-
-import benchmark  # noqa: E402  (experiments/benchmark.py, imported as its sibling scripts import each other)
+import benchmark  # experiments/benchmark.py (tests/conftest.py puts experiments/ on the path)
 
 TOY = {"batch": "4", "res": "16x16", "steps": "1", "scenes": "1"}
 

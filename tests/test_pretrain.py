@@ -4,8 +4,6 @@ the renderer; tests/test_pretrain_learning.py runs the real env."""
 
 from __future__ import annotations
 
-import os
-import sys
 import textwrap
 
 import chex
@@ -125,7 +123,6 @@ def test_config_validation_names_the_field():
 def test_pretrain_launcher_refuses_bad_input_before_writing(tmp_path, capsys):
     """experiments/pretrain_ecl.py stops on a bad flag, preset, field or value before it
     creates the workdir (the learning test and the pretraining notebook run what it runs)."""
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"))
     import pretrain_ecl
 
     workdir = tmp_path / "run"

@@ -5,9 +5,7 @@ linear probe read what it saved."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import sys
 
 import jax
 import numpy as np
@@ -107,7 +105,6 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     assert "| e2cl |" in format_summary(summary)
     plot_curves({"e2cl": str(tmp_path / "e2cl")}, str(tmp_path / "curves.png"))
     assert (tmp_path / "curves.png").stat().st_size > 10_000
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"))
     import plot_pretrain                                                  # labels may hold "="
 
     assert plot_pretrain.main([f"E2-CL, c = 0={tmp_path / 'e2cl'}", f"--out={tmp_path / 'cli.png'}"]) == 0
