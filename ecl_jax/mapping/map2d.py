@@ -185,7 +185,7 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
     d = as_depth(depth, camera)
     probs = check_probs(probs, camera, cfg.num_classes)
     pose = check_pose(pose)
-    s, kc, c = cfg.size, cfg.num_channels, cfg.num_classes
+    s, kc = cfg.size, cfg.num_channels
     epoch = m.epoch.astype(jnp.uint8)
 
     # (b) The sweep band: zero stale cells, stamp them.
@@ -214,22 +214,7 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
     explored = _explored(start, n, d, pose, camera, cfg)
     win = win.at[..., EXPLORED].max(jnp.where(explored, jnp.uint8(255), jnp.uint8(0)))
 
-    pts = map_points(d, pose, camera)
-    local = to_cell(pts[..., :2], cfg) - start
-    inside = hit_mask(d, camera) & jnp.all((local >= 0) & (local < n), axis=-1)
-    base = (local[..., 0] * n + local[..., 1]) * kc
-    drop = n * n * kc  # out of bounds: dropped by the scatter
-    z = pts[..., 2]
-    lo, hi = cfg.obstacle_heights
-    obstacle = inside & (z >= lo) & (z <= hi)
-    semantic = inside & (z <= cfg.semantic_max_height)
-    top_p, top_k = _top_classes(probs[..., :c], cfg.semantic_topk)  # (H, W, k)
-    top_q = _quantise(top_p)
-    sem_ok = semantic[..., None] & (top_q > 0)
-    index = jnp.concatenate([jnp.where(obstacle, base + OBSTACLE, drop).reshape(-1),
-                             jnp.where(sem_ok, base[..., None] + FIRST_CLASS + top_k, drop).reshape(-1)])
-    value = jnp.concatenate([jnp.full(obstacle.size, 255, jnp.uint8), top_q.reshape(-1)])
-    win = win.reshape(-1).at[index].max(value, mode="drop").reshape(n, n, kc)
+    win = _write_pixels(win, start, d, probs, pose, camera, cfg)
 
     # Trajectory: the segment from the previous pose to this one.
     prev = jnp.where(m.steps > 0, m.pose[:2], pose[:2])
@@ -243,6 +228,29 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
     trail = jax.lax.dynamic_update_slice(trail, wtr, (start[0], start[1]))
     stamp = jax.lax.dynamic_update_slice(stamp, jnp.full((n, n), epoch), (start[0], start[1]))
     return Map2D(cells=cells, trail=trail, stamp=stamp, epoch=m.epoch, sweep=sweep, pose=pose, steps=m.steps + 1)
+
+
+def _write_pixels(win: jax.Array, start: jax.Array, depth: jax.Array, probs: jax.Array, pose: jax.Array,
+                  camera: Camera, cfg: MapConfig) -> jax.Array:
+    """The window ``win`` (n, n, K) uint8 at cell ``start`` with one frame's pixels max-written:
+    obstacle hits and each pixel's ``semantic_topk`` classes (see the module docstring)."""
+    n, kc, c = win.shape[0], win.shape[-1], cfg.num_classes
+    pts = map_points(depth, pose, camera)
+    local = to_cell(pts[..., :2], cfg) - start
+    inside = hit_mask(depth, camera) & jnp.all((local >= 0) & (local < n), axis=-1)
+    base = (local[..., 0] * n + local[..., 1]) * kc
+    drop = n * n * kc  # out of bounds: dropped by the scatter
+    z = pts[..., 2]
+    lo, hi = cfg.obstacle_heights
+    obstacle = inside & (z >= lo) & (z <= hi)
+    semantic = inside & (z <= cfg.semantic_max_height)
+    top_p, top_k = _top_classes(probs[..., :c], cfg.semantic_topk)  # (H, W, k)
+    top_q = _quantise(top_p)
+    sem_ok = semantic[..., None] & (top_q > 0)
+    index = jnp.concatenate([jnp.where(obstacle, base + OBSTACLE, drop).reshape(-1),
+                             jnp.where(sem_ok, base[..., None] + FIRST_CLASS + top_k, drop).reshape(-1)])
+    value = jnp.concatenate([jnp.full(obstacle.size, 255, jnp.uint8), top_q.reshape(-1)])
+    return win.reshape(-1).at[index].max(value, mode="drop").reshape(n, n, kc)
 
 
 def _explored(start: jax.Array, n: int, depth: jax.Array, pose: jax.Array, camera: Camera, cfg: MapConfig) -> jax.Array:
