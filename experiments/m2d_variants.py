@@ -1,0 +1,169 @@
+"""M2D pixel-write variants, timed side by side and checked against the library's result.
+
+    python experiments/m2d_variants.py --batch=1024 --res=128x128           # GPU
+    python experiments/m2d_variants.py --batch=2 --res=32x32 --scenes=1     # CPU check
+
+Each variant replaces ``map2d._write_pixels`` (obstacle hits and the top-k classes of every
+pixel, max-written into the update window); the rest of ``update_map2d`` is the library's.
+``none`` writes nothing (what the pixel write costs at all; its grid must differ). The others
+must leave the same grid as ``lib`` (a per-env digest of the whole grid after the timed
+updates is compared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import jax
+import jax.numpy as jnp
+
+import bench_common  # sibling module (experiments/ is on sys.path)
+from ecl_jax.mapping import map2d as map2d_lib
+from ecl_jax.mapping.map2d import FIRST_CLASS, OBSTACLE, _quantise, _top_classes, to_cell
+from ecl_jax.mapping.projection import hit_mask, map_points
+
+LIB = map2d_lib._write_pixels
+
+
+def _pixel_terms(win, start, depth, probs, pose, camera, cfg):
+    n, kc = win.shape[0], win.shape[-1]
+    pts = map_points(depth, pose, camera)
+    local = to_cell(pts[..., :2], cfg) - start
+    inside = hit_mask(depth, camera) & jnp.all((local >= 0) & (local < n), axis=-1)
+    cell = local[..., 0] * n + local[..., 1]
+    z = pts[..., 2]
+    lo, hi = cfg.obstacle_heights
+    obstacle = inside & (z >= lo) & (z <= hi)
+    semantic = inside & (z <= cfg.semantic_max_height)
+    top_p, top_k = _top_classes(probs[..., :cfg.num_classes], cfg.semantic_topk)
+    top_q = _quantise(top_p)
+    sem_ok = semantic[..., None] & (top_q > 0)
+    return n, kc, cell, obstacle, sem_ok, top_k, top_q
+
+
+def _shifted(x, axis, fill):
+    """x moved one step along ``axis`` (row above / column left), ``fill`` at the edge."""
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (1, 0)
+    sl = [slice(None)] * x.ndim
+    sl[axis] = slice(0, x.shape[axis])
+    return jnp.pad(x, pad, constant_values=fill)[tuple(sl)]
+
+
+def _dedupe(cell, obstacle, sem_ok, top_k, top_q):
+    """Drops writes that the pixel above or to the left already covers (same cell, same class,
+    a value at least as large): the maximum per (cell, channel) is always kept."""
+    keep_obs, keep_sem = obstacle, sem_ok
+    for axis in (0, 1):
+        c2 = _shifted(cell, axis, -1)
+        o2 = _shifted(obstacle, axis, False)
+        keep_obs = keep_obs & ~(o2 & (c2 == cell))
+        k2, q2, s2 = _shifted(top_k, axis, -1), _shifted(top_q, axis, 0), _shifted(sem_ok, axis, False)
+        covered = jnp.any(s2[..., None, :] & (k2[..., None, :] == top_k[..., :, None])
+                          & (q2[..., None, :] >= top_q[..., :, None]), axis=-1) & (c2 == cell)[..., None]
+        keep_sem = keep_sem & ~covered
+    return keep_obs, keep_sem
+
+
+def _scatter(win, n, kc, cell, obstacle, sem_ok, top_k, top_q, acc_int32=False, split=False):
+    base = cell * kc
+    drop = n * n * kc
+    obs_index = jnp.where(obstacle, base + OBSTACLE, drop).reshape(-1)
+    sem_index = jnp.where(sem_ok, base[..., None] + FIRST_CLASS + top_k, drop).reshape(-1)
+    flat = win.reshape(-1)
+    if acc_int32:
+        index = jnp.concatenate([obs_index, sem_index])
+        value = jnp.concatenate([jnp.full(obs_index.size, 255, jnp.int32), top_q.reshape(-1).astype(jnp.int32)])
+        acc = jnp.zeros(drop, jnp.int32).at[index].max(value, mode="drop")
+        return jnp.maximum(flat, acc.astype(jnp.uint8)).reshape(n, n, kc)
+    if split:
+        flat = flat.at[obs_index].set(jnp.uint8(255), mode="drop")
+        return flat.at[sem_index].max(top_q.reshape(-1), mode="drop").reshape(n, n, kc)
+    index = jnp.concatenate([obs_index, sem_index])
+    value = jnp.concatenate([jnp.full(obs_index.size, 255, jnp.uint8), top_q.reshape(-1)])
+    return flat.at[index].max(value, mode="drop").reshape(n, n, kc)
+
+
+def make_variant(name):
+    if name == "lib":
+        return LIB
+    if name == "none":
+        return lambda win, *a: win
+
+    def write(win, start, depth, probs, pose, camera, cfg):
+        n, kc, cell, obstacle, sem_ok, top_k, top_q = _pixel_terms(win, start, depth, probs, pose, camera, cfg)
+        if "dedupe" in name:
+            obstacle, sem_ok = _dedupe(cell, obstacle, sem_ok, top_k, top_q)
+        return _scatter(win, n, kc, cell, obstacle, sem_ok, top_k, top_q, acc_int32="int32" in name,
+                        split="split" in name)
+    return write
+
+
+def digest(m):
+    """(B,) uint32 weighted sum of every env's whole grid (equal grids, equal digests); one env
+    at a time, so no batch-sized copy of the maps is made."""
+    def one(mi):
+        g = mi.grid.astype(jnp.uint32)
+        w = (jnp.arange(g.size, dtype=jnp.uint32) * jnp.uint32(2654435761)).reshape(g.shape) | jnp.uint32(1)
+        return jnp.sum(g * w, dtype=jnp.uint32)
+    return jax.lax.map(one, m)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--batch", type=int, default=1024)
+    p.add_argument("--res", default="128x128")
+    p.add_argument("--steps", type=int, default=8)
+    p.add_argument("--scenes", type=int, default=5)
+    p.add_argument("--variants", default="lib,none,split,int32,dedupe,dedupe_split,lib")
+    args = p.parse_args(argv)
+    from ecl_jax.mapping.config import MapConfig
+    from ecl_jax.perception.segmenter import make_segmenter
+    from ecl_jax.sim.wrappers import wrap_for_training
+
+    h, w = (int(v) for v in args.res.lower().split("x"))
+    batch, steps = args.batch, args.steps
+    env = bench_common.make_env(args.scenes, (h, w))
+    cfg = MapConfig()
+    seg = make_segmenter("noisy")
+    keys = bench_common.batch_keys(batch)
+    plain = wrap_for_training(env)
+    state = jax.jit(plain.reset)(keys)
+    # A few random steps in, so the frames are not all start views.
+    state = bench_common.make_rollout(plain.step, batch, 5)(state, jax.random.PRNGKey(7))
+    obs = state.obs
+    del state
+    probs = jax.jit(jax.vmap(seg))(obs["semantic"], obs["depth"], jax.random.split(jax.random.PRNGKey(4), batch))
+    print(f"# device {jax.devices()[0].device_kind}; batch {batch}, {h}x{w}, {steps} updates per call", flush=True)
+    rows, ref = [], None
+    for name in args.variants.split(","):
+        mod = map2d_lib
+        mod._write_pixels = make_variant(name)
+
+        def run(m2, probs):
+            def body(m2, _):
+                return jax.vmap(lambda m, d, q, pose: mod.update_map2d(m, d, q, pose, env.camera, cfg))(
+                    m2, obs["depth"], probs, obs["pose"]), None
+            return jax.lax.scan(body, m2, None, length=steps)[0]
+
+        m2 = jax.jit(jax.vmap(lambda _: map2d_lib.init_map2d(cfg)))(jnp.arange(batch))
+        t = bench_common.time_steps(jax.jit(run, donate_argnums=0), m2, probs, steps=batch * steps, min_reps=5,
+                                    thread=True)
+        d = jax.device_get(jax.jit(digest)(t.state))
+        if name == "lib" and ref is None:
+            ref = d
+        same = "yes" if (d == ref).all() else "no"  # 'none' must read "no": the digest sees the writes
+        rows.append((name, 1e6 * t.seconds / steps, t.steps_per_s, same))
+        print(f"{name:14s} {1e3 * t.seconds / steps:8.3f} ms per batched update  {t.steps_per_s:12,.0f} updates/s  "
+              f"same grid as lib: {same}", flush=True)
+        del t
+    map2d_lib._write_pixels = LIB
+    print("\n| variant | ms per batched update | updates/s | same grid |\n|---|---|---|---|")
+    for name, us, ups, same in rows:
+        print(f"| {name} | {us / 1e3:.3f} | {ups:,.0f} | {same} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,230 @@
+"""Where the time of a mapped env step goes: a per-op device profile of three programs.
+
+    python experiments/profile_mapping.py --batch=1024 --res=128x128        # on the GPU
+    python experiments/profile_mapping.py --batch=2 --res=16x16 --steps=2 --scenes=1   # CPU smoke
+
+Programs (random actions, fresh-episode auto-reset, as ``--suite=mapping``):
+
+* ``env``: the environment alone (``wrap_for_training``);
+* ``mapped``: the same rollout through :class:`MappingWrapper` (segmenter, M2D, M3D);
+* ``map2d``: M2D updates alone on the first frames, threaded through a scan.
+
+Each is compiled, timed (median call), then traced for ``--trace-calls`` calls with
+``jax.profiler``; the trace is read back with ``jax.profiler.ProfileData`` (no TensorBoard
+needed) and the device time is summed per HLO op, printed per env step with the op's
+source line from the optimised HLO. The copies of large buffers that XLA inserted are
+listed too (a copy of the batch's map is a pass over gigabytes per step).
+
+XLA's command buffers (CUDA graphs) are turned off here so that the kernels of a
+``while`` loop show one by one; that may move the total by a few per cent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import os
+import re
+import sys
+import tempfile
+
+import jax
+
+import bench_common  # sibling module (experiments/ is on sys.path)
+
+_INSTRUCTION = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = (.*)$")
+_CONTAINERS = ("while", "conditional", "call")  # ops whose events span the ops inside them
+_COMPUTATION = re.compile(r"^(?:ENTRY )?%?([\w.\-]+) [^=]*\{\s*$")
+_SHAPE = re.compile(r"= (\w+)\[([\d,]*)\]")
+
+
+def op_sources(hlo_text: str) -> dict[str, str]:
+    """HLO op name -> 'file:line' of the innermost frame that made it, from an optimised HLO
+    text's ``FileNames`` / ``FileLocations`` / ``StackFrames`` tables and ``stack_frame_id``s."""
+    tables = {"FileNames": {}, "FileLocations": {}, "StackFrames": {}}
+    section = None
+    for line in hlo_text.splitlines():
+        if line in tables or line == "FunctionNames":
+            section = line
+            continue
+        if not line.strip():
+            section = None
+        elif section in tables:
+            key, _, rest = line.partition(" ")
+            tables[section][key] = rest
+    files = {k: v.strip('"').rsplit("/", 1)[-1] for k, v in tables["FileNames"].items()}
+
+    def where(frame_id: str) -> str:
+        frame = dict(re.findall(r"(\w+)=(\d+)", tables["StackFrames"].get(frame_id, "")))
+        loc = dict(re.findall(r"(\w+)=(\d+)", tables["FileLocations"].get(frame.get("file_location_id", ""), "")))
+        return f"{files.get(loc.get('file_name_id'), '?')}:{loc.get('line', '?')}"
+
+    def describe(meta: str) -> str:
+        frame = re.search(r"stack_frame_id=(\d+)", meta)
+        name = re.search(r'op_name="([^"]*)"', meta)
+        return (where(frame.group(1)) if frame else "?") + (" " + name.group(1).rsplit("/", 1)[-1] if name else "")
+
+    # A fusion without metadata of its own is named by its fused computation (its root's).
+    out, computation_source, calls, computation = {}, {}, {}, None
+    for line in hlo_text.splitlines():
+        header = _COMPUTATION.match(line)
+        if header:
+            computation = header.group(1)
+            continue
+        m = _INSTRUCTION.match(line)
+        if not m:
+            continue
+        name, body = m.group(1), m.group(2)
+        meta = re.search(r"metadata=\{([^}]*)\}", body)
+        if meta:
+            out[name] = describe(meta.group(1))
+            if computation and (line.lstrip().startswith("ROOT") or computation not in computation_source):
+                computation_source[computation] = out[name]
+        called = re.search(r"calls=%?([\w.\-]+)", body)
+        if called:
+            calls[name] = called.group(1)
+    for name, comp in calls.items():
+        if name not in out and comp in computation_source:
+            out[name] = computation_source[comp]
+    return out
+
+
+def large_copies(hlo_text: str, min_bytes: float) -> list[str]:
+    """The ``copy`` instructions of an optimised HLO text that move at least ``min_bytes``."""
+    sizes = {"u8": 1, "s8": 1, "pred": 1, "bf16": 2, "f16": 2, "u16": 2, "s16": 2, "f32": 4, "s32": 4, "u32": 4}
+    found = []
+    for line in hlo_text.splitlines():
+        if not re.search(r"\b(copy|copy-start)\(", line):
+            continue
+        m = _SHAPE.search(line)
+        if m and m.group(2):
+            n = 1
+            for d in m.group(2).split(","):
+                n *= int(d)
+            if n * sizes.get(m.group(1), 4) >= min_bytes:
+                found.append(line.strip()[:200])
+    return found
+
+
+def device_op_times(trace_dir: str) -> dict[str, float]:
+    """Nanoseconds per HLO op summed over a ``jax.profiler`` trace's device events (GPU: the
+    'XLA Ops' line, else the streams' kernels by their ``hlo_op``; CPU: the thunks). Loops and
+    calls are left out: their time is that of the ops inside them."""
+    from jax.profiler import ProfileData
+
+    (path,) = glob.glob(os.path.join(trace_dir, "**", "*.xplane.pb"), recursive=True)
+    totals = collections.Counter()
+    for plane in ProfileData.from_file(path).planes:
+        lines = list(plane.lines)
+        if plane.name.startswith("/device:"):
+            ops = [ln for ln in lines if ln.name == "XLA Ops"] or [ln for ln in lines if ln.name.startswith("Stream")]
+        elif plane.name == "/host:CPU" and jax.default_backend() == "cpu":
+            ops = [ln for ln in lines if ln.name.startswith("tf_XLA")]
+        else:
+            continue
+        for line in ops:
+            for ev in line.events:
+                stats = dict(ev.stats)
+                op = str(stats.get("hlo_op", ev.name))
+                if ("hlo_op" in stats or line.name == "XLA Ops") and not op.startswith(_CONTAINERS):
+                    totals[op] += ev.duration_ns
+    return dict(totals)
+
+
+def profile(name: str, jitted, args, *, steps: int, thread: bool, trace_calls: int, top: int, out_dir: str):
+    """Times and traces one program; prints its top ops per env step. Returns (ms per step, next args)."""
+    t = bench_common.time_steps(jitted, *args, steps=steps, min_reps=3, thread=thread)
+    args = (t.state,) + tuple(args[1:]) if thread else args
+    hlo = t.compiled.as_text()
+    with open(os.path.join(out_dir, f"{name}.hlo.txt"), "w") as f:
+        f.write(hlo)
+    trace_dir = tempfile.mkdtemp(prefix=f"trace_{name}_")
+    with jax.profiler.trace(trace_dir):
+        for _ in range(trace_calls):
+            outs = t.compiled(*args)
+            jax.block_until_ready(outs)
+            if thread:
+                args = (outs,) + tuple(args[1:])
+    times = device_op_times(trace_dir)
+    per_step_ms = 1e3 * t.seconds / steps
+    traced_ms = sum(times.values()) / 1e6 / trace_calls / steps
+    print(f"\n## {name}: {per_step_ms * 1e3:.2f} us per env step timed ({t.steps_per_s:,.0f} steps/s, compile "
+          f"{t.compile_s:.1f} s); device ops traced {traced_ms * 1e3:.2f} us per env step", flush=True)
+    sources = op_sources(hlo)
+    print(f"{'us/step':>9} {'share':>6}  op  (source)")
+    for op, ns in sorted(times.items(), key=lambda kv: -kv[1])[:top]:
+        us = ns / 1e3 / trace_calls / steps
+        print(f"{us:9.3f} {100 * ns / max(sum(times.values()), 1):5.1f}%  {op[:48]}  ({sources.get(op, '?')})")
+    for line in large_copies(hlo, 64e6):
+        print(f"  large copy: {line}")
+    return per_step_ms, args
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--batch", type=int, default=1024)
+    p.add_argument("--res", default="128x128")
+    p.add_argument("--steps", type=int, default=8, help="env steps per timed call")
+    p.add_argument("--scenes", type=int, default=5)
+    p.add_argument("--map-size", type=int, default=None)
+    p.add_argument("--segmenter", default="noisy")
+    p.add_argument("--programs", default="env,mapped,map2d")
+    p.add_argument("--trace-calls", type=int, default=2)
+    p.add_argument("--top", type=int, default=25)
+    p.add_argument("--out", default=os.environ.get("OUT", "."), help="folder for the optimised HLO texts")
+    args = p.parse_args(argv)
+    # Read when the backend starts (the first device use, below).
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_gpu_enable_command_buffer=").strip()
+
+    from brax.envs.wrappers.training import VmapWrapper
+
+    from ecl_jax.mapping import map2d as map2d_lib
+    from ecl_jax.mapping.config import MapConfig
+    from ecl_jax.mapping.wrapper import MappingWrapper
+    from ecl_jax.perception.segmenter import make_segmenter
+    from ecl_jax.sim.wrappers import AutoResetWrapper, wrap_for_training
+
+    h, w = (int(v) for v in args.res.lower().split("x"))
+    batch, steps = args.batch, args.steps
+    env = bench_common.make_env(args.scenes, (h, w))
+    map_cfg = MapConfig() if args.map_size is None else MapConfig(size=args.map_size)
+    seg = make_segmenter(args.segmenter)
+    mapper = MappingWrapper(AutoResetWrapper(env), seg, map_cfg)
+    keys = bench_common.batch_keys(batch)
+    programs = args.programs.split(",")
+    print(f"# device {jax.devices()[0].device_kind}; batch {batch}, {h}x{w}, {steps} steps per call; "
+          f"map {map_cfg.size}^2 x {map_cfg.num_channels}", flush=True)
+    os.makedirs(args.out, exist_ok=True)
+    common = dict(steps=batch * steps, trace_calls=args.trace_calls, top=args.top, out_dir=args.out)
+    ms = {}
+    plain = wrap_for_training(env)
+    state = jax.jit(plain.reset)(keys)
+    obs = state.obs
+    if "env" in programs:
+        ms["env"], _ = profile("env", bench_common.make_rollout(plain.step, batch, steps), (state, jax.random.PRNGKey(1)),
+                               thread=False, **common)
+    del state
+    mapped = VmapWrapper(mapper)
+    if "mapped" in programs:
+        mstate = jax.jit(mapped.reset)(keys)
+        ms["mapped"], _ = profile("mapped", bench_common.make_rollout(mapped.step, batch, steps, donate=True),
+                                  (mstate, jax.random.PRNGKey(1)), thread=True, **common)
+        del mstate
+    if "map2d" in programs:
+        probs = jax.jit(jax.vmap(seg))(obs["semantic"], obs["depth"], jax.random.split(jax.random.PRNGKey(4), batch))
+        m2 = jax.jit(jax.vmap(lambda _: map2d_lib.init_map2d(map_cfg)))(jax.numpy.arange(batch))
+
+        def map2d_only(m2, probs):
+            def body(m2, _):
+                return jax.vmap(lambda m, d, q, pose: map2d_lib.update_map2d(m, d, q, pose, env.camera, map_cfg))(
+                    m2, obs["depth"], probs, obs["pose"]), None
+            return jax.lax.scan(body, m2, None, length=steps)[0]
+
+        ms["map2d"], _ = profile("map2d", jax.jit(map2d_only, donate_argnums=0), (m2, probs), thread=True, **common)
+    print("\n# summary (us per env step): " + ", ".join(f"{k} {v * 1e3:.2f}" for k, v in ms.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

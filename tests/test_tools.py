@@ -1,0 +1,61 @@
+"""The developer tools of ``experiments/``: the device profiler's trace and HLO readers
+(``profile_mapping.py``) and the M2D pixel-write variants (``m2d_variants.py``), which must
+write exactly what the library writes."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import m2d_variants  # experiments/ (tests/conftest.py puts it on the path)
+import profile_mapping
+from ecl_jax.mapping import map2d
+from ecl_jax.mapping.config import MapConfig
+from ecl_jax.render.camera import Camera
+
+
+def test_profile_reads_op_times_sources_and_large_copies(tmp_path):
+    def program(x):
+        return jnp.cumsum(jnp.sin(x) * 2.0, axis=0)  # the line the ops must point to
+
+    x = jnp.linspace(0.0, 1.0, 1 << 16).reshape(256, 256)
+    compiled = jax.jit(program).lower(x).compile()
+    sources = profile_mapping.op_sources(compiled.as_text())
+    line = program.__code__.co_firstlineno + 1
+    assert any(src.startswith(f"test_tools.py:{line}") for src in sources.values()), sources
+
+    with jax.profiler.trace(str(tmp_path)):
+        for _ in range(2):
+            jax.block_until_ready(compiled(x))
+    times = profile_mapping.device_op_times(str(tmp_path))
+    assert times and all(ns >= 0 for ns in times.values()) and sum(times.values()) > 0
+    assert set(times) & set(sources), (times, sources)  # the trace names the HLO's ops
+
+    hlo = "\n".join(["  %copy.1 = u8[1024,912,912,15]{3,2,1,0} copy(%p.0)",
+                     "  %copy.2 = f32[2,3]{1,0} copy(%p.1)",
+                     "  %fusion.3 = u8[1024,912,912]{2,1,0} fusion(%copy.1), kind=kLoop"])
+    assert profile_mapping.large_copies(hlo, 64e6) == [hlo.splitlines()[0].strip()]
+
+
+@pytest.mark.parametrize("variant", ["split", "int32", "dedupe", "dedupe_split"])
+def test_pixel_write_variants_write_what_the_library_writes(variant):
+    """A wall 1.2 m ahead and a floor: most pixels share their cell with the pixel above or to
+    the left (the collisions the variants thin out); peaked random class probabilities."""
+    camera = Camera(height=24, width=32)
+    cfg = MapConfig(size=256)
+    rng = np.random.default_rng(0)
+    rows = np.arange(camera.height)[:, None] * np.ones((1, camera.width))
+    depth = np.where(rows < 14, 1.2, 1.2 - 0.05 * (rows - 13)).astype(np.float32)
+    depth[:, :5] = camera.max_depth  # some columns see nothing
+    probs = rng.dirichlet(np.full(cfg.num_classes + 1, 0.2), (camera.height, camera.width)).astype(np.float32)
+    pose = jnp.array([0.3, -0.2, 0.7], jnp.float32)
+    n = map2d.view_window(camera, cfg)
+    start = jnp.array([60, 70], jnp.int32)
+    win = jnp.asarray(rng.integers(0, 256, (n, n, cfg.num_channels)) * (rng.random((n, n, 1)) < 0.1), jnp.uint8)
+    args = (win, start, jnp.asarray(depth), jnp.asarray(probs), pose, camera, cfg)
+    ref = jax.jit(lambda *a: m2d_variants.LIB(*a, camera, cfg))(*args[:5])
+    out = jax.jit(lambda *a: m2d_variants.make_variant(variant)(*a, camera, cfg))(*args[:5])
+    assert int(jnp.sum(ref != win)) > 20  # the frame wrote something
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(ref))
