@@ -6,8 +6,8 @@
 Each variant replaces ``map2d._write_pixels`` (obstacle hits and the top-k classes of every
 pixel, max-written into the update window); the rest of ``update_map2d`` is the library's.
 ``none`` writes nothing (what the pixel write costs at all; its grid must differ). The others
-must leave the same grid as ``lib`` (a per-env digest of the whole grid after the timed
-updates is compared).
+must leave the same grid as the first variant (a per-env digest of the whole grid after the
+timed updates is compared); :func:`make_variant` lists them.
 """
 
 from __future__ import annotations
@@ -20,64 +20,23 @@ import jax.numpy as jnp
 
 import bench_common  # sibling module (experiments/ is on sys.path)
 from ecl_jax.mapping import map2d as map2d_lib
-from ecl_jax.mapping.map2d import FIRST_CLASS, OBSTACLE, _quantise, _top_classes, to_cell
-from ecl_jax.mapping.projection import hit_mask, map_points
+from ecl_jax.mapping.map2d import FIRST_CLASS, OBSTACLE, _drop_covered, _pixel_writes
 
 LIB = map2d_lib._write_pixels
 
 
-def _pixel_terms(win, start, depth, probs, pose, camera, cfg):
+def _scatter(win, cell, obstacle, semantic, top_k, top_q, acc_int32=False, split=False):
     n, kc = win.shape[0], win.shape[-1]
-    pts = map_points(depth, pose, camera)
-    local = to_cell(pts[..., :2], cfg) - start
-    inside = hit_mask(depth, camera) & jnp.all((local >= 0) & (local < n), axis=-1)
-    cell = local[..., 0] * n + local[..., 1]
-    z = pts[..., 2]
-    lo, hi = cfg.obstacle_heights
-    obstacle = inside & (z >= lo) & (z <= hi)
-    semantic = inside & (z <= cfg.semantic_max_height)
-    top_p, top_k = _top_classes(probs[..., :cfg.num_classes], cfg.semantic_topk)
-    top_q = _quantise(top_p)
-    sem_ok = semantic[..., None] & (top_q > 0)
-    return n, kc, cell, obstacle, sem_ok, top_k, top_q
-
-
-def _shifted(x, axis, fill):
-    """x moved one step along ``axis`` (row above / column left), ``fill`` at the edge."""
-    pad = [(0, 0)] * x.ndim
-    pad[axis] = (1, 0)
-    sl = [slice(None)] * x.ndim
-    sl[axis] = slice(0, x.shape[axis])
-    return jnp.pad(x, pad, constant_values=fill)[tuple(sl)]
-
-
-def _dedupe(cell, obstacle, sem_ok, top_k, top_q):
-    """Drops writes that the pixel above or to the left already covers (same cell, same class,
-    a value at least as large): the maximum per (cell, channel) is always kept."""
-    keep_obs, keep_sem = obstacle, sem_ok
-    for axis in (0, 1):
-        c2 = _shifted(cell, axis, -1)
-        o2 = _shifted(obstacle, axis, False)
-        keep_obs = keep_obs & ~(o2 & (c2 == cell))
-        k2, q2, s2 = _shifted(top_k, axis, -1), _shifted(top_q, axis, 0), _shifted(sem_ok, axis, False)
-        covered = jnp.any(s2[..., None, :] & (k2[..., None, :] == top_k[..., :, None])
-                          & (q2[..., None, :] >= top_q[..., :, None]), axis=-1) & (c2 == cell)[..., None]
-        keep_sem = keep_sem & ~covered
-    return keep_obs, keep_sem
-
-
-def _scatter(win, n, kc, cell, obstacle, sem_ok, top_k, top_q, acc_int32=False, split=False):
-    base = cell * kc
-    drop = n * n * kc
+    base, drop = cell * kc, n * n * kc
     obs_index = jnp.where(obstacle, base + OBSTACLE, drop).reshape(-1)
-    sem_index = jnp.where(sem_ok, base[..., None] + FIRST_CLASS + top_k, drop).reshape(-1)
+    sem_index = jnp.where(semantic, base[..., None] + FIRST_CLASS + top_k, drop).reshape(-1)
     flat = win.reshape(-1)
-    if acc_int32:
+    if acc_int32:  # a 32-bit word per cell and channel: the GPU's native atomic max, no CAS loop
         index = jnp.concatenate([obs_index, sem_index])
         value = jnp.concatenate([jnp.full(obs_index.size, 255, jnp.int32), top_q.reshape(-1).astype(jnp.int32)])
         acc = jnp.zeros(drop, jnp.int32).at[index].max(value, mode="drop")
         return jnp.maximum(flat, acc.astype(jnp.uint8)).reshape(n, n, kc)
-    if split:
+    if split:  # obstacles are all 255: a plain store, no max
         flat = flat.at[obs_index].set(jnp.uint8(255), mode="drop")
         return flat.at[sem_index].max(top_q.reshape(-1), mode="drop").reshape(n, n, kc)
     index = jnp.concatenate([obs_index, sem_index])
@@ -86,17 +45,22 @@ def _scatter(win, n, kc, cell, obstacle, sem_ok, top_k, top_q, acc_int32=False, 
 
 
 def make_variant(name):
+    """``lib``: the library's write (covered writes dropped, one uint8 max-scatter); ``none``;
+    ``plain``: every pixel's writes (the library before the drop); ``split``, ``int32``: the
+    plain writes scattered so; ``dedupe_split``, ``dedupe_int32``: the same after the drop."""
     if name == "lib":
         return LIB
     if name == "none":
         return lambda win, *a: win
+    if name not in ("plain", "split", "int32", "dedupe_split", "dedupe_int32"):
+        raise ValueError(f"variant {name!r}: must be one of lib, none, plain, split, int32, dedupe_split, dedupe_int32")
 
     def write(win, start, depth, probs, pose, camera, cfg):
-        n, kc, cell, obstacle, sem_ok, top_k, top_q = _pixel_terms(win, start, depth, probs, pose, camera, cfg)
-        if "dedupe" in name:
-            obstacle, sem_ok = _dedupe(cell, obstacle, sem_ok, top_k, top_q)
-        return _scatter(win, n, kc, cell, obstacle, sem_ok, top_k, top_q, acc_int32="int32" in name,
-                        split="split" in name)
+        cell, obstacle, semantic, top_k, top_q = _pixel_writes(win.shape[0], start, depth, probs, pose, camera, cfg)
+        if name.startswith("dedupe"):
+            obstacle, semantic = _drop_covered(cell, obstacle, semantic, top_k, top_q)
+        return _scatter(win, cell, obstacle, semantic, top_k, top_q, acc_int32=name.endswith("int32"),
+                        split=name.endswith("split"))
     return write
 
 
@@ -116,7 +80,7 @@ def main(argv=None) -> int:
     p.add_argument("--res", default="128x128")
     p.add_argument("--steps", type=int, default=8)
     p.add_argument("--scenes", type=int, default=5)
-    p.add_argument("--variants", default="lib,none,split,int32,dedupe,dedupe_split,lib")
+    p.add_argument("--variants", default="plain,lib,none,split,int32,dedupe_split,dedupe_int32,plain,lib")
     args = p.parse_args(argv)
     from ecl_jax.mapping.config import MapConfig
     from ecl_jax.perception.segmenter import make_segmenter
@@ -151,12 +115,12 @@ def main(argv=None) -> int:
         t = bench_common.time_steps(jax.jit(run, donate_argnums=0), m2, probs, steps=batch * steps, min_reps=5,
                                     thread=True)
         d = jax.device_get(jax.jit(digest)(t.state))
-        if name == "lib" and ref is None:
+        if ref is None:  # the first variant's grid is the reference
             ref = d
         same = "yes" if (d == ref).all() else "no"  # 'none' must read "no": the digest sees the writes
         rows.append((name, 1e6 * t.seconds / steps, t.steps_per_s, same))
         print(f"{name:14s} {1e3 * t.seconds / steps:8.3f} ms per batched update  {t.steps_per_s:12,.0f} updates/s  "
-              f"same grid as lib: {same}", flush=True)
+              f"same grid as the first: {same}", flush=True)
         del t
     map2d_lib._write_pixels = LIB
     print("\n| variant | ms per batched update | updates/s | same grid |\n|---|---|---|---|")
