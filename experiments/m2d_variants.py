@@ -20,9 +20,36 @@ import jax.numpy as jnp
 
 import bench_common  # sibling module (experiments/ is on sys.path)
 from ecl_jax.mapping import map2d as map2d_lib
-from ecl_jax.mapping.map2d import FIRST_CLASS, OBSTACLE, _drop_covered, _pixel_writes
+from ecl_jax.mapping.map2d import FIRST_CLASS, OBSTACLE, _pixel_writes
 
 LIB = map2d_lib._write_pixels
+
+
+def _shift(x: jax.Array, axis: int, fill) -> jax.Array:
+    """``x`` (H, W, ...) moved one pixel down (axis 0) or right (axis 1): each pixel sees the
+    value of the pixel above it or to its left; ``fill`` on the first row or column."""
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (1, 0)
+    return jax.lax.slice_in_dim(jnp.pad(x, pad, constant_values=fill), 0, x.shape[axis], axis=axis)
+
+
+def _drop_covered(cell, obstacle, semantic, top_k, top_q):
+    """The writes of :func:`_pixel_writes` less those that the pixel above or to the left
+    already makes: the same cell and, for a class, the same class with a value at least as
+    large. The maximum per (cell, channel) is always kept, so the map is the same. Walls and
+    floors put runs of neighbouring pixels into one cell, so this drops most writes (90-98% of
+    the obstacle ones and 80-90% of the class ones in 128x128 frames): on a GPU, XLA max-writes
+    a byte by a compare-and-swap loop on its 32-bit word, which serialises writes to one cell.
+    On the CPU it added about 1.5 s of compile time to each test program holding an M2D update,
+    so the library leaves it out until a GPU run shows what it gains."""
+    for axis in (0, 1):
+        same_cell = _shift(cell, axis, -1) == cell
+        obstacle = obstacle & ~(same_cell & _shift(obstacle, axis, False))
+        k2, q2, s2 = _shift(top_k, axis, -1), _shift(top_q, axis, 0), _shift(semantic, axis, False)
+        covered = jnp.any(s2[..., None, :] & (k2[..., None, :] == top_k[..., :, None])
+                          & (q2[..., None, :] >= top_q[..., :, None]), axis=-1)
+        semantic = semantic & ~(covered & same_cell[..., None])
+    return obstacle, semantic
 
 
 def _scatter(win, cell, obstacle, semantic, top_k, top_q, acc_int32=False, split=False):
@@ -45,15 +72,17 @@ def _scatter(win, cell, obstacle, semantic, top_k, top_q, acc_int32=False, split
 
 
 def make_variant(name):
-    """``lib``: the library's write (covered writes dropped, one uint8 max-scatter); ``none``;
-    ``plain``: every pixel's writes (the library before the drop); ``split``, ``int32``: the
-    plain writes scattered so; ``dedupe_split``, ``dedupe_int32``: the same after the drop."""
+    """``lib``: the library's write (every pixel's writes, one uint8 max-scatter); ``none``;
+    ``plain``: the same, rebuilt here from ``_pixel_writes``; ``split``, ``int32``: those writes
+    scattered so; ``dedupe``, ``dedupe_split``, ``dedupe_int32``: the same after
+    :func:`_drop_covered`."""
     if name == "lib":
         return LIB
     if name == "none":
         return lambda win, *a: win
-    if name not in ("plain", "split", "int32", "dedupe_split", "dedupe_int32"):
-        raise ValueError(f"variant {name!r}: must be one of lib, none, plain, split, int32, dedupe_split, dedupe_int32")
+    names = ("plain", "split", "int32", "dedupe", "dedupe_split", "dedupe_int32")
+    if name not in names:
+        raise ValueError(f"variant {name!r}: must be one of lib, none, {', '.join(names)}")
 
     def write(win, start, depth, probs, pose, camera, cfg):
         cell, obstacle, semantic, top_k, top_q = _pixel_writes(win.shape[0], start, depth, probs, pose, camera, cfg)
@@ -80,7 +109,7 @@ def main(argv=None) -> int:
     p.add_argument("--res", default="128x128")
     p.add_argument("--steps", type=int, default=8)
     p.add_argument("--scenes", type=int, default=5)
-    p.add_argument("--variants", default="plain,lib,none,split,int32,dedupe_split,dedupe_int32,plain,lib")
+    p.add_argument("--variants", default="lib,none,plain,split,int32,dedupe,dedupe_split,dedupe_int32,lib")
     args = p.parse_args(argv)
     from ecl_jax.mapping.config import MapConfig
     from ecl_jax.perception.segmenter import make_segmenter

@@ -248,38 +248,12 @@ def _pixel_writes(n: int, start: jax.Array, depth: jax.Array, probs: jax.Array, 
     return local[..., 0] * n + local[..., 1], obstacle, semantic, top_k, top_q
 
 
-def _shift(x: jax.Array, axis: int, fill) -> jax.Array:
-    """``x`` (H, W, ...) moved one pixel down (axis 0) or right (axis 1): each pixel sees the
-    value of the pixel above it or to its left; ``fill`` on the first row or column."""
-    pad = [(0, 0)] * x.ndim
-    pad[axis] = (1, 0)
-    return jax.lax.slice_in_dim(jnp.pad(x, pad, constant_values=fill), 0, x.shape[axis], axis=axis)
-
-
-def _drop_covered(cell, obstacle, semantic, top_k, top_q):
-    """The writes of :func:`_pixel_writes` less those that the pixel above or to the left
-    already makes: the same cell and, for a class, the same class with a value at least as
-    large. The maximum per (cell, channel) is always kept, so the map is the same. Walls and
-    floors put runs of neighbouring pixels into one cell, so this drops most writes (90-98% of
-    the obstacle ones and 80-90% of the class ones in 128x128 frames): on a GPU, XLA max-writes
-    a byte by a compare-and-swap loop on its 32-bit word, which serialises writes to one cell."""
-    for axis in (0, 1):
-        same_cell = _shift(cell, axis, -1) == cell
-        obstacle = obstacle & ~(same_cell & _shift(obstacle, axis, False))
-        k2, q2, s2 = _shift(top_k, axis, -1), _shift(top_q, axis, 0), _shift(semantic, axis, False)
-        covered = jnp.any(s2[..., None, :] & (k2[..., None, :] == top_k[..., :, None])
-                          & (q2[..., None, :] >= top_q[..., :, None]), axis=-1)
-        semantic = semantic & ~(covered & same_cell[..., None])
-    return obstacle, semantic
-
-
 def _write_pixels(win: jax.Array, start: jax.Array, depth: jax.Array, probs: jax.Array, pose: jax.Array,
                   camera: Camera, cfg: MapConfig) -> jax.Array:
     """The window ``win`` (n, n, K) uint8 at cell ``start`` with one frame's pixels max-written:
     obstacle hits and each pixel's ``semantic_topk`` classes (see the module docstring)."""
     n, kc = win.shape[0], win.shape[-1]
     cell, obstacle, semantic, top_k, top_q = _pixel_writes(n, start, depth, probs, pose, camera, cfg)
-    obstacle, semantic = _drop_covered(cell, obstacle, semantic, top_k, top_q)
     base, drop = cell * kc, n * n * kc  # index ``drop`` is out of bounds: the scatter skips it
     index = jnp.concatenate([jnp.where(obstacle, base + OBSTACLE, drop).reshape(-1),
                              jnp.where(semantic, base[..., None] + FIRST_CLASS + top_k, drop).reshape(-1)])
