@@ -104,6 +104,22 @@ def make_rollout(step: Callable, batch: int, steps: int, *, first_action: int = 
     return jax.jit(rollout, donate_argnums=0 if donate else ())
 
 
+def map2d_updates(obs: dict, camera, map_cfg, steps: int) -> Callable:
+    """A jitted ``run(maps, probs) -> maps`` (maps donated): ``steps`` M2D updates of a batch
+    of maps (B, ...) on the fixed frames ``obs`` (``depth``, ``pose``: (B, ...)) and class
+    probabilities ``probs`` (B, H, W, C + 1), threaded through ``jax.lax.scan``. The module's
+    ``update_map2d`` is looked up when ``run`` is traced (variants may replace its pieces)."""
+    from ecl_jax.mapping import map2d
+
+    def run(maps, probs):
+        def body(maps, _):
+            return jax.vmap(lambda m, d, q, pose: map2d.update_map2d(m, d, q, pose, camera, map_cfg))(
+                maps, obs["depth"], probs, obs["pose"]), None
+        return jax.lax.scan(body, maps, None, length=steps)[0]
+
+    return jax.jit(run, donate_argnums=0)
+
+
 # --------------------------------------------------------------------------------------
 # timing
 

@@ -40,7 +40,6 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str =
     from brax.envs.wrappers.training import VmapWrapper
 
     from ecl_jax.mapping import cloud as cloud_lib
-    from ecl_jax.mapping import map2d as map2d_lib
     from ecl_jax.mapping.config import CloudConfig, MapConfig
     from ecl_jax.mapping.neighbours import grid_pass, knn_brute, knn_grid
     from ecl_jax.mapping.wrapper import MappingWrapper
@@ -118,14 +117,8 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str =
             row["segment_per_s"] = timed("segment", jax.jit(vm_segment), jax.random.PRNGKey(3)).steps_per_s
             probs = jax.jit(jax.vmap(seg))(obs_b["semantic"], obs_b["depth"], jax.random.split(jax.random.PRNGKey(4), batch))
 
-            def vm_map2d(m2, probs):
-                def body(m2, _):
-                    return jax.vmap(lambda m, d, p, q: map2d_lib.update_map2d(m, d, p, q, env.camera, map_cfg))(
-                        m2, obs_b["depth"], probs, obs_b["pose"]), None
-                return jax.lax.scan(body, m2, None, length=steps)[0]
-
-            row["map2d_per_s"] = timed("map2d", jax.jit(vm_map2d, donate_argnums=0), maps["map2d"], probs,
-                                       thread=True).steps_per_s
+            row["map2d_per_s"] = timed("map2d", bench_common.map2d_updates(obs_b, env.camera, map_cfg, steps),
+                                       maps["map2d"], probs, thread=True).steps_per_s
             del maps
 
             def vm_map3d(w3, probs, key):

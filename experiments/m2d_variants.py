@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 import bench_common  # sibling module (experiments/ is on sys.path)
 from ecl_jax.mapping import map2d as map2d_lib
-from ecl_jax.mapping.map2d import FIRST_CLASS, OBSTACLE, _pixel_writes
+from ecl_jax.mapping.map2d import FIRST_CLASS, OBSTACLE, _max_write, _pixel_writes
 
 LIB = map2d_lib._write_pixels
 
@@ -52,44 +52,47 @@ def _drop_covered(cell, obstacle, semantic, top_k, top_q):
     return obstacle, semantic
 
 
-def _scatter(win, cell, obstacle, semantic, top_k, top_q, acc_int32=False, split=False):
+def _scatter(win, cell, obstacle, semantic, top_k, top_q, how: str):
+    """The writes scattered ``how``: ``max`` (the library's :func:`_max_write`), ``split``
+    (obstacles, all 255, by a plain store; classes by max) or ``int32`` (max into a 32-bit word
+    per cell and channel, the GPU's native atomic max with no compare-and-swap loop)."""
+    if how == "max":
+        return _max_write(win, cell, obstacle, semantic, top_k, top_q)
     n, kc = win.shape[0], win.shape[-1]
     base, drop = cell * kc, n * n * kc
     obs_index = jnp.where(obstacle, base + OBSTACLE, drop).reshape(-1)
     sem_index = jnp.where(semantic, base[..., None] + FIRST_CLASS + top_k, drop).reshape(-1)
     flat = win.reshape(-1)
-    if acc_int32:  # a 32-bit word per cell and channel: the GPU's native atomic max, no CAS loop
-        index = jnp.concatenate([obs_index, sem_index])
-        value = jnp.concatenate([jnp.full(obs_index.size, 255, jnp.int32), top_q.reshape(-1).astype(jnp.int32)])
-        acc = jnp.zeros(drop, jnp.int32).at[index].max(value, mode="drop")
-        return jnp.maximum(flat, acc.astype(jnp.uint8)).reshape(n, n, kc)
-    if split:  # obstacles are all 255: a plain store, no max
+    if how == "split":
         flat = flat.at[obs_index].set(jnp.uint8(255), mode="drop")
         return flat.at[sem_index].max(top_q.reshape(-1), mode="drop").reshape(n, n, kc)
     index = jnp.concatenate([obs_index, sem_index])
-    value = jnp.concatenate([jnp.full(obs_index.size, 255, jnp.uint8), top_q.reshape(-1)])
-    return flat.at[index].max(value, mode="drop").reshape(n, n, kc)
+    value = jnp.concatenate([jnp.full(obs_index.size, 255, jnp.int32), top_q.reshape(-1).astype(jnp.int32)])
+    acc = jnp.zeros(drop, jnp.int32).at[index].max(value, mode="drop")
+    return jnp.maximum(flat, acc.astype(jnp.uint8)).reshape(n, n, kc)
+
+
+VARIANTS = ("lib", "none", "split", "int32", "dedupe", "dedupe_split", "dedupe_int32")
 
 
 def make_variant(name):
-    """``lib``: the library's write (every pixel's writes, one uint8 max-scatter); ``none``;
-    ``plain``: the same, rebuilt here from ``_pixel_writes``; ``split``, ``int32``: those writes
-    scattered so; ``dedupe``, ``dedupe_split``, ``dedupe_int32``: the same after
-    :func:`_drop_covered`."""
+    """``lib``: the library's write (every pixel's writes, one uint8 max-scatter); ``none``: no
+    write; ``split``, ``int32``: the same writes scattered so (:func:`_scatter`); ``dedupe``,
+    ``dedupe_split``, ``dedupe_int32``: the same after :func:`_drop_covered`."""
+    if name not in VARIANTS:
+        raise ValueError(f"variant {name!r}: must be one of {', '.join(VARIANTS)}")
     if name == "lib":
         return LIB
     if name == "none":
         return lambda win, *a: win
-    names = ("plain", "split", "int32", "dedupe", "dedupe_split", "dedupe_int32")
-    if name not in names:
-        raise ValueError(f"variant {name!r}: must be one of lib, none, {', '.join(names)}")
+    how = name.removeprefix("dedupe").strip("_") or "max"
 
     def write(win, start, depth, probs, pose, camera, cfg):
-        cell, obstacle, semantic, top_k, top_q = _pixel_writes(win.shape[0], start, depth, probs, pose, camera, cfg)
+        writes = _pixel_writes(win.shape[0], start, depth, probs, pose, camera, cfg)
         if name.startswith("dedupe"):
-            obstacle, semantic = _drop_covered(cell, obstacle, semantic, top_k, top_q)
-        return _scatter(win, cell, obstacle, semantic, top_k, top_q, acc_int32=name.endswith("int32"),
-                        split=name.endswith("split"))
+            cell, obstacle, semantic, top_k, top_q = writes
+            writes = (cell, *_drop_covered(cell, obstacle, semantic, top_k, top_q), top_k, top_q)
+        return _scatter(win, *writes, how=how)
     return write
 
 
@@ -109,7 +112,7 @@ def main(argv=None) -> int:
     p.add_argument("--res", default="128x128")
     p.add_argument("--steps", type=int, default=8)
     p.add_argument("--scenes", type=int, default=5)
-    p.add_argument("--variants", default="lib,none,plain,split,int32,dedupe,dedupe_split,dedupe_int32,lib")
+    p.add_argument("--variants", default="lib,none,split,int32,dedupe,dedupe_split,dedupe_int32,lib")
     args = p.parse_args(argv)
     from ecl_jax.mapping.config import MapConfig
     from ecl_jax.perception.segmenter import make_segmenter
@@ -120,41 +123,34 @@ def main(argv=None) -> int:
     env = bench_common.make_env(args.scenes, (h, w))
     cfg = MapConfig()
     seg = make_segmenter("noisy")
-    keys = bench_common.batch_keys(batch)
-    plain = wrap_for_training(env)
-    state = jax.jit(plain.reset)(keys)
+    env_batched = wrap_for_training(env)
+    state = jax.jit(env_batched.reset)(bench_common.batch_keys(batch))
     # A few random steps in, so the frames are not all start views.
-    state = bench_common.make_rollout(plain.step, batch, 5)(state, jax.random.PRNGKey(7))
-    obs = state.obs
+    obs = bench_common.make_rollout(env_batched.step, batch, 5)(state, jax.random.PRNGKey(7)).obs
     del state
     probs = jax.jit(jax.vmap(seg))(obs["semantic"], obs["depth"], jax.random.split(jax.random.PRNGKey(4), batch))
     print(f"# device {jax.devices()[0].device_kind}; batch {batch}, {h}x{w}, {steps} updates per call", flush=True)
     rows, ref = [], None
-    for name in args.variants.split(","):
-        mod = map2d_lib
-        mod._write_pixels = make_variant(name)
-
-        def run(m2, probs):
-            def body(m2, _):
-                return jax.vmap(lambda m, d, q, pose: mod.update_map2d(m, d, q, pose, env.camera, cfg))(
-                    m2, obs["depth"], probs, obs["pose"]), None
-            return jax.lax.scan(body, m2, None, length=steps)[0]
-
-        m2 = jax.jit(jax.vmap(lambda _: map2d_lib.init_map2d(cfg)))(jnp.arange(batch))
-        t = bench_common.time_steps(jax.jit(run, donate_argnums=0), m2, probs, steps=batch * steps, min_reps=5,
-                                    thread=True)
-        d = jax.device_get(jax.jit(digest)(t.state))
-        if ref is None:  # the first variant's grid is the reference
-            ref = d
-        same = "yes" if (d == ref).all() else "no"  # 'none' must read "no": the digest sees the writes
-        rows.append((name, 1e6 * t.seconds / steps, t.steps_per_s, same))
-        print(f"{name:14s} {1e3 * t.seconds / steps:8.3f} ms per batched update  {t.steps_per_s:12,.0f} updates/s  "
-              f"same grid as the first: {same}", flush=True)
-        del t
-    map2d_lib._write_pixels = LIB
+    try:
+        for name in args.variants.split(","):
+            map2d_lib._write_pixels = make_variant(name)  # read by update_map2d when it is traced
+            m2 = jax.jit(jax.vmap(lambda _: map2d_lib.init_map2d(cfg)))(jnp.arange(batch))
+            t = bench_common.time_steps(bench_common.map2d_updates(obs, env.camera, cfg, steps), m2, probs,
+                                        steps=batch * steps, min_reps=5, thread=True)
+            d = jax.device_get(jax.jit(digest)(t.state))
+            if ref is None:  # the first variant's grid is the reference
+                ref = d
+            same = "yes" if (d == ref).all() else "no"  # 'none' must read "no": the digest sees the writes
+            ms = 1e3 * t.seconds / steps
+            rows.append((name, ms, t.steps_per_s, same))
+            print(f"{name:14s} {ms:8.3f} ms per batched update  {t.steps_per_s:12,.0f} updates/s  "
+                  f"same grid as the first: {same}", flush=True)
+            del t
+    finally:
+        map2d_lib._write_pixels = LIB
     print("\n| variant | ms per batched update | updates/s | same grid |\n|---|---|---|---|")
-    for name, us, ups, same in rows:
-        print(f"| {name} | {us / 1e3:.3f} | {ups:,.0f} | {same} |")
+    for name, ms, ups, same in rows:
+        print(f"| {name} | {ms:.3f} | {ups:,.0f} | {same} |")
     return 0
 
 

@@ -132,33 +132,34 @@ def device_op_times(trace_dir: str) -> dict[str, float]:
     return dict(totals)
 
 
-def profile(name: str, jitted, args, *, steps: int, thread: bool, trace_calls: int, top: int, out_dir: str):
-    """Times and traces one program; prints its top ops per env step. Returns (ms per step, next args)."""
+def profile(name: str, jitted, args, *, steps: int, thread: bool, trace_calls: int, top: int, out_dir: str) -> float:
+    """Times and traces one program (``steps`` env steps per call); prints its top ops per env
+    step and writes its optimised HLO to ``out_dir``. Returns the timed us per env step."""
     t = bench_common.time_steps(jitted, *args, steps=steps, min_reps=3, thread=thread)
-    args = (t.state,) + tuple(args[1:]) if thread else args
+    if thread:
+        args = (t.state,) + tuple(args[1:])
     hlo = t.compiled.as_text()
     with open(os.path.join(out_dir, f"{name}.hlo.txt"), "w") as f:
         f.write(hlo)
     trace_dir = tempfile.mkdtemp(prefix=f"trace_{name}_")
     with jax.profiler.trace(trace_dir):
         for _ in range(trace_calls):
-            outs = t.compiled(*args)
-            jax.block_until_ready(outs)
+            outs = jax.block_until_ready(t.compiled(*args))
             if thread:
                 args = (outs,) + tuple(args[1:])
     times = device_op_times(trace_dir)
-    per_step_ms = 1e3 * t.seconds / steps
-    traced_ms = sum(times.values()) / 1e6 / trace_calls / steps
-    print(f"\n## {name}: {per_step_ms * 1e3:.2f} us per env step timed ({t.steps_per_s:,.0f} steps/s, compile "
-          f"{t.compile_s:.1f} s); device ops traced {traced_ms * 1e3:.2f} us per env step", flush=True)
+    total_ns = max(sum(times.values()), 1)
+    per_step_us = 1e6 * t.seconds / steps
+    print(f"\n## {name}: {per_step_us:.2f} us per env step timed ({t.steps_per_s:,.0f} steps/s, compile "
+          f"{t.compile_s:.1f} s); device ops traced {total_ns / 1e3 / trace_calls / steps:.2f} us per env step",
+          flush=True)
     sources = op_sources(hlo)
     print(f"{'us/step':>9} {'share':>6}  op  (source)")
     for op, ns in sorted(times.items(), key=lambda kv: -kv[1])[:top]:
-        us = ns / 1e3 / trace_calls / steps
-        print(f"{us:9.3f} {100 * ns / max(sum(times.values()), 1):5.1f}%  {op[:48]}  ({sources.get(op, '?')})")
+        print(f"{ns / 1e3 / trace_calls / steps:9.3f} {100 * ns / total_ns:5.1f}%  {op[:48]}  ({sources.get(op, '?')})")
     for line in large_copies(hlo, 64e6):
         print(f"  large copy: {line}")
-    return per_step_ms, args
+    return per_step_us
 
 
 def main(argv=None) -> int:
@@ -197,32 +198,26 @@ def main(argv=None) -> int:
           f"map {map_cfg.size}^2 x {map_cfg.num_channels}", flush=True)
     os.makedirs(args.out, exist_ok=True)
     common = dict(steps=batch * steps, trace_calls=args.trace_calls, top=args.top, out_dir=args.out)
-    ms = {}
+    us = {}
     plain = wrap_for_training(env)
     state = jax.jit(plain.reset)(keys)
     obs = state.obs
     if "env" in programs:
-        ms["env"], _ = profile("env", bench_common.make_rollout(plain.step, batch, steps), (state, jax.random.PRNGKey(1)),
-                               thread=False, **common)
+        us["env"] = profile("env", bench_common.make_rollout(plain.step, batch, steps), (state, jax.random.PRNGKey(1)),
+                            thread=False, **common)
     del state
     mapped = VmapWrapper(mapper)
     if "mapped" in programs:
         mstate = jax.jit(mapped.reset)(keys)
-        ms["mapped"], _ = profile("mapped", bench_common.make_rollout(mapped.step, batch, steps, donate=True),
-                                  (mstate, jax.random.PRNGKey(1)), thread=True, **common)
+        us["mapped"] = profile("mapped", bench_common.make_rollout(mapped.step, batch, steps, donate=True),
+                               (mstate, jax.random.PRNGKey(1)), thread=True, **common)
         del mstate
     if "map2d" in programs:
         probs = jax.jit(jax.vmap(seg))(obs["semantic"], obs["depth"], jax.random.split(jax.random.PRNGKey(4), batch))
         m2 = jax.jit(jax.vmap(lambda _: map2d_lib.init_map2d(map_cfg)))(jax.numpy.arange(batch))
-
-        def map2d_only(m2, probs):
-            def body(m2, _):
-                return jax.vmap(lambda m, d, q, pose: map2d_lib.update_map2d(m, d, q, pose, env.camera, map_cfg))(
-                    m2, obs["depth"], probs, obs["pose"]), None
-            return jax.lax.scan(body, m2, None, length=steps)[0]
-
-        ms["map2d"], _ = profile("map2d", jax.jit(map2d_only, donate_argnums=0), (m2, probs), thread=True, **common)
-    print("\n# summary (us per env step): " + ", ".join(f"{k} {v * 1e3:.2f}" for k, v in ms.items()))
+        us["map2d"] = profile("map2d", bench_common.map2d_updates(obs, env.camera, map_cfg, steps), (m2, probs),
+                              thread=True, **common)
+    print("\n# summary (us per env step): " + ", ".join(f"{k} {v:.2f}" for k, v in us.items()))
     return 0
 
 

@@ -252,8 +252,13 @@ def _write_pixels(win: jax.Array, start: jax.Array, depth: jax.Array, probs: jax
                   camera: Camera, cfg: MapConfig) -> jax.Array:
     """The window ``win`` (n, n, K) uint8 at cell ``start`` with one frame's pixels max-written:
     obstacle hits and each pixel's ``semantic_topk`` classes (see the module docstring)."""
+    return _max_write(win, *_pixel_writes(win.shape[0], start, depth, probs, pose, camera, cfg))
+
+
+def _max_write(win: jax.Array, cell: jax.Array, obstacle: jax.Array, semantic: jax.Array, top_k: jax.Array,
+               top_q: jax.Array) -> jax.Array:
+    """``win`` (n, n, K) with the writes of :func:`_pixel_writes` max-scattered into it."""
     n, kc = win.shape[0], win.shape[-1]
-    cell, obstacle, semantic, top_k, top_q = _pixel_writes(n, start, depth, probs, pose, camera, cfg)
     base, drop = cell * kc, n * n * kc  # index ``drop`` is out of bounds: the scatter skips it
     index = jnp.concatenate([jnp.where(obstacle, base + OBSTACLE, drop).reshape(-1),
                              jnp.where(semantic, base[..., None] + FIRST_CLASS + top_k, drop).reshape(-1)])
