@@ -58,6 +58,69 @@ def test_resnet_bfloat16_compute_matches_float32():
         models.make_resnet("resnet18", dtype="float16")
 
 
+@pytest.mark.parametrize("kernel, strides, padding", [
+    ((3, 3), (1, 1), "SAME"), ((3, 3), (2, 2), "SAME"), ((1, 1), (2, 2), "VALID"),
+    ((7, 7), (2, 2), ((3, 3), (3, 3))), ((3, 2), (1, 2), ((0, 1), (2, -1)))])
+def test_conv_with_explicit_grad_matches_xla_conv_and_its_gradients(kernel, strides, padding):
+    """The CPU convolution against lax.conv_general_dilated: the output and both gradients, for
+    strides, odd kernels, and explicit or negative pads."""
+    from jax import lax
+
+    from ecl_jax.models.conv import conv_with_explicit_grad
+
+    k1, k2, k3 = jax.random.split(KEY, 3)
+    x = jax.random.normal(k1, (2, 9, 10, 3))
+    w = jax.random.normal(k2, kernel + (3, 5))
+    dims = ("NHWC", "HWIO", "NHWC")
+
+    def value_and_grads(conv):
+        def f(x, w):
+            y = conv(x, w, strides, padding, dimension_numbers=dims)
+            return jnp.sum(y * jax.random.normal(k3, y.shape)), y
+        return jax.jit(jax.value_and_grad(f, argnums=(0, 1), has_aux=True))(x, w)
+
+    (_, want), want_grads = value_and_grads(lax.conv_general_dilated)
+    (_, got), got_grads = value_and_grads(conv_with_explicit_grad)
+    np.testing.assert_array_equal(got, want)                     # the forward pass is XLA's own
+    for g, h in zip(got_grads, want_grads):
+        assert g.shape == h.shape
+        np.testing.assert_allclose(g, h, rtol=1e-5, atol=1e-4)
+    # Grouped (or dilated) convolutions go to XLA's convolution unchanged.
+    grouped = conv_with_explicit_grad(x, w[..., :1, :3], strides, padding, dimension_numbers=dims,
+                                      feature_group_count=3)
+    np.testing.assert_array_equal(grouped, lax.conv_general_dilated(
+        x, w[..., :1, :3], strides, padding, dimension_numbers=dims, feature_group_count=3))
+
+
+def test_resnet_gradient_in_a_loop_has_no_convolution_gradient_on_cpu():
+    """Inside a scan XLA's CPU backend runs JAX's own convolution gradients in slow layouts;
+    with ``conv="auto"`` the program's only convolutions are the forward ones, one per layer,
+    in the layout of the fast kernel. Parameters, output and gradient steps are those of XLA's
+    convolution."""
+    x = jax.random.uniform(KEY, (2, 16, 16, 3))
+    nets = {impl: models.ResNet(stage_sizes=(1, 1), width=4, num_groups=2, small_stem=True, conv=impl)
+            for impl in ("auto", "xla")}
+    params = {impl: jax.jit(net.init)(KEY, x) for impl, net in nets.items()}
+    jax.tree.map(np.testing.assert_array_equal, params["auto"], params["xla"])
+    layers = sum(1 for path, _ in jax.tree_util.tree_leaves_with_path(params["auto"]) if "kernel" in str(path[-1]))
+
+    def two_steps(net):
+        grad = jax.grad(lambda p: jnp.sum(net.apply(p, x) ** 2))
+        step = lambda p, _: (jax.tree.map(lambda a, g: a - 1e-3 * g, p, grad(p)), None)
+        return jax.jit(lambda p: jax.lax.scan(step, p, None, length=2)[0])
+
+    convs = {}
+    for impl, net in nets.items():
+        hlo = two_steps(net).lower(params["auto"]).compile().as_text()
+        convs[impl] = [line for line in hlo.splitlines() if " convolution(" in line]
+    assert len(convs["auto"]) == layers and len(convs["xla"]) > layers, (layers, len(convs["xla"]))
+    assert all("dim_labels=b01f_01io->b01f" in line for line in convs["auto"]), convs["auto"]
+    stepped = {impl: two_steps(net)(params["auto"]) for impl, net in nets.items()}
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), stepped["auto"], stepped["xla"])
+    with pytest.raises(ValueError, match="conv='cudnn'"):
+        models.ResNet(stage_sizes=(1,), width=4, conv="cudnn").init(KEY, x)
+
+
 def test_make_resnet_unknown_name():
     with pytest.raises(ValueError, match="resnet34"):
         models.make_resnet("resnet34")

@@ -227,8 +227,9 @@ def test_batch_composition_and_no_recompilation(house_frames):
 
 def test_culling_and_mode_do_not_change_images(zoo, zoo_frames):
     camera, frames = zoo_frames
-    # Also the other evaluation mode: neither may change a pixel.
-    config = RenderConfig(cull=False, mode="reduce")
+    # Also the other evaluation mode ("auto" picks one per backend): neither may change a pixel.
+    other = {"reduce": "unroll", "unroll": "reduce"}[RenderConfig().resolved_mode()]
+    config = RenderConfig(cull=False, mode=other)
     render = jax.jit(jax.vmap(make_renderer(camera, zoo.geometry.geom_type, config), in_axes=(None, 0)))
     full = jax.tree.map(np.asarray, render(zoo.geometry, jnp.asarray(zoo.poses)))
     for name in ("geom", "semantic", "instance"):

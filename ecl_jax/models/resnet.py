@@ -12,6 +12,10 @@ last feature map ``[B, H / 32, W / 32, D]`` with ``pool=False``, always float32.
 ``dtype`` is the compute dtype of the convolutions and norms (``jnp.bfloat16`` for mixed
 precision on GPUs/TPUs: parameters stay float32, GroupNorm statistics are taken in float32,
 the output is cast back to float32).
+
+``conv`` picks how the convolutions are computed (:mod:`ecl_jax.models.conv`): ``"auto"``
+(on the CPU, XLA's convolution with a gradient that is fast inside loops; XLA's own elsewhere),
+``"xla"`` or ``"explicit_grad"``. The parameters are the same for all three.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ from typing import Any, Callable, Sequence
 
 import flax.linen as nn
 import jax.numpy as jnp
+
+from ecl_jax.models.conv import conv_function
 
 
 def _groups(features: int, num_groups: int) -> int:
@@ -38,6 +44,12 @@ def _group_norm(features: int, num_groups: int, zero_scale: bool = False,
     return nn.GroupNorm(num_groups=_groups(features, num_groups), scale_init=scale_init, dtype=dtype)
 
 
+def conv_without_bias(dtype: Any = jnp.float32, impl: str = "auto") -> Callable[..., nn.Conv]:
+    """``nn.Conv`` without bias, computing in ``dtype``, its convolution ``impl``'s
+    (:func:`ecl_jax.models.conv.conv_function`)."""
+    return functools.partial(nn.Conv, use_bias=False, dtype=dtype, conv_general_dilated=conv_function(impl))
+
+
 class BasicBlock(nn.Module):
     """Two 3x3 convolutions with a residual connection (ResNet-18/34)."""
 
@@ -45,19 +57,20 @@ class BasicBlock(nn.Module):
     strides: int = 1
     num_groups: int = 32
     dtype: Any = jnp.float32
+    conv: str = "auto"
     expansion = 1
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        Conv = conv_without_bias(self.dtype, self.conv)
         residual = x
-        y = nn.Conv(self.features, (3, 3), (self.strides, self.strides), use_bias=False, dtype=self.dtype)(x)
+        y = Conv(self.features, (3, 3), (self.strides, self.strides))(x)
         y = nn.relu(_group_norm(self.features, self.num_groups, dtype=self.dtype)(y))
-        y = nn.Conv(self.features, (3, 3), use_bias=False, dtype=self.dtype)(y)
+        y = Conv(self.features, (3, 3))(y)
         # A zero scale on the last norm starts each block as the identity map.
         y = _group_norm(self.features, self.num_groups, zero_scale=True, dtype=self.dtype)(y)
         if residual.shape != y.shape:
-            residual = nn.Conv(self.features, (1, 1), (self.strides, self.strides),
-                               use_bias=False, dtype=self.dtype, name="proj")(residual)
+            residual = Conv(self.features, (1, 1), (self.strides, self.strides), name="proj")(residual)
             residual = _group_norm(self.features, self.num_groups, dtype=self.dtype)(residual)
         return nn.relu(residual + y)
 
@@ -69,21 +82,22 @@ class BottleneckBlock(nn.Module):
     strides: int = 1
     num_groups: int = 32
     dtype: Any = jnp.float32
+    conv: str = "auto"
     expansion = 4
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        Conv = conv_without_bias(self.dtype, self.conv)
         out = self.features * self.expansion
         residual = x
-        y = nn.Conv(self.features, (1, 1), use_bias=False, dtype=self.dtype)(x)
+        y = Conv(self.features, (1, 1))(x)
         y = nn.relu(_group_norm(self.features, self.num_groups, dtype=self.dtype)(y))
-        y = nn.Conv(self.features, (3, 3), (self.strides, self.strides), use_bias=False, dtype=self.dtype)(y)
+        y = Conv(self.features, (3, 3), (self.strides, self.strides))(y)
         y = nn.relu(_group_norm(self.features, self.num_groups, dtype=self.dtype)(y))
-        y = nn.Conv(out, (1, 1), use_bias=False, dtype=self.dtype)(y)
+        y = Conv(out, (1, 1))(y)
         y = _group_norm(out, self.num_groups, zero_scale=True, dtype=self.dtype)(y)
         if residual.shape != y.shape:
-            residual = nn.Conv(out, (1, 1), (self.strides, self.strides), use_bias=False, dtype=self.dtype,
-                               name="proj")(residual)
+            residual = Conv(out, (1, 1), (self.strides, self.strides), name="proj")(residual)
             residual = _group_norm(out, self.num_groups, dtype=self.dtype)(residual)
         return nn.relu(residual + y)
 
@@ -99,6 +113,7 @@ class ResNet(nn.Module):
         small_stem: 3x3 stride-1 stem without max-pool, for small images (e.g. 32x32 in tests).
         pool: global average pooling to ``[B, D]``; else the feature map is returned.
         dtype: compute dtype (``jnp.float32`` or ``jnp.bfloat16``); parameters stay float32.
+        conv: ``"auto"``, ``"xla"`` or ``"explicit_grad"`` (see the module docstring).
     """
 
     stage_sizes: Sequence[int]
@@ -108,24 +123,25 @@ class ResNet(nn.Module):
     small_stem: bool = False
     pool: bool = True
     dtype: Any = jnp.float32
+    conv: str = "auto"
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
         """``x: [B, H, W, C]`` -> ``[B, D]`` (or ``[B, h, w, D]`` when ``pool=False``)."""
+        Conv = conv_without_bias(self.dtype, self.conv)
         x = x.astype(self.dtype)
         if self.small_stem:
-            x = nn.Conv(self.width, (3, 3), use_bias=False, dtype=self.dtype, name="stem")(x)
+            x = Conv(self.width, (3, 3), name="stem")(x)
             x = nn.relu(_group_norm(self.width, self.num_groups, dtype=self.dtype)(x))
         else:
-            x = nn.Conv(self.width, (7, 7), (2, 2), padding=[(3, 3), (3, 3)], use_bias=False,
-                        dtype=self.dtype, name="stem")(x)
+            x = Conv(self.width, (7, 7), (2, 2), padding=[(3, 3), (3, 3)], name="stem")(x)
             x = nn.relu(_group_norm(self.width, self.num_groups, dtype=self.dtype)(x))
             x = nn.max_pool(x, (3, 3), strides=(2, 2), padding="SAME")
         for i, num_blocks in enumerate(self.stage_sizes):
             for j in range(num_blocks):
                 strides = 2 if i > 0 and j == 0 else 1
                 x = self.block_cls(features=self.width * 2**i, strides=strides,
-                                   num_groups=self.num_groups, dtype=self.dtype)(x)
+                                   num_groups=self.num_groups, dtype=self.dtype, conv=self.conv)(x)
         x = x.astype(jnp.float32)
         if self.pool:
             x = jnp.mean(x, axis=(-3, -2))

@@ -16,7 +16,7 @@ from typing import Sequence
 import flax.linen as nn
 import jax.numpy as jnp
 
-from ecl_jax.models.resnet import _group_norm
+from ecl_jax.models.resnet import _group_norm, conv_without_bias
 
 
 class DownBlock(nn.Module):
@@ -24,11 +24,12 @@ class DownBlock(nn.Module):
 
     features: int
     num_groups: int = 8
+    conv: str = "auto"
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
         for _ in range(2):
-            x = nn.Conv(self.features, (3, 3), use_bias=False)(x)
+            x = conv_without_bias(impl=self.conv)(self.features, (3, 3))(x)
             x = nn.relu(_group_norm(self.features, self.num_groups)(x))
         return x
 
@@ -43,12 +44,15 @@ class UNetEncoder(nn.Module):
       output: ``"flatten"`` keeps the spatial layout of the last map (``D = (X/16)^2 c_4``),
         ``"mean"`` averages it away (``D = c_4``).
       out_features: if set, a final Dense layer maps the feature to this width.
+      conv: how the convolutions are computed, ``"auto"``, ``"xla"`` or ``"explicit_grad"``
+        (:func:`ecl_jax.models.conv.conv_function`).
     """
 
     features: Sequence[int] = (32, 64, 128, 256)
     num_groups: int = 8
     output: str = "flatten"
     out_features: int | None = None
+    conv: str = "auto"
 
     @nn.compact
     def __call__(self, maps: jnp.ndarray, return_skips: bool = False):
@@ -59,7 +63,7 @@ class UNetEncoder(nn.Module):
         x = maps.astype(jnp.float32)
         skips = []
         for i, width in enumerate(self.features):
-            x = DownBlock(width, self.num_groups, name=f"down_{i}")(x)
+            x = DownBlock(width, self.num_groups, self.conv, name=f"down_{i}")(x)
             skips.append(x)
             x = nn.max_pool(x, (2, 2), strides=(2, 2))
         if self.output == "mean":

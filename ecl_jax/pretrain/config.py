@@ -20,7 +20,8 @@ from typing import Any
 
 import ml_collections
 
-from ecl_jax.models import resnet
+from ecl_jax.models import conv as conv_impls, resnet
+from ecl_jax.render import raycast
 from ecl_jax.rl import configs as rl_configs
 
 EXPLORE_MODES = ("e2cl", "random")
@@ -29,6 +30,8 @@ SEGMENTERS = ("oracle", "noisy")
 RESNETS = tuple(resnet.RESNETS)        # model.resnet
 RV_FRAMES = ("next", "current")        # ecl.rv_frame
 DTYPES = tuple(resnet.DTYPES)          # model.dtype (F_theta compute dtype)
+CONVS = conv_impls.CONV_IMPLS          # model.conv
+RENDER_MODES = raycast.RENDER_MODES    # env.render_mode (RenderConfig.mode)
 PRESETS = ("paper", "tiny", "small")
 
 
@@ -65,6 +68,7 @@ def default_config() -> ml_collections.ConfigDict:
     e.explored_range = 5.0              # m, how far a ray counts a cell as seen
     e.texture_cell = 0.0                # m, world-fixed albedo noise (RenderConfig); 0 = flat shading
     e.texture_contrast = 0.4            # its strength: colours scaled by factors in [1 - this, 1]
+    e.render_mode = "auto"              # RenderConfig.mode; "auto": "reduce" on the CPU (faster compiles)
 
     cfg.model = ml_collections.ConfigDict()
     m = cfg.model
@@ -75,6 +79,7 @@ def default_config() -> ml_collections.ConfigDict:
     m.num_groups = 32                   # GroupNorm groups
     m.small_stem = -1                   # 1: 3x3 stride-1 stem, 0: standard, -1: auto (< 64 px)
     m.dtype = "float32"                 # F_theta's compute dtype; "bfloat16": mixed precision
+    m.conv = "auto"                     # "auto": XLA's convolution, with a loop-safe gradient on the CPU
     m.policy_hidden = (256,)            # pi_theta's MLP over F_theta's features
     m.ba_hidden = (512,)                # BA head (shared over the l actions of a window)
     m.action_embed = (32, 32)           # a_hat = MLP(one_hot(a)) (Eq. 2)
@@ -198,11 +203,13 @@ def validate(cfg: ml_collections.ConfigDict, num_devices: int = 1) -> None:
            "in [0, 10] m (0: flat shading)")
     _check(_num(e.texture_contrast) and 0 <= e.texture_contrast <= 1, "env.texture_contrast",
            e.texture_contrast, "in [0, 1]")
+    _check(e.render_mode in RENDER_MODES, "env.render_mode", e.render_mode, f"one of {RENDER_MODES}")
     _check(m.resnet in RESNETS, "model.resnet", m.resnet, f"one of {RESNETS}")
     for name in ("width", "num_groups", "proj_hidden", "embed_dim", "grid"):
         _check(_int(m[name]) and m[name] > 0, f"model.{name}", m[name], "an int > 0")
     _check(m.small_stem in (-1, 0, 1), "model.small_stem", m.small_stem, "-1 (auto), 0 or 1")
     _check(m.dtype in DTYPES, "model.dtype", m.dtype, f"one of {tuple(DTYPES)}")
+    _check(m.conv in CONVS, "model.conv", m.conv, f"one of {CONVS}")
     for name in ("policy_hidden", "ba_hidden", "action_embed", "pointnet", "stage_sizes"):
         v = m[name]
         empty_ok = name in ("policy_hidden", "stage_sizes")

@@ -215,7 +215,8 @@ def build_env(cfg, progress: bool = False) -> ExplorationEnv:
                                  pool_fingerprint=pool.fingerprint)
     env_cfg = EnvConfig(height=e.height, width=e.width, max_steps=e.max_steps,
                         min_visible_pixels=min(16, e.height * e.width))
-    render_cfg = RenderConfig(texture_cell=float(e.texture_cell), texture_contrast=float(e.texture_contrast))
+    render_cfg = RenderConfig(texture_cell=float(e.texture_cell), texture_contrast=float(e.texture_contrast),
+                              mode=e.render_mode)
     base = AutoResetWrapper(ObjectNavEnv(pool, episodes, env_cfg, render_cfg))
     return ExplorationEnv(base, make_segmenter(e.segmenter), e.points_per_frame, e.area_cell,
                           e.explored_range, coverage_reward=cfg.ecl.coverage_reward)

@@ -61,11 +61,13 @@ class VisualEncoder(nn.Module):
     stage_sizes: Sequence[int] = ()      # () = the named ResNet's blocks per stage
     grid: int = 2
     dtype: str = "float32"               # compute dtype of the ResNet ("bfloat16": mixed precision)
+    conv: str = "auto"                   # how the convolutions are computed (ecl_jax.models.conv)
 
     def setup(self):
         extra = {"stage_sizes": tuple(self.stage_sizes)} if self.stage_sizes else {}
         self.trunk = make_resnet(self.resnet, width=self.width, num_groups=self.num_groups,
-                                 small_stem=self.small_stem, pool=False, dtype=self.dtype, **extra)
+                                 small_stem=self.small_stem, pool=False, dtype=self.dtype, conv=self.conv,
+                                 **extra)
 
     def __call__(self, rgb: jnp.ndarray) -> jnp.ndarray:
         fmap = self.feature_map(rgb)
@@ -204,7 +206,7 @@ def make_network(cfg, image_shape: tuple[int, int]) -> E2CLNetwork:
     m = cfg.model
     small = bool(m.small_stem) if m.small_stem >= 0 else min(image_shape) < 64
     visual = VisualEncoder(m.resnet, m.width, m.num_groups, small, tuple(m.stage_sizes), m.grid,
-                           m.dtype)
+                           m.dtype, m.conv)
     return E2CLNetwork(
         num_actions=NUM_ACTIONS, f_theta=visual, f_phi=PointEncoder(tuple(m.pointnet)),
         l=cfg.ecl.l, point_features=POINT_FEATURES,

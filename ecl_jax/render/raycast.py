@@ -100,6 +100,9 @@ class Frame:
     geom: jax.Array
 
 
+RENDER_MODES = ("auto", "reduce", "unroll")
+
+
 @dataclasses.dataclass(frozen=True)
 class RenderConfig:
     """Performance and shading knobs of :func:`make_renderer`; images do not depend on
@@ -109,7 +112,10 @@ class RenderConfig:
     item. A page of work items holds ``page_items_per_tile`` items per tile of the
     batch, but at most ``page_tests`` ray-geom tests (which bounds the working
     memory). ``mode``: ``"unroll"`` evaluates an item as a chain of
-    per-geom minimums, ``"reduce"`` as one (chunk, pixels) min-reduction.
+    per-geom minimums, ``"reduce"`` as one (chunk, pixels) min-reduction, ``"auto"`` (the
+    default) the first on accelerators and the second on the CPU, where the renderer compiles
+    a third faster that way (a step of the tiny pretraining env: 17 s against 27 s, run time
+    +9%, 2026-12-17) and small batches are compile-bound.
     ``cull``: False tests every enabled geom at every pixel (for checks).
     ``light_dir``: world-frame direction *towards* the light; ``ambient +
     diffuse`` is the shading of a face turned straight to it. ``background``:
@@ -120,7 +126,7 @@ class RenderConfig:
     chunk: int = 8
     page_tests: int = 1 << 25
     page_items_per_tile: float = 0.25
-    mode: str = "unroll"
+    mode: str = "auto"
     cull: bool = True
     light_dir: tuple[float, float, float] = (0.4, 0.25, 1.0)
     ambient: float = 0.35
@@ -130,8 +136,8 @@ class RenderConfig:
     texture_contrast: float = 0.4
 
     def __post_init__(self) -> None:
-        if self.mode not in ("reduce", "unroll"):
-            raise ValueError(f"RenderConfig.mode={self.mode!r}: valid modes are 'reduce', 'unroll'")
+        if self.mode not in RENDER_MODES:
+            raise ValueError(f"RenderConfig.mode={self.mode!r}: valid modes are {', '.join(map(repr, RENDER_MODES))}")
         if len(self.tiles) != 2 or min(self.tiles) < 1:
             raise ValueError(f"RenderConfig.tiles={self.tiles!r}: must be (rows, columns), both >= 1")
         if self.chunk < 1 or self.page_tests < 1 or self.page_items_per_tile <= 0:
@@ -142,6 +148,12 @@ class RenderConfig:
             raise ValueError(f"RenderConfig.texture_cell={self.texture_cell!r}: must be >= 0 m (0: flat shading)")
         if not 0.0 <= self.texture_contrast <= 1.0:
             raise ValueError(f"RenderConfig.texture_contrast={self.texture_contrast!r}: must be in [0, 1]")
+
+    def resolved_mode(self) -> str:
+        """``mode`` with ``"auto"`` resolved for the default backend."""
+        if self.mode != "auto":
+            return self.mode
+        return "reduce" if jax.default_backend() == "cpu" else "unroll"
 
 
 # Surface points are moved this far into the surface before their texture cube is looked
@@ -426,6 +438,7 @@ def make_renderer(camera: Camera, geom_type, config: "RenderConfig | None" = Non
     with one balanced pass over all its environments.
     """
     cfg = RenderConfig() if config is None else config
+    mode = cfg.resolved_mode()
     geom_type = tuple(int(t) for t in geom_type)
     check_geom_types(geom_type)
     types = np.asarray(geom_type, np.int64)
@@ -476,7 +489,7 @@ def make_renderer(camera: Camera, geom_type, config: "RenderConfig | None" = Non
     def chunk_keys(test, params, slots, u, v):
         """Min key over a chunk: params (..., C, F), slots (..., C), u / v (..., Pt) -> (..., Pt)."""
         cols = [params[..., k] for k in range(params.shape[-1])]
-        if cfg.mode == "reduce":
+        if mode == "reduce":
             t = test(tuple(c[..., None] for c in cols), u[..., None, :], v[..., None, :])
             return jnp.min(to_key(t, slots[..., None]), axis=-2)
         key = None
