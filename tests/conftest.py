@@ -14,6 +14,10 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # The scripts of experiments/ import each other as top-level modules; the tests import them so.
 sys.path.insert(0, os.path.join(REPO, "experiments"))
 CACHE_DIR = pytest.StashKey[str]()
+# LLVM's level-1 pipeline for the CPU programs of the tests: 15-35% less compile time than the
+# default for the tiny env's reset, the trainer's init and its update, and a few per cent more
+# run time (2026-12-17). Compiling is most of the suite's time on 2 cores.
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=1",)
 
 # The slowest files, slowest first (seconds of test time on 2 cores, 2026-12-15). `make test`
 # hands whole files to two workers in collection order (--dist loadfile --no-loadscope-reorder),
@@ -29,12 +33,22 @@ SLOW_FILES_FIRST = (
 )
 
 
+def with_test_xla_flags(flags: str = "") -> str:
+    """``flags`` (an ``XLA_FLAGS`` value) with :data:`TEST_XLA_FLAGS` added where it does not
+    set them itself."""
+    extra = [f for f in TEST_XLA_FLAGS if f.split("=")[0] not in flags]
+    return " ".join([flags, *extra]).strip()
+
+
 def pytest_configure(config):
-    """One persistent XLA compilation cache for every process of a test run: the xdist workers,
-    the notebook kernels and the scripts the tests start inherit its folder, so a program that
-    one of them compiled (the tiny env, networks and training step appear in several files) is
-    loaded by the others. Compiling is most of the suite's time on 2 cores. The folder is new
-    for each run and removed after it; a JAX_COMPILATION_CACHE_DIR already set is kept."""
+    """The test processes' XLA settings. :data:`TEST_XLA_FLAGS` go into ``XLA_FLAGS`` (read
+    when JAX starts its CPU backend; ones the user set are kept), and one persistent XLA
+    compilation cache serves every process of a test run: the xdist workers, the notebook
+    kernels and the scripts the tests start inherit both, so a program that one of them
+    compiled (the tiny env, networks and training step appear in several files) is loaded by
+    the others. Compiling is most of the suite's time on 2 cores. The cache folder is new for
+    each run and removed after it; a JAX_COMPILATION_CACHE_DIR already set is kept."""
+    os.environ["XLA_FLAGS"] = with_test_xla_flags(os.environ.get("XLA_FLAGS", ""))
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return                      # the user's, or this run's (an xdist worker inherits it)
     path = tempfile.mkdtemp(prefix="ecl_jax_test_xla_cache_")
@@ -62,7 +76,7 @@ def run_on_two_cpu_devices():
     fails the test, showing the output's tails, unless the process exits 0."""
 
     def run(args, timeout: int = 300, **extra_env) -> str:
-        env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+        env = dict(os.environ, XLA_FLAGS=with_test_xla_flags("--xla_force_host_platform_device_count=2"),
                    JAX_PLATFORMS="cpu", **extra_env)
         proc = subprocess.run([sys.executable, *args], cwd=REPO, env=env, capture_output=True,
                               text=True, timeout=timeout)

@@ -148,7 +148,7 @@ def test_minibatches_partition_the_envs():
 
 TWO_DEVICE_SCRIPT = textwrap.dedent("""
     import os
-    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=2"
+    assert "--xla_force_host_platform_device_count=2" in os.environ["XLA_FLAGS"]
     import jax, numpy as np
     from ecl_jax.models import ActorCritic, FlatEncoder
     from ecl_jax.rl import Trainer, default_config, make_mesh
