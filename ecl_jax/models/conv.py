@@ -4,7 +4,7 @@ XLA's CPU backend rewrites a convolution into the layout its fast (Eigen) kernel
 outside loops: inside a ``while`` body (a ``scan``: every PPO epoch and minibatch) the weight
 and input gradients that JAX emits keep their transposed layouts and run through a generic
 loop nest about ten times slower (jax-ml/jax#12868). In the tiny pretraining config those
-gradients took 70% of a training step. :func:`conv_with_explicit_grad` keeps XLA's
+gradients took 72% of the device time of a training step. :func:`conv_with_explicit_grad` keeps XLA's
 convolution for the forward pass and takes its gradient from the same convolution written as
 one matrix multiply over the input's strided patches, whose derivatives are matrix
 multiplies, slices and pads. Forward programs are unchanged; other backends keep XLA's own
