@@ -22,11 +22,12 @@ import bench_common  # sibling module (experiments/ is on sys.path)
 
 def run(num_envs: int, res, rollout_length: int = 32, resnet: str = "resnet18", width: int = 64,
         num_epochs: int = 2, num_minibatches: int = 8, updates: int = 3, num_scenes: int = 25,
-        min_time: float = 0.0, dtype: str = "float32") -> dict:
+        min_time: float = 0.0, dtype: str = "float32", conv: str = "auto") -> dict:
     """One row: ``train_frames_per_s`` (env frames per second consumed by whole PPO updates, mean of
     ``updates`` after a compiling one) beside ``env_frames_per_s`` (the env alone, same batch,
     resolution and rollout length, random actions; at least ``updates`` calls and ``min_time`` s).
-    ``dtype``: the ResNet's compute dtype (``"bfloat16"``: mixed precision)."""
+    ``dtype``: the ResNet's compute dtype (``"bfloat16"``: mixed precision); ``conv``: its
+    convolution form (:data:`ecl_jax.models.conv.CONV_IMPLS`)."""
     from ecl_jax.models.objectnav import objectnav_policy
     from ecl_jax.rl.configs import default_config, override_config
     from ecl_jax.rl.ppo import Trainer
@@ -38,7 +39,7 @@ def run(num_envs: int, res, rollout_length: int = 32, resnet: str = "resnet18", 
         f"ppo.num_envs={num_envs}", f"ppo.rollout_length={rollout_length}", f"ppo.num_epochs={num_epochs}",
         f"ppo.num_minibatches={num_minibatches}", "ppo.autoreset=env", "ppo.lr=2.5e-5",
         "run.progress_bar=False", "run.tensorboard=False"])
-    net = objectnav_policy(resnet, width=width, small_stem=min(h, w) < 64, dtype=dtype)
+    net = objectnav_policy(resnet, width=width, small_stem=min(h, w) < 64, dtype=dtype, conv=conv)
     trainer = Trainer(config, AutoResetWrapper(env), net)
     state = trainer.init(jax.random.PRNGKey(0))
     state, metrics = trainer.epoch(state)
@@ -76,10 +77,11 @@ def main(argv=None) -> int:
     parser.add_argument("--updates", type=int, default=3)
     parser.add_argument("--scenes", type=int, default=25)
     parser.add_argument("--dtype", default="float32", help="ResNet compute dtype: float32 or bfloat16")
+    parser.add_argument("--conv", default="auto", help="ResNet convolution form: auto, xla or explicit_grad")
     args = parser.parse_args(argv)
     print(f"device: {jax.devices()[0].device_kind}")
     run(args.envs, tuple(int(v) for v in args.res.split("x")), args.rollout, args.resnet, args.width,
-        args.epochs, args.minibatches, args.updates, args.scenes, dtype=args.dtype)
+        args.epochs, args.minibatches, args.updates, args.scenes, dtype=args.dtype, conv=args.conv)
     return 0
 
 

@@ -119,6 +119,12 @@ def test_resnet_gradient_in_a_loop_has_no_convolution_gradient_on_cpu():
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), stepped["auto"], stepped["xla"])
     with pytest.raises(ValueError, match="conv='cudnn'"):
         models.ResNet(stage_sizes=(1,), width=4, conv="cudnn").init(KEY, x)
+    # The ObjectNav network hands its choice to its ResNet and refuses an unknown one at once.
+    from ecl_jax.models.objectnav import objectnav_policy
+
+    assert objectnav_policy("resnet18", width=4, conv="xla").encoder.conv == "xla"
+    with pytest.raises(ValueError, match="conv='cudnn'"):
+        objectnav_policy(conv="cudnn")
 
 
 def test_make_resnet_unknown_name():
