@@ -43,36 +43,40 @@ import numpy as np
 from ecl_jax.pretrain.scripted import POLICIES
 
 
-def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act_fn=None):
+def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act_fn=None, params=None):
     """One full episode (``steps = env.max_steps`` steps, from a fresh reset) of a scripted policy
     (:mod:`ecl_jax.pretrain.scripted`: ``walk``, ``spin``, ``forward``, ``bounce``). Returns
     ``[T, B]`` rgb, aug_seed, action, pose (the frame *after* each action: ``obs[t]`` is
     produced by ``action[t]``), explored-area gain (m^2), a collided flag and done.
-    ``policy="learned"`` samples from ``act_fn(rgb [B, H, W, 3], key) -> action [B]``. The
-    scripted policies of one ``(env, num_envs, steps)`` share one compiled rollout."""
+    ``policy="learned"`` samples from ``act_fn(params, rgb [B, H, W, 3], key) -> action [B]``
+    (:func:`_act_fn`). The scripted policies of one ``(env, num_envs, steps)`` share one
+    compiled rollout, and the learned policy one per ``act_fn``, whatever its ``params``."""
     from ecl_jax.pretrain.scripted import POLICIES, check_policy
 
     check_policy(policy, act_fn)
     index = -1 if policy == "learned" else POLICIES.index(policy)
     run = _episode_fn(env, num_envs, steps, act_fn)
-    return run(jax.random.key(seed), jnp.int32(index))
+    return run(jax.random.key(seed), jnp.int32(index), params)
 
 
 @functools.lru_cache(maxsize=None)
 def _episode_fn(env, num_envs: int, steps: int, act_fn=None):
-    """``run(key, policy index) -> episode`` of :func:`scripted_episode`, jitted (``act_fn``
-    given: the learned policy, the index unused)."""
+    """``run(key, policy index, params) -> episode`` of :func:`scripted_episode`, jitted
+    (``act_fn`` given: the learned policy under ``params``, the index unused; else ``params``
+    unused). The params are an argument, not constants of the program, so a program compiled
+    for one checkpoint serves another (also from the persistent compilation cache)."""
     from ecl_jax.pretrain.scripted import scripted_step
 
     @jax.jit
-    def run(key, index):
+    def run(key, index, params):
         k_reset, k_act = jax.random.split(key)
         state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
         turns = jnp.zeros(num_envs, jnp.int32)
         policy = "learned" if act_fn is not None else index
+        act = None if act_fn is None else functools.partial(act_fn, params)
 
         def step(carry, k):
-            state, turns, action, collided = scripted_step(env, policy, *carry, k, act_fn)
+            state, turns, action, collided = scripted_step(env, policy, *carry, k, act)
             obs = state.obs
             return (state, turns), (obs["rgb"], obs["aug_seed"], action, obs["pose"],
                                     state.metrics["explored_area"], collided, state.done)
@@ -240,12 +244,12 @@ def main(argv=None) -> int:
         print("|---|---|---|---|---|---|---|---|---|")
         walk_area = None
         g = base.ecl.rv_group_envs
-        act_fn = _act_fn(network, params) if args.checkpoint else None
+        act_fn = _act_fn(network) if args.checkpoint else None
         reward_fn = policy_reward_fn(base, network)
         walk_first = sorted(policies, key=lambda name: name != "walk")     # the pairs' reference
         for policy in walk_first + (["learned"] if args.checkpoint else []):
             episode = scripted_episode(env, policy, -(-args.episodes // g) * g, base.env.max_steps,
-                                       args.seed, act_fn if policy == "learned" else None)
+                                       args.seed, *((act_fn, params) if policy == "learned" else ()))
             r = score_policy(base, reward_fn, params, episode)
             area = r["area_per_episode"]
             if policy == "walk":
@@ -309,14 +313,15 @@ def _checkpoint_params(params, saved_state, run_dir: str):
     return jax.tree.map(jnp.asarray, saved_state["params"])
 
 
-def _act_fn(network, params):
-    """``act(rgb [B, H, W, 3], key) -> action [B]``: samples pi_theta, STOP masked, as the
-    trainer's rollouts do."""
+@functools.lru_cache(maxsize=None)
+def _act_fn(network):
+    """``act(params, rgb [B, H, W, 3], key) -> action [B]``: samples pi_theta, STOP masked, as
+    the trainer's rollouts do (one function per network, so its rollout compiles once)."""
     from ecl_jax.pretrain.env import ACTION_MASK
 
     mask = jnp.asarray(ACTION_MASK)
 
-    def act(rgb, key):
+    def act(params, rgb, key):
         _, (logits, _, _) = network.apply(params, (), {"rgb": rgb}, jnp.zeros(rgb.shape[0], bool))
         return jax.random.categorical(key, jnp.where(mask, logits, -jnp.inf)).astype(jnp.int32)
 

@@ -10,7 +10,7 @@ import pytest
 
 from ecl_jax.perception.segmenter import NUM_OBJECT_CLASSES
 from ecl_jax.pretrain import build_env, tiny_config
-from ecl_jax.pretrain.probe import average_precision, collect_probe_frames, probe
+from ecl_jax.pretrain.probe import average_precision, collect_probe_frames, encode_frames, probe
 
 
 def test_average_precision_hand_computed():
@@ -35,6 +35,24 @@ def test_probe_finds_labels_that_features_carry():
     assert good["map"] > 0.95, good
     assert abs(bad["map"] - bad["prevalence"]) < 0.12 and good["map"] > bad["map"] + 0.4, bad
     np.testing.assert_array_equal(good["positives"], labels[test].sum(0))
+
+
+def test_encode_frames_pads_the_last_batch_and_compiles_once_per_module():
+    """Frames in batches of 3 (the last one padded) give the features of one unbatched call, and
+    a second set of variables reuses the program: they are an argument, not its constants."""
+    import flax.linen as nn
+
+    from ecl_jax.pretrain.probe import _encode_fn
+
+    module = nn.Dense(4, name="probe_test_dense")
+    rgb = np.random.default_rng(0).integers(0, 256, (7, 2, 2, 3), np.uint8)
+    for seed in (0, 1):
+        variables = module.init(jax.random.key(seed), np.zeros((1, 2, 2, 3), np.float32))
+        got = encode_frames(module, variables, rgb, batch=3)
+        assert got.shape == (7, 2, 2, 4) and got.dtype == np.float32
+        want = module.apply(variables, rgb.astype(np.float32) / 255.0)
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    assert _encode_fn(module)._cache_size() == 1
 
 
 @pytest.fixture(scope="module")

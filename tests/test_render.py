@@ -227,16 +227,18 @@ def test_batch_composition_and_no_recompilation(house_frames):
 
 def test_culling_and_mode_do_not_change_images(zoo, zoo_frames):
     camera, frames = zoo_frames
-    # Also the other evaluation mode ("auto" picks one per backend): neither may change a pixel.
+    # Each knob against the default frames: no culling, and the evaluation mode that "auto" does
+    # not pick on this backend. (One program with both would unroll every geom at every pixel:
+    # 26 s of compiling on 2 cores, against 14 s for the two.)
     other = {"reduce": "unroll", "unroll": "reduce"}[RenderConfig().resolved_mode()]
-    config = RenderConfig(cull=False, mode=other)
-    render = jax.jit(jax.vmap(make_renderer(camera, zoo.geometry.geom_type, config), in_axes=(None, 0)))
-    full = jax.tree.map(np.asarray, render(zoo.geometry, jnp.asarray(zoo.poses)))
-    for name in ("geom", "semantic", "instance"):
-        np.testing.assert_array_equal(getattr(full, name), getattr(frames, name), err_msg=name)
-    # Differently fused float arithmetic may move a distance by one rounding step.
-    np.testing.assert_allclose(full.depth, frames.depth, rtol=1e-4)
-    assert np.abs(full.rgb.astype(int) - frames.rgb).max() <= 1
+    for config in (RenderConfig(cull=False), RenderConfig(mode=other)):
+        render = jax.jit(jax.vmap(make_renderer(camera, zoo.geometry.geom_type, config), in_axes=(None, 0)))
+        got = jax.tree.map(np.asarray, render(zoo.geometry, jnp.asarray(zoo.poses)))
+        for name in ("geom", "semantic", "instance"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(frames, name), err_msg=f"{config}: {name}")
+        # Differently fused float arithmetic may move a distance by one rounding step.
+        np.testing.assert_allclose(got.depth, frames.depth, rtol=1e-4, err_msg=str(config))
+        assert np.abs(got.rgb.astype(int) - frames.rgb).max() <= 1, config
 
 
 def test_rgb_shading_follows_the_light():

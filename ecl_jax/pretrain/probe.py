@@ -90,12 +90,22 @@ def _probe_rollout(env, num_envs: int, steps: int, stride: int, policy: str):
 
 def encode_frames(module, variables, rgb: np.ndarray, batch: int = 256) -> np.ndarray:
     """The frozen F_theta (``module.apply(variables, x)``, x float in [0, 1]) on ``rgb
-    [N, H, W, 3]`` uint8, ``batch`` frames at a time -> ``[N, D]`` float32."""
+    [N, H, W, 3]`` uint8, ``batch`` frames at a time (the last batch padded) -> ``[N, D]``
+    float32. One program per module, frame shape and batch serves every set of variables."""
+    rgb = np.asarray(rgb)
+    n = len(rgb)
+    padded = np.concatenate([rgb, np.zeros((-n % batch,) + rgb.shape[1:], rgb.dtype)])
+    apply = _encode_fn(module)
+    out = [np.asarray(apply(variables, padded[i:i + batch])) for i in range(0, n, batch)]
+    return np.concatenate(out)[:n].astype(np.float32)
+
+
+@functools.lru_cache(maxsize=None)
+def _encode_fn(module):
+    """``apply(variables, rgb uint8) -> features``, jitted with the variables an argument."""
     from ecl_jax.pretrain.network import rgb_to_float
 
-    apply = jax.jit(lambda x: module.apply(variables, rgb_to_float(x)))
-    out = [np.asarray(apply(rgb[i:i + batch])) for i in range(0, len(rgb), batch)]
-    return np.concatenate(out).astype(np.float32)
+    return jax.jit(lambda variables, x: module.apply(variables, rgb_to_float(x)))
 
 
 def average_precision(scores: np.ndarray, labels: np.ndarray) -> float:
@@ -123,23 +133,30 @@ def fit_probe(features: np.ndarray, labels: np.ndarray, steps: int = 500, lr: fl
         raise ValueError(f"features {x.shape} and labels {y.shape}: must be [N, D] and [N, C]")
     mean, std = x.mean(0), x.std(0) + 1e-6
     params = {"w": jnp.zeros((x.shape[1], y.shape[1])), "b": jnp.zeros(y.shape[1])}
+    params = _fit_fn(steps, lr, weight_decay)(params, (x - mean) / std, y)
+    return lambda f: np.asarray(((jnp.asarray(f, jnp.float32) - mean) / std) @ params["w"] + params["b"])
+
+
+@functools.lru_cache(maxsize=None)
+def _fit_fn(steps: int, lr: float, weight_decay: float):
+    """``train(params, standardised x [N, D], y [N, C]) -> params``: :func:`fit_probe`'s Adam
+    steps, jitted with the data an argument (one program per data shape, not per data)."""
     opt = optax.adam(lr)
 
-    def loss(p):
-        logits = ((x - mean) / std) @ p["w"] + p["b"]
+    def loss(p, x, y):
+        logits = x @ p["w"] + p["b"]
         return optax.sigmoid_binary_cross_entropy(logits, y).mean() + weight_decay * jnp.sum(p["w"] ** 2)
 
     @jax.jit
-    def train(params):
+    def train(params, x, y):
         def step(carry, _):
             p, s = carry
-            updates, s = opt.update(jax.grad(loss)(p), s)
+            updates, s = opt.update(jax.grad(loss)(p, x, y), s)
             return (optax.apply_updates(p, updates), s), None
         (params, _), _ = jax.lax.scan(step, (params, opt.init(params)), None, length=steps)
         return params
 
-    params = train(params)
-    return lambda f: np.asarray(((jnp.asarray(f, jnp.float32) - mean) / std) @ params["w"] + params["b"])
+    return train
 
 
 def probe(train_features, train_labels, test_features, test_labels, **fit_kwargs) -> dict:
