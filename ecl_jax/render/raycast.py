@@ -112,10 +112,13 @@ class RenderConfig:
     item. A page of work items holds ``page_items_per_tile`` items per tile of the
     batch, but at most ``page_tests`` ray-geom tests (which bounds the working
     memory). ``mode``: ``"unroll"`` evaluates an item as a chain of
-    per-geom minimums, ``"reduce"`` as one (chunk, pixels) min-reduction, ``"auto"`` (the
-    default) the first on accelerators and the second on the CPU, where the renderer compiles
-    a third faster that way (a step of the tiny pretraining env: 17 s against 27 s, run time
-    +9%, 2026-12-17) and small batches are compile-bound.
+    per-geom minimums and finds each item's tile by an unrolled binary search, ``"reduce"``
+    evaluates it as one (chunk, pixels) min-reduction and runs the search as a loop (unrolled,
+    XLA fuses a copy of the search into each of its seven consumers). ``"auto"`` (the default)
+    picks the first on accelerators and the second on the CPU, where small batches are
+    compile-bound: a step of the tiny pretraining env compiles in 17 s against 27 s with the
+    min-reduction, run time +9% (2026-12-17), and the looped search takes another 18% off
+    (6.5 s against 7.9 s) and runs no slower (2026-12-17).
     ``cull``: False tests every enabled geom at every pixel (for checks).
     ``light_dir``: world-frame direction *towards* the light; ``ambient +
     diffuse`` is the shading of a face turned straight to it. ``background``:
@@ -439,6 +442,7 @@ def make_renderer(camera: Camera, geom_type, config: "RenderConfig | None" = Non
     """
     cfg = RenderConfig() if config is None else config
     mode = cfg.resolved_mode()
+    search = "scan_unrolled" if mode == "unroll" else "scan"
     geom_type = tuple(int(t) for t in geom_type)
     check_geom_types(geom_type)
     types = np.asarray(geom_type, np.int64)
@@ -544,7 +548,7 @@ def make_renderer(camera: Camera, geom_type, config: "RenderConfig | None" = Non
         def run_page(first, page, state):
             j = first + jnp.arange(page, dtype=jnp.int32)
             valid = j < total
-            bt = jnp.searchsorted(ends, j, side="right", method="scan_unrolled").astype(jnp.int32)
+            bt = jnp.searchsorted(ends, j, side="right", method=search).astype(jnp.int32)
             bt = jnp.minimum(bt, batch * num_tiles - 1)  # the owning tile of item j
             k = jnp.where(valid, j - (ends[bt] - items[bt]), 0)
             idx = lists[bt[:, None], k[:, None] * chunk + jnp.arange(chunk)[None, :]]  # (page, C)
