@@ -206,18 +206,18 @@ def _blob_cells(height: int, width: int, side: int, key: jax.Array):
     seeds = (jnp.stack(jnp.meshgrid(jnp.arange(gh), jnp.arange(gw), indexing="ij"), -1) - 1 + jitter) * side
     ci = jnp.arange(height)[:, None] // side + 1
     cj = jnp.arange(width)[None, :] // side + 1
-    best_d = jnp.full((height, width), jnp.inf)
-    best_id = jnp.zeros((height, width), jnp.int32)
     pi = jnp.arange(height, dtype=jnp.float32)[:, None] + 0.5
     pj = jnp.arange(width, dtype=jnp.float32)[None, :] + 0.5
-    for di in (-1, 0, 1):
-        for dj in (-1, 0, 1):
-            ii, jj = jnp.broadcast_to(ci + di, (height, width)), jnp.broadcast_to(cj + dj, (height, width))
-            s = seeds[ii, jj]
-            d = jnp.hypot(s[..., 0] - pi, s[..., 1] - pj)
-            closer = d < best_d
-            best_d = jnp.where(closer, d, best_d)
-            best_id = jnp.where(closer, ii * gw + jj, best_id)
+    offsets = np.array([(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1)])           # (9, 2)
+    ii = jnp.broadcast_to(ci + offsets[:, 0, None, None], (9, height, width))
+    jj = jnp.broadcast_to(cj + offsets[:, 1, None, None], (9, height, width))
+    s = seeds[ii, jj]                                                                  # (9, H, W, 2)
+    d = jnp.hypot(s[..., 0] - pi, s[..., 1] - pj)
+    # One reduction (the first of equal distances wins): XLA keeps its result, where a chain
+    # of nine selects is fused anew into each of its consumers.
+    nearest = jnp.argmin(d, axis=0)
+    best_d = jnp.take_along_axis(d, nearest[None], axis=0)[0]
+    best_id = jnp.take_along_axis(ii * gw + jj, nearest[None], axis=0)[0]
     return best_id, best_d / side, (gh, gw), seeds
 
 
