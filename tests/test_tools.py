@@ -1,14 +1,20 @@
 """The developer tools of ``experiments/``: the device profiler's trace and HLO readers
-(``profile_mapping.py``) and the M2D pixel-write variants (``m2d_variants.py``), which must
-write exactly what the library writes."""
+(``profile_mapping.py``), the M2D pixel-write variants (``m2d_variants.py``), which must
+write exactly what the library writes, and the test suite's compile report
+(``ECL_JAX_COMPILE_REPORT``, ``compile_report.py``)."""
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import compile_report
 import m2d_variants  # experiments/ (tests/conftest.py puts it on the path)
 import profile_mapping
 from ecl_jax.mapping import map2d
@@ -59,3 +65,29 @@ def test_pixel_write_variants_write_what_the_library_writes(variant):
     out = jax.jit(lambda *a: m2d_variants.make_variant(variant)(*a, camera, cfg))(*args[:5])
     assert int(jnp.sum(ref != win)) > 20  # the frame wrote something
     np.testing.assert_array_equal(np.asarray(out), np.asarray(ref))
+
+
+def test_compile_report_counts_each_tests_programs(tmp_path):
+    """A test process with ECL_JAX_COMPILE_REPORT set writes one row per test (here through
+    tests/conftest.py loaded as a plugin), and compile_report.py sums them."""
+    (tmp_path / "test_two.py").write_text(
+        "import jax, jax.numpy as jnp\n"
+        "def test_compiles():\n    jax.jit(lambda x: jnp.sin(x) * 2)(jnp.ones(3)).block_until_ready()\n"
+        "def test_plain():\n    assert 1 + 1 == 2\n")
+    report = tmp_path / "report.jsonl"
+    tests_dir = os.path.dirname(os.path.abspath(__file__))
+    env = dict(os.environ, ECL_JAX_COMPILE_REPORT=str(report), PYTHONPATH=tests_dir, JAX_PLATFORMS="cpu")
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)                 # the child makes and removes its own
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "conftest",
+                           "test_two.py"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    rows = {row["test"].split("::")[-1]: row for row in compile_report.read_report(str(report))}
+    assert set(rows) == {"test_compiles", "test_plain"}
+    assert rows["test_compiles"]["programs"] >= 1 and rows["test_compiles"]["compile_s"] > 0
+    assert rows["test_plain"]["programs"] == 0 and rows["test_plain"]["wall_s"] >= 0
+    text = compile_report.format_report(list(rows.values()), top=1)
+    assert text.startswith("2 tests,") and "| test_two.py | 2 |" in text
+    assert compile_report.main([str(report), "--top=2"]) == 0
+    (tmp_path / "bad.jsonl").write_text('{"test": "t"}\n')
+    with pytest.raises(ValueError, match="bad.jsonl:1: not a compile-report row"):
+        compile_report.read_report(str(tmp_path / "bad.jsonl"))
