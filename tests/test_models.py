@@ -119,10 +119,13 @@ def test_resnet_gradient_in_a_loop_has_no_convolution_gradient_on_cpu():
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), stepped["auto"], stepped["xla"])
     with pytest.raises(ValueError, match="conv='cudnn'"):
         models.ResNet(stage_sizes=(1,), width=4, conv="cudnn").init(KEY, x)
-    # The ObjectNav network hands its choice to its ResNet and refuses an unknown one at once.
+
+
+def test_objectnav_policy_passes_its_conv_form_on_and_refuses_an_unknown_one():
     from ecl_jax.models.objectnav import objectnav_policy
 
     assert objectnav_policy("resnet18", width=4, conv="xla").encoder.conv == "xla"
+    assert objectnav_policy("resnet18", width=4).encoder.conv == "auto"
     with pytest.raises(ValueError, match="conv='cudnn'"):
         objectnav_policy(conv="cudnn")
 
