@@ -1,5 +1,6 @@
-"""Where a test run's time goes: sums the per-test lines that ``ECL_JAX_COMPILE_REPORT=PATH``
-makes the test processes write (``tests/conftest.py``), per file and for the slowest tests.
+"""Where a test run's time goes. With ``ECL_JAX_COMPILE_REPORT=PATH`` set, the test processes
+(``tests/conftest.py``) count with :func:`start_counting` and write one line per test with
+:func:`append_row`; this script sums those lines, per file and for the slowest tests.
 
     ECL_JAX_COMPILE_REPORT=/tmp/compile.jsonl make test
     python experiments/compile_report.py /tmp/compile.jsonl --top=20
@@ -13,9 +14,46 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import os
 import sys
 
 KEYS = ("wall_s", "compile_s", "trace_s", "lower_s", "programs", "cache_hits")
+ENV_VAR = "ECL_JAX_COMPILE_REPORT"
+_DURATION_EVENTS = {"/jax/core/compile/backend_compile_duration": "compile_s",
+                    "/jax/core/compile/jaxpr_trace_duration": "trace_s",
+                    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s"}
+_CACHE_HIT_EVENT = "/jax/compilation_cache/cache_hits"
+
+
+def start_counting() -> dict:
+    """Registers ``jax.monitoring`` listeners and returns the dict of running totals they add
+    to: every key of :data:`KEYS` but ``wall_s`` (seconds, or counts for ``programs`` and
+    ``cache_hits``), for the whole process from now on."""
+    import jax.monitoring
+
+    totals = dict.fromkeys(KEYS[1:], 0)
+
+    def on_duration(event: str, duration: float, **_) -> None:
+        key = _DURATION_EVENTS.get(event)
+        if key:
+            totals[key] += duration
+            totals["programs"] += key == "compile_s"
+
+    def on_event(event: str, **_) -> None:
+        totals["cache_hits"] += event == _CACHE_HIT_EVENT
+
+    jax.monitoring.register_event_duration_secs_listener(on_duration)
+    jax.monitoring.register_event_listener(on_event)
+    return totals
+
+
+def append_row(path: str, test: str, wall_s: float, before: dict, after: dict) -> None:
+    """Appends one test's row to the report at ``path``: its wall time and what the totals of
+    :func:`start_counting` grew by between ``before`` and ``after`` (copies of them)."""
+    row = {"test": test, "wall_s": wall_s, "pid": os.getpid()}
+    row.update({k: after[k] - before[k] for k in KEYS[1:]})
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(row) + "\n")
 
 
 def read_report(path: str) -> list[dict]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import subprocess
@@ -15,6 +14,7 @@ import pytest
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # The scripts of experiments/ import each other as top-level modules; the tests import them so.
 sys.path.insert(0, os.path.join(REPO, "experiments"))
+import compile_report  # noqa: E402
 CACHE_DIR = pytest.StashKey[str]()
 # LLVM's level-1 pipeline for the CPU programs of the tests: 15-35% less compile time than the
 # default for the tiny env's reset, the trainer's init and its update, and a few per cent more
@@ -38,39 +38,20 @@ SLOW_FILES_FIRST = (
 # ECL_JAX_COMPILE_REPORT=PATH: each test process appends a JSON line per test to PATH, with the
 # seconds its JAX programs spent compiling, tracing and lowering (jax.monitoring's events; a
 # process the test starts is not counted). `python experiments/compile_report.py PATH` sums it.
-COMPILE_REPORT = "ECL_JAX_COMPILE_REPORT"
-_COMPILE_EVENTS = {"/jax/core/compile/backend_compile_duration": "compile_s",
-                   "/jax/core/compile/jaxpr_trace_duration": "trace_s",
-                   "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s"}
-_compile_totals = {"compile_s": 0.0, "trace_s": 0.0, "lower_s": 0.0, "programs": 0, "cache_hits": 0}
-
-
-def _on_duration(event: str, duration: float, **_) -> None:
-    key = _COMPILE_EVENTS.get(event)
-    if key:
-        _compile_totals[key] += duration
-        _compile_totals["programs"] += key == "compile_s"
-
-
-def _on_event(event: str, **_) -> None:
-    if event == "/jax/compilation_cache/cache_hits":
-        _compile_totals["cache_hits"] += 1
+_compile_totals: dict = {}
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
-    """With :data:`COMPILE_REPORT` set: the test's (setup, call and teardown) wall time and its
-    compile totals, one JSON line per test."""
-    path = os.environ.get(COMPILE_REPORT)
+    """With ``ECL_JAX_COMPILE_REPORT`` set: the test's (setup, call and teardown) wall time and
+    its compile totals, one JSON line per test."""
+    path = os.environ.get(compile_report.ENV_VAR)
     if not path:
         yield
         return
     before, start = dict(_compile_totals), time.perf_counter()
     yield
-    row = {"test": item.nodeid, "wall_s": time.perf_counter() - start, "pid": os.getpid()}
-    row.update({k: _compile_totals[k] - before[k] for k in _compile_totals})
-    with open(path, "a", encoding="utf-8") as f:
-        f.write(json.dumps(row) + "\n")
+    compile_report.append_row(path, item.nodeid, time.perf_counter() - start, before, _compile_totals)
 
 
 def with_test_xla_flags(flags: str = "") -> str:
@@ -88,12 +69,10 @@ def pytest_configure(config):
     compiled (the tiny env, networks and training step appear in several files) is loaded by
     the others. Compiling is most of the suite's time on 2 cores. The cache folder is new for
     each run and removed after it; a JAX_COMPILATION_CACHE_DIR already set is kept."""
+    global _compile_totals
     os.environ["XLA_FLAGS"] = with_test_xla_flags(os.environ.get("XLA_FLAGS", ""))
-    if os.environ.get(COMPILE_REPORT):
-        import jax.monitoring
-
-        jax.monitoring.register_event_duration_secs_listener(_on_duration)
-        jax.monitoring.register_event_listener(_on_event)
+    if os.environ.get(compile_report.ENV_VAR):
+        _compile_totals = compile_report.start_counting()
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return                      # the user's, or this run's (an xdist worker inherits it)
     path = tempfile.mkdtemp(prefix="ecl_jax_test_xla_cache_")
