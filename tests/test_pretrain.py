@@ -18,7 +18,7 @@ from ecl_jax.pretrain import (augment, augment_batch, load_encoders, make_aux_lo
                               make_ecl_loss, make_intrinsic_reward_fn, make_network,
                               masked_ecl_loss, save_encoders, tiny_config, validate,
                               window_actions, window_index, window_valid)
-from ecl_jax.pretrain.augment import AugmentConfig
+from ecl_jax.pretrain.augment import AugmentConfig, color_jitter, crop_box, resized_crop, uniform_each
 from ecl_jax.pretrain.config import PRESETS, get_preset
 from ecl_jax.pretrain.env import ACTION_MASK, POINT_FEATURES, build_env, coarse_navigable_area
 from ecl_jax.pretrain.network import E2CLNetwork
@@ -153,6 +153,36 @@ def test_augment_identity_shapes_and_determinism():
     assert float(out.min()) >= 0.0 and float(out.max()) <= 1.0
     np.testing.assert_array_equal(out, jax.jit(augment_batch)(batch, keys))
     assert float(jnp.abs(out[0] - out[1]).mean()) > 1e-3     # different keys, different views
+
+
+def test_augment_draws_one_scalar_per_key_of_its_documented_key_tree():
+    """The batched draws are jax.random's own scalar draws, bit for bit: the random streams of
+    every pretraining run do not depend on how the augmentation batches its hashes."""
+    keys = jax.random.split(jax.random.key(5), 6)
+    low, high = [0.0, -1.0, 0.3, 2.0, 0.0, 0.0], [1.0, 1.0, 0.9, 2.5, 1.0, 1.0]
+    one_by_one = [jax.random.uniform(k, (), minval=lo, maxval=hi) for k, lo, hi in zip(keys, low, high)]
+    np.testing.assert_array_equal(uniform_each(keys, low, high), np.stack(one_by_one))
+    coins = jax.random.split(jax.random.key(6), 64)
+    np.testing.assert_array_equal(uniform_each(coins, [0.0] * 64, [1.0] * 64) < 0.3,
+                                  jax.vmap(lambda k: jax.random.bernoulli(k, 0.3))(coins))
+
+    img = jax.random.uniform(jax.random.key(0), (12, 10, 3))
+    key = jax.random.key(7)
+    k_crop, k_jit, k_pj, k_pg = jax.random.split(key, 4)
+    area, ratio, fy, fx = jax.random.split(k_crop, 4)
+    cfg = AugmentConfig(jitter_prob=0.0, gray_prob=0.0)
+    box = crop_box(
+        jax.random.uniform(area, (), minval=cfg.crop_scale[0], maxval=cfg.crop_scale[1]),
+        jax.random.uniform(ratio, (), minval=np.log(cfg.crop_ratio[0]), maxval=np.log(cfg.crop_ratio[1])),
+        jax.random.uniform(fy, ()), jax.random.uniform(fx, ()), 12, 10)
+    np.testing.assert_array_equal(augment(img, key, cfg), resized_crop(img, *box))
+    cfg = AugmentConfig(crop_scale=(1.0, 1.0), crop_ratio=(10 / 12, 10 / 12), jitter_prob=1.0, gray_prob=0.0)
+    kb, kc, ks, kh = jax.random.split(k_jit, 4)
+    u = lambda k, r: jax.random.uniform(k, (), minval=1.0 - r, maxval=1.0 + r)
+    jittered = color_jitter(
+        resized_crop(img, 0.0, 0.0, 12.0, 10.0), u(kb, cfg.brightness), u(kc, cfg.contrast),
+        u(ks, cfg.saturation), jax.random.uniform(kh, (), minval=-cfg.hue, maxval=cfg.hue))
+    np.testing.assert_allclose(augment(img, key, cfg), jittered, atol=1e-6)
 
 
 def test_windows_index_frames_and_mask_episode_ends():

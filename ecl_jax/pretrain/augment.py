@@ -63,24 +63,30 @@ def interpolation_matrix(start: jax.Array, length: jax.Array, n_in: int, n_out: 
     return jax.nn.one_hot(lo, n_in) * (1.0 - frac) + jax.nn.one_hot(hi, n_in) * frac
 
 
-def crop_box(key: jax.Array, height: int, width: int, scale, ratio):
-    """``(y0, x0, h, w)`` float pixels of a random crop (see the module docstring)."""
-    k_area, k_ratio, k_y, k_x = jax.random.split(key, 4)
-    area = jax.random.uniform(k_area, (), minval=scale[0], maxval=scale[1]) * height * width
-    log_r = jax.random.uniform(k_ratio, (), minval=math.log(ratio[0]), maxval=math.log(ratio[1]))
-    r = jnp.exp(log_r)                                   # width / height
+def uniform_each(keys: jax.Array, low, high) -> jax.Array:
+    """``[K]`` keys and ``[K]`` bounds -> ``[K]`` float32, ``jax.random.uniform(keys[i], (),
+    low[i], high[i])`` for each ``i``, bit for bit. One threefry hash for all ``K``: XLA compiles
+    each hash call on its own (one per scalar draw was 12% of the pretraining update's code)."""
+    def draw(key, lo, hi):
+        return jax.random.uniform(key, (), minval=lo, maxval=hi)
+
+    return jax.vmap(draw)(keys, jnp.asarray(low, jnp.float32), jnp.asarray(high, jnp.float32))
+
+
+def crop_box(area_fraction, log_ratio, fy, fx, height: int, width: int):
+    """``(y0, x0, h, w)`` float pixels of a crop (see the module docstring) from its draws: area
+    fraction, log aspect ratio (width / height) and placement fractions ``fy, fx`` in
+    ``[0, 1)``."""
+    area = area_fraction * height * width
+    r = jnp.exp(log_ratio)
     w = jnp.clip(jnp.sqrt(area * r), 1.0, width)
     h = jnp.clip(jnp.sqrt(area / r), 1.0, height)
-    y0 = jax.random.uniform(k_y, ()) * (height - h)
-    x0 = jax.random.uniform(k_x, ()) * (width - w)
-    return y0, x0, h, w
+    return fy * (height - h), fx * (width - w), h, w
 
 
-def random_resized_crop(img: jax.Array, key: jax.Array, scale=(0.3, 1.0),
-                        ratio=(0.75, 4.0 / 3.0)) -> jax.Array:
-    """``[H, W, C]`` -> ``[H, W, C]``: a random box resampled to the full size."""
+def resized_crop(img: jax.Array, y0, x0, h, w) -> jax.Array:
+    """``[H, W, C]`` -> ``[H, W, C]``: the box ``(y0, x0, h, w)`` resampled to the full size."""
     hgt, wid = img.shape[0], img.shape[1]
-    y0, x0, h, w = crop_box(key, hgt, wid, scale, ratio)
     ry = interpolation_matrix(y0, h, hgt, hgt)
     rx = interpolation_matrix(x0, w, wid, wid)
     return jnp.einsum("ih,hwc,jw->ijc", ry, img, rx)
@@ -91,17 +97,16 @@ def grayscale(img: jax.Array) -> jax.Array:
     return jnp.sum(img * _GRAY, axis=-1, keepdims=True)
 
 
-def color_jitter(img: jax.Array, key: jax.Array, brightness: float, contrast: float,
-                 saturation: float, hue: float) -> jax.Array:
-    """Brightness, contrast, saturation and hue jitter of ``[H, W, 3]`` in ``[0, 1]``."""
-    kb, kc, ks, kh = jax.random.split(key, 4)
-    u = lambda k, r: jax.random.uniform(k, (), minval=1.0 - r, maxval=1.0 + r)
-    x = jnp.clip(img * u(kb, brightness), 0.0, 1.0)
+def color_jitter(img: jax.Array, brightness, contrast, saturation, hue_turns) -> jax.Array:
+    """``[H, W, 3]`` in ``[0, 1]`` scaled by the factors ``brightness`` (multiplier),
+    ``contrast`` and ``saturation`` (blend weights, 1 keeps the image), then its chroma rotated
+    by ``hue_turns`` turns."""
+    x = jnp.clip(img * brightness, 0.0, 1.0)
     mean = jnp.mean(grayscale(x))
-    x = jnp.clip((x - mean) * u(kc, contrast) + mean, 0.0, 1.0)
+    x = jnp.clip((x - mean) * contrast + mean, 0.0, 1.0)
     g = grayscale(x)
-    x = jnp.clip((x - g) * u(ks, saturation) + g, 0.0, 1.0)
-    theta = 2.0 * jnp.pi * jax.random.uniform(kh, (), minval=-hue, maxval=hue)
+    x = jnp.clip((x - g) * saturation + g, 0.0, 1.0)
+    theta = 2.0 * jnp.pi * hue_turns
     c, s = jnp.cos(theta), jnp.sin(theta)
     one, zero = jnp.ones_like(c), jnp.zeros_like(c)
     rot = jnp.stack([jnp.stack([one, zero, zero]), jnp.stack([zero, c, -s]),
@@ -111,13 +116,24 @@ def color_jitter(img: jax.Array, key: jax.Array, brightness: float, contrast: fl
 
 
 def augment(img: jax.Array, key: jax.Array, cfg: AugmentConfig = AugmentConfig()) -> jax.Array:
-    """One augmented view of ``img`` ``[H, W, 3]`` float in ``[0, 1]`` (module docstring)."""
+    """One augmented view of ``img`` ``[H, W, 3]`` float in ``[0, 1]`` (module docstring).
+
+    The key tree: ``key`` splits into crop, jitter and the two coin keys; the crop key splits
+    into the area, ratio, y and x keys, the jitter key into the brightness, contrast,
+    saturation and hue keys. Every draw is one :func:`uniform_each` call."""
     k_crop, k_jit, k_pj, k_pg = jax.random.split(key, 4)
-    x = random_resized_crop(img.astype(jnp.float32), k_crop, cfg.crop_scale, cfg.crop_ratio)
-    jittered = color_jitter(x, k_jit, cfg.brightness, cfg.contrast, cfg.saturation, cfg.hue)
-    x = jnp.where(jax.random.bernoulli(k_pj, cfg.jitter_prob), jittered, x)
+    crop_keys, jitter_keys = jax.vmap(lambda k: jax.random.split(k, 4))(jnp.stack([k_crop, k_jit]))
+    b, c, s = cfg.brightness, cfg.contrast, cfg.saturation
+    low = [cfg.crop_scale[0], math.log(cfg.crop_ratio[0]), 0.0, 0.0,
+           1.0 - b, 1.0 - c, 1.0 - s, -cfg.hue, 0.0, 0.0]
+    high = [cfg.crop_scale[1], math.log(cfg.crop_ratio[1]), 1.0, 1.0,
+            1.0 + b, 1.0 + c, 1.0 + s, cfg.hue, 1.0, 1.0]
+    u = uniform_each(jnp.concatenate([crop_keys, jitter_keys, jnp.stack([k_pj, k_pg])]), low, high)
+    x = img.astype(jnp.float32)
+    x = resized_crop(x, *crop_box(*u[0:4], x.shape[0], x.shape[1]))
+    x = jnp.where(u[8] < cfg.jitter_prob, color_jitter(x, *u[4:8]), x)
     gray = jnp.broadcast_to(grayscale(x), x.shape)
-    return jnp.where(jax.random.bernoulli(k_pg, cfg.gray_prob), gray, x)
+    return jnp.where(u[9] < cfg.gray_prob, gray, x)
 
 
 def augment_batch(images: jax.Array, keys: jax.Array, cfg: AugmentConfig = AugmentConfig()):

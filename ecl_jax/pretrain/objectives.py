@@ -197,8 +197,7 @@ def make_views_fn(network: E2CLNetwork, aug: AugmentConfig):
     def one_step(params, rgb, seeds):
         b = rgb.shape[0]
         keys = jax.vmap(lambda s: jax.random.split(jax.random.fold_in(base, s)))(seeds)
-        views = jnp.concatenate([augment_batch(rgb, keys[:, 0], aug),
-                                 augment_batch(rgb, keys[:, 1], aug)])
+        views = augment_batch(jnp.concatenate([rgb, rgb]), jnp.concatenate([keys[:, 0], keys[:, 1]]), aug)
         z = l2_normalize(network.apply(params, views, method=E2CLNetwork.encode))
         return z[:b], z[b:]
 
