@@ -114,11 +114,13 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
 
     encoders = str(tmp_path / "e2cl" / "encoders")
     tables = {}
+    # The by-move table's walk (2 envs x 64 steps) is the scripted policies' episode (2 x the
+    # 64-step episode): one compiled rollout serves both.
     for name, extra in (("initial", ["--policies="]),
                         ("trained", [f"--encoders={encoders}", "--policies=walk,spin,bounce", "--episodes=2"])):
-        assert rv_by_action.main(["--preset=tiny", "--frames=64", "--rollouts=16", *extra]) == 0
+        assert rv_by_action.main(["--preset=tiny", "--frames=128", "--rollouts=64", *extra]) == 0
         out = capsys.readouterr().out.splitlines()
-        row = [line for line in out if line.startswith("| 16 |")]
+        row = [line for line in out if line.startswith("| 64 |")]
         tables[name] = [float(v) for v in row[0].split("|")[3:6] if v.strip() != "nan"]
         assert tables[name] and all(np.isfinite(tables[name])), row
         assert 0.0 <= float(row[0].split("|")[-2]) <= 1.0, row              # confusable share
@@ -143,7 +145,7 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
                               "--policies=", f"--checkpoint={tmp_path / 'e2cl'}"]) == 0
     out = capsys.readouterr().out.splitlines()
     learned = [line for line in out if line.startswith("| learned |")]
-    assert not [line for line in out if line.startswith(("| walk |", "| T |", "| 16 |"))], out
+    assert not [line for line in out if line.startswith(("| walk |", "| T |", "| 64 |"))], out
     area, rv, ra, r_exp, forward, collisions = (float(v) for v in learned[0].split("|")[2:8])
     assert area > 0 and np.isfinite(r_exp) and 0 <= forward <= 1 and collisions >= 0, learned
     # A run trained on neither R_V nor R_A (coverage only, or the random walk) is still
