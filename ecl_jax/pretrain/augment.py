@@ -65,8 +65,9 @@ def interpolation_matrix(start: jax.Array, length: jax.Array, n_in: int, n_out: 
 
 def uniform_each(keys: jax.Array, low, high) -> jax.Array:
     """``[K]`` keys and ``[K]`` bounds -> ``[K]`` float32, ``jax.random.uniform(keys[i], (),
-    low[i], high[i])`` for each ``i``, bit for bit. One threefry hash for all ``K``: XLA compiles
-    each hash call on its own (one per scalar draw was 12% of the pretraining update's code)."""
+    low[i], high[i])`` for each ``i``, bit for bit, from one threefry hash of all ``K``: XLA
+    compiles each hash call on its own (with one per draw, and one batch per view, the
+    augmentations held 15% of the tiny pretraining update's compiled instructions)."""
     def draw(key, lo, hi):
         return jax.random.uniform(key, (), minval=lo, maxval=hi)
 
@@ -120,7 +121,8 @@ def augment(img: jax.Array, key: jax.Array, cfg: AugmentConfig = AugmentConfig()
 
     The key tree: ``key`` splits into crop, jitter and the two coin keys; the crop key splits
     into the area, ratio, y and x keys, the jitter key into the brightness, contrast,
-    saturation and hue keys. Every draw is one :func:`uniform_each` call."""
+    saturation and hue keys. The ten draws are one :func:`uniform_each` call; a coin is its
+    draw below ``jitter_prob`` or ``gray_prob``, as ``jax.random.bernoulli`` draws it."""
     k_crop, k_jit, k_pj, k_pg = jax.random.split(key, 4)
     crop_keys, jitter_keys = jax.vmap(lambda k: jax.random.split(k, 4))(jnp.stack([k_crop, k_jit]))
     b, c, s = cfg.brightness, cfg.contrast, cfg.saturation
