@@ -7,7 +7,7 @@
     python experiments/pretrain_ecl.py --workdir=runs/ecl_no_ra --run=e2cl --config.ecl.use_ra=False
         # one Table V row
     python experiments/pretrain_ecl.py --workdir=/tmp/ecl --preset=tiny       # CPU smoke run
-    python experiments/pretrain_ecl.py --workdir=/tmp/ecl_small --preset=small   # CPU experiment, ~15 min
+    python experiments/pretrain_ecl.py --workdir=/tmp/ecl_small --preset=small   # CPU experiment, ~6 min on 2 cores
 
 ``--config.<field>=<value>`` overrides any field of the preset
 (:func:`ecl_jax.pretrain.config.default_config`). A run resumes from its latest checkpoint.
