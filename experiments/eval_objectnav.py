@@ -4,9 +4,11 @@
 
 Without ``--scenes``, the split is generated with its defaults (5 val scenes).
 Every agent sees the scene through the chosen segmenter and the maps of
-``MappingWrapper``. Writes ``results.json`` (the table's numbers), ``episodes.npz``
-(per-episode metrics), ``episode_0.gif`` (RGB | depth | semantic of the first
-episode) and ``trajectories.png`` (top-down paths of the first episodes).
+``MappingWrapper``. Writes ``results.json`` (the table's numbers, and why the failed
+episodes failed: out of steps, STOP in the goal's region without the goal in view, or
+STOP outside it), ``episodes.npz`` (per-episode metrics), ``episode_0.gif``
+(RGB | depth | semantic of the first episode) and ``trajectories.png`` (top-down paths
+of the first episodes).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from ecl_jax.scenes.pool import make_pool
 from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
 from ecl_jax.sim.episodes import generate_episodes, load_episodes, save_episodes
 from ecl_jax.sim.evaluate import evaluate
-from ecl_jax.sim.metrics import aggregate, format_table, to_json
+from ecl_jax.sim.metrics import aggregate, failure_breakdown, format_table, to_json
 from ecl_jax.sim.video import episode_frames, plot_trajectories, write_video
 
 
@@ -101,12 +103,14 @@ def main(argv=None) -> int:
     seconds = time.perf_counter() - start
     goals = np.asarray(episodes.goal)[: args.episodes]
     results = aggregate(per_episode, goals)
+    failures = failure_breakdown(per_episode, goals, args.max_steps, env.unwrapped.region_tolerance)
     title = (f"{args.agent} agent, {args.segmenter} segmenter, {args.split} split, {args.episodes} episodes, "
              f"{args.res[0]}x{args.res[1]}, {pool.num_scenes} scenes")
-    print(format_table(results, title))
+    print(format_table(results, title, failures))
     to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, segmenter=args.segmenter, split=args.split,
             episodes=args.episodes, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint,
-            texture_cell=args.texture_cell, texture_contrast=args.texture_contrast)
+            texture_cell=args.texture_cell, texture_contrast=args.texture_contrast, max_steps=args.max_steps,
+            failures=failures)
     np.savez(os.path.join(args.out, "episodes.npz"), goal=goals, **per_episode)
     if frames is not None and not args.no_video:
         done0 = frames["done"][:, 0]

@@ -1,4 +1,6 @@
-"""Collects ``results.json`` files of ``eval_objectnav.py`` runs into one Markdown table.
+"""Collects ``results.json`` files of ``eval_objectnav.py`` runs into Markdown tables: the
+overall metrics, SR/SPL per goal category, and why the failed episodes failed (runs written
+before ``eval_objectnav.py`` recorded that show ``-`` there).
 
     python experiments/results_table.py out/results/fbe_oracle out/results/fbe_noisy ...
 """
@@ -8,6 +10,8 @@ from __future__ import annotations
 import json
 import os
 import sys
+
+from ecl_jax.sim.metrics import FAILURE_KINDS
 
 
 def main(argv=None) -> int:
@@ -34,6 +38,14 @@ def main(argv=None) -> int:
         cells = [f"{100 * r['per_category'][n]['SR']:.0f}/{100 * r['per_category'][n]['SPL']:.0f}"
                  if n in r["per_category"] else "-" for n in names]
         print(f"| {r['agent']} | {r.get('segmenter', '?')} | " + " | ".join(cells) + " |")
+    print()
+    print("| agent | segmenter | SR % | out of steps % | STOP in the region, goal not in view % | "
+          "STOP outside the region % |")
+    print("|---|---|---|---|---|---|")
+    for r, _ in per_category:
+        failures = r.get("failures", {}).get("overall")
+        cells = [f"{100 * failures[k]:.1f}" if failures else "-" for k in FAILURE_KINDS]
+        print(f"| {r['agent']} | {r.get('segmenter', '?')} | {100 * r['overall']['SR']:.1f} | " + " | ".join(cells) + " |")
     return 0
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -20,7 +22,7 @@ from ecl_jax.sim import motion
 from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
 from ecl_jax.sim.episodes import EpisodeSet, generate_episodes, load_episodes, save_episodes
 from ecl_jax.sim.evaluate import evaluate
-from ecl_jax.sim.metrics import aggregate, format_table
+from ecl_jax.sim.metrics import PER_EPISODE_KEYS, aggregate, failure_breakdown, format_table
 from ecl_jax.sim.wrappers import wrap_for_training
 
 CFG = HouseConfig()
@@ -90,7 +92,7 @@ def test_forward_moves_exactly_a_quarter_metre(jitted):
     np.testing.assert_allclose(float(state.metrics["path_length"]), 0.25, atol=1e-5)
 
 
-def test_success_needs_stop_range_and_visibility(jitted):
+def test_success_needs_stop_range_and_visibility(room_env, jitted):
     reset, step = jitted
     # Episode 1 starts 0.65 m in front of the bed (in range), facing +y, towards the bed.
     state = reset(1)
@@ -110,6 +112,15 @@ def test_success_needs_stop_range_and_visibility(jitted):
     # Out of range: STOP at the start of episode 0 fails.
     far = step(reset(0), motion.STOP)
     assert not bool(far.info["success"]) and float(far.metrics["dts"]) > 1.0
+    # The failure breakdown sorts the two failed STOPs as the env judged them.
+    assert room_env.region_tolerance == pytest.approx(0.75 * 0.05)
+    ends = [stopped, step(away, motion.STOP), far]
+    per_episode = {k: np.asarray([float(s.metrics[k]) for s in ends]) for k in PER_EPISODE_KEYS}
+    kinds = failure_breakdown(per_episode, np.full(3, goal_index("bed")), SMALL.max_steps,
+                              room_env.region_tolerance)
+    assert kinds["overall"] == {"episodes": 3, "failures": 2, "out_of_steps": 0.0,
+                                "stopped_goal_not_in_view": pytest.approx(1 / 3),
+                                "stopped_outside_region": pytest.approx(1 / 3)}
 
 
 def test_spl_and_dts_on_a_hand_computed_trajectory(room_env, jitted):
@@ -225,6 +236,52 @@ def test_full_episodes_in_every_val_scene_have_no_nans():
     results = aggregate(per_episode, np.asarray(episodes.goal))
     assert results["overall"]["episodes"] == 10 and results["overall"]["SR"] == 0.0
     assert "overall" in format_table(results)
+    failures = failure_breakdown(per_episode, np.asarray(episodes.goal), 30, env.region_tolerance)
+    assert failures["overall"] == {"episodes": 10, "failures": 10, "out_of_steps": 1.0,
+                                   "stopped_goal_not_in_view": 0.0, "stopped_outside_region": 0.0}
+
+
+def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
+    """Each failed episode lands in exactly one kind; with SR the shares sum to 1, overall and
+    per category; the printed and collected tables carry them."""
+    import results_table
+
+    chair, bed = goal_index("chair"), goal_index("bed")
+    # success at the last step | out of steps | STOP at dts 0 and at the tolerance (goal not in
+    # view) | STOP just past it | STOP where the goal is unreachable (dts -1) | STOP 2 m short
+    episodes = {"success": np.asarray([1, 0, 0, 0, 0, 0, 0], np.float32),
+                "steps": np.asarray([10, 10, 3, 4, 5, 6, 7], np.float32),
+                "dts": np.asarray([0.0, 1.5, 0.0, 0.0375, 0.04, -1.0, 2.0], np.float32)}
+    episodes.update({k: np.zeros(7, np.float32) for k in PER_EPISODE_KEYS if k not in episodes})
+    goal = np.asarray([chair, chair, chair, bed, bed, bed, bed])
+    out = failure_breakdown(episodes, goal, max_steps=10, region_tolerance=0.0375)
+    assert out["overall"] == {"episodes": 7, "failures": 6, "out_of_steps": pytest.approx(1 / 7),
+                              "stopped_goal_not_in_view": pytest.approx(2 / 7),
+                              "stopped_outside_region": pytest.approx(3 / 7)}
+    assert out["per_category"]["chair"] == {"episodes": 3, "failures": 2, "out_of_steps": pytest.approx(1 / 3),
+                                            "stopped_goal_not_in_view": pytest.approx(1 / 3),
+                                            "stopped_outside_region": 0.0}
+    assert out["per_category"]["bed"]["stopped_outside_region"] == pytest.approx(3 / 4)
+    results = aggregate(episodes, goal)
+    for name, r in [("overall", results["overall"]), *results["per_category"].items()]:
+        f = out["overall"] if name == "overall" else out["per_category"][name]
+        assert r["SR"] + f["out_of_steps"] + f["stopped_goal_not_in_view"] + f["stopped_outside_region"] == pytest.approx(1)
+    table = format_table(results, failures=out).splitlines()
+    assert all(column in table[0] for column in ("steps out %", "unseen %", "outside %")), table
+    assert table[1].split()[-3:] == ["14.3", "28.6", "42.9"], table
+    with pytest.raises(ValueError, match="max_steps=0"):
+        failure_breakdown(episodes, goal, max_steps=0, region_tolerance=0.0375)
+    with pytest.raises(ValueError, match="region_tolerance=-1"):
+        failure_breakdown(episodes, goal, max_steps=10, region_tolerance=-1.0)
+    # results_table.py: a run with the breakdown and one written before it existed.
+    for name, extra in (("new", {"failures": out}), ("old", {})):
+        (tmp_path / name).mkdir()
+        row = {**results, "agent": name, "segmenter": "oracle", "resolution": [16, 16], "seconds": 1.0, **extra}
+        (tmp_path / name / "results.json").write_text(json.dumps(row))
+    assert results_table.main([str(tmp_path / "new"), str(tmp_path / "old")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "| new | oracle | 14.3 | 14.3 | 28.6 | 42.9 |" in lines, lines
+    assert "| old | oracle | 14.3 | - | - | - |" in lines, lines
 
 
 def test_invalid_action_raises_at_the_boundary(room_env):

@@ -142,6 +142,12 @@ class ObjectNavEnv(Env):
     def backend(self) -> str:
         return "mjx"
 
+    @property
+    def region_tolerance(self) -> float:
+        """Metres: the agent is inside the success region when its geodesic distance to it is at
+        most this (three quarters of a navigation cell, for the distance field's rounding)."""
+        return 0.75 * self.pool.navigation.cell_size
+
     def reset(self, rng: jax.Array) -> State:
         """Starts a random episode of the set."""
         index = jax.random.randint(rng, (), 0, self.episodes.num_episodes)
@@ -225,7 +231,7 @@ class ObjectNavEnv(Env):
         terms = {"reward/progress": cfg.progress_reward_scale * progress,
                  "reward/slack": jnp.asarray(cfg.slack_reward, jnp.float32)}
         reward = terms["reward/progress"] + terms["reward/slack"]
-        flags = {"stop": stop, "in_region": distance <= 0.75 * self.pool.navigation.cell_size,
+        flags = {"stop": stop, "in_region": distance <= self.region_tolerance,
                  "collided": collided, "invalid_action": invalid,
                  "truncation": (out_of_time & ~stop).astype(jnp.float32)}
         return moved, reward, done.astype(jnp.float32), terms, flags

@@ -37,14 +37,62 @@ def aggregate(episodes: dict[str, np.ndarray], goal: np.ndarray) -> dict:
             "per_category": {name: summary(goal == k) for k, name in enumerate(GOAL_CATEGORIES) if np.any(goal == k)}}
 
 
-def format_table(results: dict, title: str = "") -> str:
-    """A plain-text table of :func:`aggregate`'s output (SR and SPL in percent)."""
+FAILURE_KINDS = ("out_of_steps", "stopped_goal_not_in_view", "stopped_outside_region")
+
+
+def failure_breakdown(episodes: dict[str, np.ndarray], goal: np.ndarray, max_steps: int,
+                      region_tolerance: float) -> dict:
+    """Why episodes failed, as shares of all episodes (with SR they sum to 1), overall and per
+    goal category.
+
+    ``out_of_steps``: the episode used all ``max_steps`` steps (a STOP on the last step counts
+    here too). The others called STOP earlier: ``stopped_goal_not_in_view`` inside the success
+    region (DTS at most ``region_tolerance`` metres, ``ObjectNavEnv.region_tolerance``) with too
+    few goal pixels in the frame, ``stopped_outside_region`` anywhere else (short of the region,
+    or at a false detection).
+    ``episodes`` and ``goal`` are as for :func:`aggregate`; each summary also counts
+    ``episodes`` and ``failures``.
+    """
+    if max_steps < 1:
+        raise ValueError(f"max_steps={max_steps}: must be >= 1")
+    if not region_tolerance >= 0:
+        raise ValueError(f"region_tolerance={region_tolerance}: must be >= 0 (metres)")
+    goal = np.asarray(goal)
+    failed = np.asarray(episodes["success"]) < 0.5
+    out_of_steps = failed & (np.asarray(episodes["steps"]) >= max_steps)
+    stopped = failed & ~out_of_steps
+    dts = np.asarray(episodes["dts"])
+    in_region = (dts >= 0) & (dts <= region_tolerance)                    # DTS is -1 where unreachable
+    kinds = {"out_of_steps": out_of_steps, "stopped_goal_not_in_view": stopped & in_region,
+             "stopped_outside_region": stopped & ~in_region}
+
+    def summary(mask):
+        n = int(mask.sum())
+        return {"episodes": n, "failures": int((failed & mask).sum()),
+                **{k: float((v & mask).sum() / max(n, 1)) for k, v in kinds.items()}}
+
+    return {"overall": summary(np.ones(goal.shape[0], bool)),
+            "per_category": {name: summary(goal == k) for k, name in enumerate(GOAL_CATEGORIES) if np.any(goal == k)}}
+
+
+def format_table(results: dict, title: str = "", failures: "dict | None" = None) -> str:
+    """A plain-text table of :func:`aggregate`'s output (SR and SPL in percent); with
+    ``failures`` (:func:`failure_breakdown` of the same episodes) three more columns, the
+    percent of episodes that ran out of steps, stopped in the region without the goal in view,
+    and stopped outside the region."""
     rows = [("overall", results["overall"])] + list(results["per_category"].items())
     lines = [title] if title else []
-    lines.append(f"{'category':<14}{'episodes':>9}{'SR %':>8}{'SPL %':>8}{'DTS m':>8}{'steps':>8}{'path m':>8}")
+    header = f"{'category':<14}{'episodes':>9}{'SR %':>8}{'SPL %':>8}{'DTS m':>8}{'steps':>8}{'path m':>8}"
+    if failures is not None:
+        header += f"{'steps out %':>13}{'unseen %':>10}{'outside %':>11}"
+    lines.append(header)
     for name, r in rows:
-        lines.append(f"{name:<14}{r['episodes']:>9}{100 * r['SR']:>8.1f}{100 * r['SPL']:>8.1f}{r['DTS']:>8.2f}"
-                     f"{r['steps']:>8.1f}{r['path_length']:>8.2f}")
+        line = (f"{name:<14}{r['episodes']:>9}{100 * r['SR']:>8.1f}{100 * r['SPL']:>8.1f}{r['DTS']:>8.2f}"
+                f"{r['steps']:>8.1f}{r['path_length']:>8.2f}")
+        if failures is not None:
+            f = failures["overall"] if name == "overall" else failures["per_category"][name]
+            line += "".join(f"{100 * f[k]:>{w}.1f}" for k, w in zip(FAILURE_KINDS, (13, 10, 11)))
+        lines.append(line)
     return "\n".join(lines)
 
 
