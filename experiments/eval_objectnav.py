@@ -14,6 +14,7 @@ of the first episodes).
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 import sys
 import time
@@ -46,9 +47,24 @@ def parse_res(text: str) -> tuple[int, int]:
     return h, w
 
 
+def parse_option(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` of ``--agent-option``: VALUE as a Python literal (``0.5``, ``True``), else
+    the string itself."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--agent-option={text!r}: expected KEY=VALUE, e.g. approach_shape=disc")
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return key, value
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--agent", default="random", choices=registered_agents())
+    parser.add_argument("--agent-option", type=parse_option, action="append", default=[], metavar="KEY=VALUE",
+                        help="a setting of the agent, e.g. approach_shape=disc for fbe and random_sample "
+                             "(ecl_jax.agents.modular.ModularConfig); repeatable")
     parser.add_argument("--split", default="val", choices=("train", "val", "test"))
     parser.add_argument("--scenes", default=None, help="scene directory from make_scenes.py (default: generate the split)")
     parser.add_argument("--episodes", type=int, default=50)
@@ -94,7 +110,11 @@ def main(argv=None) -> int:
                                                                 max_steps=args.max_steps),
                                       render_config=render_config),
                          make_segmenter(args.segmenter))
-    agent = get_agent(args.agent, env)
+    agent_options = dict(args.agent_option)
+    try:
+        agent = get_agent(args.agent, env, **agent_options)
+    except TypeError as err:                      # an option the agent does not take
+        parser.error(f"--agent-option for --agent={args.agent}: {err}")
     start = time.perf_counter()
     per_episode, frames = evaluate(env, agent, np.arange(args.episodes), jax.random.PRNGKey(args.seed),
                                    batch_size=min(args.batch, args.episodes),
@@ -110,7 +130,7 @@ def main(argv=None) -> int:
     to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, segmenter=args.segmenter, split=args.split,
             episodes=args.episodes, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint,
             texture_cell=args.texture_cell, texture_contrast=args.texture_contrast, max_steps=args.max_steps,
-            failures=failures)
+            agent_options=agent_options, failures=failures)
     np.savez(os.path.join(args.out, "episodes.npz"), goal=goals, **per_episode)
     if frames is not None and not args.no_video:
         done0 = frames["done"][:, 0]

@@ -310,3 +310,15 @@ def test_the_papers_640x480_resolution_works(room_env):
     assert state.obs["rgb"].shape == (480, 640, 3) and state.obs["depth"].shape == (480, 640, 1)
     assert int(jnp.sum(state.obs["semantic"] == class_id("bed"))) > 1000
     assert np.isfinite(np.asarray(state.obs["depth"])).all()
+
+
+def test_eval_agent_options_parse_as_literals_or_strings():
+    import argparse
+
+    import eval_objectnav
+
+    assert eval_objectnav.parse_option("approach_shape=disc") == ("approach_shape", "disc")
+    assert eval_objectnav.parse_option("approach_radius=0.5") == ("approach_radius", 0.5)
+    assert eval_objectnav.parse_option("collision_memory=False") == ("collision_memory", False)
+    with pytest.raises(argparse.ArgumentTypeError, match="expected KEY=VALUE"):
+        eval_objectnav.parse_option("disc")

@@ -9,7 +9,7 @@ import pytest
 import skfmm
 from scipy import ndimage
 
-from ecl_jax.planning.frontiers import box_sum, cluster_frontiers, frontier_cells, select_goals
+from ecl_jax.planning.frontiers import box_sum, cluster_frontiers, disc_any, frontier_cells, select_goals
 from ecl_jax.planning.geodesic import geodesic_distance
 from ecl_jax.planning.local_policy import LocalPolicyConfig, mark_collision, steer
 from ecl_jax.sim import motion
@@ -76,6 +76,31 @@ def test_box_sum_equals_brute_force():
     pad = np.pad(mask, 2)
     ref = np.array([[pad[i:i + 5, j:j + 5].sum() for j in range(24)] for i in range(20)])
     np.testing.assert_array_equal(got, ref)
+
+
+def test_disc_any_equals_brute_force_and_is_rounder_than_the_box():
+    mask = np.random.default_rng(1).uniform(size=(20, 24)) < 0.05
+    mask[0, 0] = mask[19, 23] = True                                      # reach past the edges
+    ii, jj = np.mgrid[:20, :24]
+    for radius in (0, 1, 3, 7):
+        got = np.asarray(disc_any(jnp.asarray(mask), radius))
+        ref = np.zeros_like(mask)
+        for i, j in zip(*np.nonzero(mask)):
+            ref |= (ii - i) ** 2 + (jj - j) ** 2 <= radius ** 2
+        np.testing.assert_array_equal(got, ref, err_msg=f"radius {radius}")
+    one = np.zeros((15, 15), bool)
+    one[7, 7] = True
+    disc, box = np.asarray(disc_any(jnp.asarray(one), 7)), np.asarray(box_sum(jnp.asarray(one), 7)) > 0
+    assert box.all() and disc[7, 0] and disc[0, 7] and not disc[0, 0] and not disc[2, 2] and disc[2, 3]
+
+
+def test_modular_config_checks_the_approach_shape():
+    from ecl_jax.agents.modular import ModularConfig
+
+    assert ModularConfig().approach_shape == "square"                     # the recorded baselines' rule
+    assert ModularConfig(approach_shape="disc").approach_shape == "disc"
+    with pytest.raises(ValueError, match="approach_shape='circle': must be 'square' or 'disc'"):
+        ModularConfig(approach_shape="circle")
 
 
 def test_clustering_scores_and_selection_rules():

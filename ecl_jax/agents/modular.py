@@ -9,7 +9,9 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    radius; unexplored cells count as traversable (optimistic planning).
 2. **Long-term goal.** If the goal category appears in the map (any cell with
    probability >= ``object_threshold``), the goal is the set of traversable cells
-   within ``approach_radius`` of those cells. Otherwise the exploration goal: for
+   within ``approach_radius`` of those cells: per axis (a square, ``approach_shape=
+   "square"``, the default, whose corners lie 1.41 x ``approach_radius`` away) or in
+   Euclidean distance (``"disc"``). Otherwise the exploration goal: for
    FBE all frontier cells (so descending the distance field leads to the *nearest*
    frontier), for Random Sample one random cell of the window, redrawn every
    ``resample_every`` steps or when reached.
@@ -35,7 +37,7 @@ from flax import struct
 
 from ecl_jax.agents.registry import Agent, register_agent
 from ecl_jax.mapping import map2d as map2d_lib
-from ecl_jax.planning.frontiers import box_sum, frontier_cells
+from ecl_jax.planning.frontiers import box_sum, disc_any, frontier_cells
 from ecl_jax.planning.geodesic import geodesic_distance
 from ecl_jax.planning.local_policy import LocalPolicyConfig, mark_collision, steer
 from ecl_jax.sim import motion
@@ -50,6 +52,7 @@ class ModularConfig:
     agent_radius: float = 0.18
     object_threshold: float = 0.5
     approach_radius: float = 0.7
+    approach_shape: str = "square"
     stop_half_angle_deg: float = 20.0
     resample_every: int = 20
     max_iters: int = 512
@@ -67,6 +70,8 @@ class ModularConfig:
             fail("object_threshold", "must be in (0, 1]")
         if not 0.0 < self.approach_radius <= 1.0:
             fail("approach_radius", "must be in (0, 1] m: success needs the agent within 1 m")
+        if self.approach_shape not in ("square", "disc"):
+            fail("approach_shape", "must be 'square' or 'disc'")
         if not 0.0 < self.stop_half_angle_deg < 90.0:
             fail("stop_half_angle_deg", "must be in (0, 90) degrees")
         if not isinstance(self.resample_every, int) or self.resample_every < 1:
@@ -147,7 +152,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         near_agent = (jnp.abs(rows - ai) <= 1) & (jnp.abs(cols - aj) <= 1)
         traversable = traversable | near_agent
         seen_object = jnp.any(target)
-        object_goal = (box_sum(target, approach) > 0) & traversable
+        near_object = disc_any(target, approach) if cfg.approach_shape == "disc" else box_sum(target, approach) > 0
+        object_goal = near_object & traversable
 
         if mode == "fbe":
             explore_goal = frontier_cells(traversable & explored, explored)

@@ -21,6 +21,8 @@ their logits); with none valid, global mode offers N_E compass guides instead.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -44,6 +46,25 @@ def box_sum(mask: jax.Array, radius: int) -> jax.Array:
     j0 = jnp.clip(jnp.arange(w) - radius, 0, w)
     j1 = jnp.clip(jnp.arange(w) + radius + 1, 0, w)
     return c[i1][:, j1] - c[i0][:, j1] - c[i1][:, j0] + c[i0][:, j0]
+
+
+def disc_any(mask: jax.Array, radius: int) -> jax.Array:
+    """(H, W) bool: whether a true cell of ``mask`` lies within ``radius`` cells of each cell
+    (Euclidean distance between cell centres), i.e. ``mask`` dilated by a disc. Built as the
+    union over row offsets dy of row-wise runs of half-width floor(sqrt(r^2 - dy^2)), from one
+    prefix sum along the rows."""
+    h, w = mask.shape
+    c = jnp.pad(jnp.cumsum(mask.astype(jnp.float32), 1), ((0, 0), (1, 0)))
+    out = jnp.zeros((h, w), bool)
+    for dy in range(-radius, radius + 1):
+        half = math.isqrt(radius * radius - dy * dy)
+        j0 = jnp.clip(jnp.arange(w) - half, 0, w)
+        j1 = jnp.clip(jnp.arange(w) + half + 1, 0, w)
+        run = (c[:, j1] - c[:, j0]) > 0.5                       # (H, W): a true cell in the row run
+        rows = jnp.clip(jnp.arange(h) + dy, 0, h - 1)            # out[i] |= run[i + dy], inside the map
+        inside = ((jnp.arange(h) + dy >= 0) & (jnp.arange(h) + dy < h))[:, None]
+        out = out | (run[rows] & inside)
+    return out
 
 
 @struct.dataclass
