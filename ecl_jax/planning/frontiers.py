@@ -54,16 +54,15 @@ def disc_any(mask: jax.Array, radius: int) -> jax.Array:
     union over row offsets dy of row-wise runs of half-width floor(sqrt(r^2 - dy^2)), from one
     prefix sum along the rows."""
     h, w = mask.shape
-    c = jnp.pad(jnp.cumsum(mask.astype(jnp.float32), 1), ((0, 0), (1, 0)))
+    # Row prefix sums, with ``radius`` empty rows above and below so every offset is a slice.
+    c = jnp.pad(jnp.cumsum(mask.astype(jnp.float32), 1), ((radius, radius), (1, 0)))
     out = jnp.zeros((h, w), bool)
     for dy in range(-radius, radius + 1):
         half = math.isqrt(radius * radius - dy * dy)
         j0 = jnp.clip(jnp.arange(w) - half, 0, w)
         j1 = jnp.clip(jnp.arange(w) + half + 1, 0, w)
-        run = (c[:, j1] - c[:, j0]) > 0.5                       # (H, W): a true cell in the row run
-        rows = jnp.clip(jnp.arange(h) + dy, 0, h - 1)            # out[i] |= run[i + dy], inside the map
-        inside = ((jnp.arange(h) + dy >= 0) & (jnp.arange(h) + dy < h))[:, None]
-        out = out | (run[rows] & inside)
+        rows = c[radius + dy:radius + dy + h]                    # row i + dy for each row i
+        out = out | ((rows[:, j1] - rows[:, j0]) > 0.5)
     return out
 
 

@@ -33,7 +33,12 @@ def aggregate(episodes: dict[str, np.ndarray], goal: np.ndarray) -> dict:
                 out[key] = float(np.mean(episodes[key][mask]))
         return out
 
-    return {"overall": summary(np.ones(n, bool)),
+    return _overall_and_per_category(summary, goal)
+
+
+def _overall_and_per_category(summary, goal: np.ndarray) -> dict:
+    """``summary(mask)`` over all episodes and over each goal category present in ``goal``."""
+    return {"overall": summary(np.ones(goal.shape[0], bool)),
             "per_category": {name: summary(goal == k) for k, name in enumerate(GOAL_CATEGORIES) if np.any(goal == k)}}
 
 
@@ -71,8 +76,7 @@ def failure_breakdown(episodes: dict[str, np.ndarray], goal: np.ndarray, max_ste
         return {"episodes": n, "failures": int((failed & mask).sum()),
                 **{k: float((v & mask).sum() / max(n, 1)) for k, v in kinds.items()}}
 
-    return {"overall": summary(np.ones(goal.shape[0], bool)),
-            "per_category": {name: summary(goal == k) for k, name in enumerate(GOAL_CATEGORIES) if np.any(goal == k)}}
+    return _overall_and_per_category(summary, goal)
 
 
 def format_table(results: dict, title: str = "", failures: "dict | None" = None) -> str:
