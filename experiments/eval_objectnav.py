@@ -130,7 +130,7 @@ def main(argv=None) -> int:
     to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, segmenter=args.segmenter, split=args.split,
             episodes=args.episodes, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint,
             texture_cell=args.texture_cell, texture_contrast=args.texture_contrast, max_steps=args.max_steps,
-            agent_options=agent_options, failures=failures)
+            agent_options=agent_options, agent_settings=dict(agent.settings), failures=failures)
     np.savez(os.path.join(args.out, "episodes.npz"), goal=goals, **per_episode)
     if frames is not None and not args.no_video:
         done0 = frames["done"][:, 0]

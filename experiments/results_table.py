@@ -1,6 +1,7 @@
 """Collects ``results.json`` files of ``eval_objectnav.py`` runs into Markdown tables: the
-overall metrics, SR/SPL per goal category, and why the failed episodes failed (runs written
-before ``eval_objectnav.py`` recorded that show ``-`` there).
+overall metrics with the modular agents' approach rule, SR/SPL per goal category, and why
+the failed episodes failed (runs written before ``eval_objectnav.py`` recorded that show ``-``
+there).
 
     python experiments/results_table.py out/results/fbe_oracle out/results/fbe_noisy ...
 """
@@ -14,20 +15,31 @@ import sys
 from ecl_jax.sim.metrics import FAILURE_KINDS
 
 
+def approach_rule(run: dict) -> str:
+    """The object-approach rule of a modular agent's run: from its saved settings, else from
+    its options; FBE and Random Sample runs saved before either was recorded ran the square,
+    the default until the disc replaced it."""
+    if "agent_settings" in run:
+        return run["agent_settings"].get("approach_shape", "-")
+    if run.get("agent") in ("fbe", "random_sample"):
+        return run.get("agent_options", {}).get("approach_shape", "square")
+    return "-"
+
+
 def main(argv=None) -> int:
     dirs = sys.argv[1:] if argv is None else argv
     if not dirs:
         print(__doc__)
         return 2
-    print("| agent | segmenter | episodes | SR % | SPL % | DTS m | steps | resolution | seconds |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| agent | segmenter | approach | episodes | SR % | SPL % | DTS m | steps | resolution | seconds |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     per_category = []
     for d in dirs:
         with open(os.path.join(d, "results.json")) as f:
             r = json.load(f)
         o = r["overall"]
         res = "x".join(str(v) for v in r.get("resolution", []))
-        print(f"| {r['agent']} | {r.get('segmenter', '?')} | {o['episodes']} | {100 * o['SR']:.1f} | {100 * o['SPL']:.1f} | "
+        print(f"| {r['agent']} | {r.get('segmenter', '?')} | {approach_rule(r)} | {o['episodes']} | {100 * o['SR']:.1f} | {100 * o['SPL']:.1f} | "
               f"{o['DTS']:.2f} | {o['steps']:.0f} | {res} | {r.get('seconds', 0):.0f} |")
         per_category.append((r, d))
     print()

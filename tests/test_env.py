@@ -273,15 +273,39 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
         failure_breakdown(episodes, goal, max_steps=0, region_tolerance=0.0375)
     with pytest.raises(ValueError, match="region_tolerance=-1"):
         failure_breakdown(episodes, goal, max_steps=10, region_tolerance=-1.0)
-    # results_table.py: a run with the breakdown and one written before it existed.
-    for name, extra in (("new", {"failures": out}), ("old", {})):
+    # results_table.py: a run with the breakdown and the agent's settings, and runs written
+    # before either was saved (an FBE run of then ran the square approach rule).
+    runs = (("new", {"failures": out, "agent_settings": {"approach_shape": "disc"}}), ("old", {}), ("fbe", {}))
+    for name, extra in runs:
         (tmp_path / name).mkdir()
         row = {**results, "agent": name, "segmenter": "oracle", "resolution": [16, 16], "seconds": 1.0, **extra}
         (tmp_path / name / "results.json").write_text(json.dumps(row))
-    assert results_table.main([str(tmp_path / "new"), str(tmp_path / "old")]) == 0
+    assert results_table.main([str(tmp_path / name) for name, _ in runs]) == 0
     lines = capsys.readouterr().out.splitlines()
+    assert "| new | oracle | disc | 7 | 14.3 |" in " ".join(lines) and "| old | oracle | - | 7 |" in " ".join(lines), lines
+    assert "| fbe | oracle | square | 7 |" in " ".join(lines), lines
     assert "| new | oracle | 14.3 | 14.3 | 28.6 | 42.9 |" in lines, lines
     assert "| old | oracle | 14.3 | - | - | - |" in lines, lines
+
+
+def test_agents_record_every_setting_they_resolved(room_env):
+    """``Agent.settings``, which eval_objectnav.py saves: the defaults included, so a saved run
+    says which approach rule it used; an option an agent does not take is refused."""
+    import dataclasses
+
+    import ecl_jax.agents.modular  # noqa: F401  (registers fbe and random_sample)
+    from ecl_jax.agents.modular import ModularConfig
+    from ecl_jax.mapping import MappingWrapper
+    from ecl_jax.perception.segmenter import make_segmenter
+
+    mapped = MappingWrapper(room_env, make_segmenter("oracle"))
+    assert get_agent("fbe", mapped).settings == dataclasses.asdict(ModularConfig())
+    assert get_agent("fbe", mapped).settings["approach_shape"] == "disc"
+    square = get_agent("random_sample", mapped, approach_shape="square").settings
+    assert square == {**dataclasses.asdict(ModularConfig()), "approach_shape": "square"}
+    assert get_agent("random", room_env, stop_prob=0.0).settings == {"stop_prob": 0.0, "forward_prob": 0.6}
+    with pytest.raises(TypeError, match="approach_shap"):
+        get_agent("fbe", mapped, approach_shap="disc")
 
 
 def test_invalid_action_raises_at_the_boundary(room_env):

@@ -97,8 +97,8 @@ def test_disc_any_equals_brute_force_and_is_rounder_than_the_box():
 def test_modular_config_checks_the_approach_shape():
     from ecl_jax.agents.modular import ModularConfig
 
-    assert ModularConfig().approach_shape == "square"                     # the recorded baselines' rule
-    assert ModularConfig(approach_shape="disc").approach_shape == "disc"
+    assert ModularConfig().approach_shape == "disc"
+    assert ModularConfig(approach_shape="square").approach_shape == "square"   # the first recorded baselines' rule
     with pytest.raises(ValueError, match="approach_shape='circle': must be 'square' or 'disc'"):
         ModularConfig(approach_shape="circle")
 

@@ -9,9 +9,10 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    radius; unexplored cells count as traversable (optimistic planning).
 2. **Long-term goal.** If the goal category appears in the map (any cell with
    probability >= ``object_threshold``), the goal is the set of traversable cells
-   within ``approach_radius`` of those cells: per axis (a square, ``approach_shape=
-   "square"``, the default, whose corners lie 1.41 x ``approach_radius`` away) or in
-   Euclidean distance (``"disc"``). Otherwise the exploration goal: for
+   within ``approach_radius`` of those cells in Euclidean distance (``approach_shape=
+   "disc"``, the default) or per axis (``"square"``, the rule of the first recorded
+   baselines: its corners lie 1.41 x ``approach_radius`` away, where an agent can stop
+   just outside the 1 m that success allows). Otherwise the exploration goal: for
    FBE all frontier cells (so descending the distance field leads to the *nearest*
    frontier), for Random Sample one random cell of the window, redrawn every
    ``resample_every`` steps or when reached.
@@ -52,7 +53,7 @@ class ModularConfig:
     agent_radius: float = 0.18
     object_threshold: float = 0.5
     approach_radius: float = 0.7
-    approach_shape: str = "square"
+    approach_shape: str = "disc"
     stop_half_angle_deg: float = 20.0
     resample_every: int = 20
     max_iters: int = 512
@@ -188,7 +189,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         new_carry = ModularState(blocked=blocked_full, goal=carry_goal, age=age, last_xy=pose[:2], last_action=action)
         return new_carry, action
 
-    return Agent(mode, init, act)
+    return Agent(mode, init, act, dataclasses.asdict(cfg))
 
 
 @register_agent("fbe")

@@ -2,13 +2,14 @@
 
 An agent is a pair of pure functions over one environment (batch them with
 ``vmap``): ``init(key) -> carry`` and ``act(carry, obs, key) -> (carry, action)``.
-Learned agents close over their parameters in the factory.
+Learned agents close over their parameters in the factory. ``settings`` holds every option
+the factory resolved, defaults included, so that a saved evaluation says which rule ran.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +22,7 @@ class Agent:
     name: str
     init: Callable[[jax.Array], Any]
     act: Callable[[Any, dict, jax.Array], tuple[Any, jax.Array]]
+    settings: Mapping[str, Any] = dataclasses.field(default_factory=dict, compare=False)
 
 
 _REGISTRY: dict[str, Callable[..., Agent]] = {}
@@ -64,4 +66,4 @@ def random_actions(env, stop_prob: float = 0.01, forward_prob: float = 0.6) -> A
     def act(carry, obs, key):
         return carry, jax.random.categorical(key, logits).astype(jnp.int32)
 
-    return Agent("random", init, act)
+    return Agent("random", init, act, {"stop_prob": stop_prob, "forward_prob": forward_prob})
