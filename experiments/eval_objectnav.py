@@ -52,7 +52,7 @@ def parse_option(text: str) -> tuple[str, object]:
     the string itself."""
     key, sep, value = text.partition("=")
     if not sep or not key:
-        raise argparse.ArgumentTypeError(f"--agent-option={text!r}: expected KEY=VALUE, e.g. approach_shape=disc")
+        raise argparse.ArgumentTypeError(f"--agent-option={text!r}: expected KEY=VALUE, e.g. approach_shape=square")
     try:
         return key, ast.literal_eval(value)
     except (ValueError, SyntaxError):
@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--agent", default="random", choices=registered_agents())
     parser.add_argument("--agent-option", type=parse_option, action="append", default=[], metavar="KEY=VALUE",
-                        help="a setting of the agent, e.g. approach_shape=disc for fbe and random_sample "
+                        help="a setting of the agent, e.g. approach_shape=square for fbe and random_sample "
                              "(ecl_jax.agents.modular.ModularConfig); repeatable")
     parser.add_argument("--split", default="val", choices=("train", "val", "test"))
     parser.add_argument("--scenes", default=None, help="scene directory from make_scenes.py (default: generate the split)")
