@@ -282,8 +282,8 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
         (tmp_path / name / "results.json").write_text(json.dumps(row))
     assert results_table.main([str(tmp_path / name) for name, _ in runs]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert "| new | oracle | disc | 7 | 14.3 |" in " ".join(lines) and "| old | oracle | - | 7 |" in " ".join(lines), lines
-    assert "| fbe | oracle | square | 7 |" in " ".join(lines), lines
+    for start in ("| new | oracle | disc | 7 | 14.3 |", "| old | oracle | - | 7 |", "| fbe | oracle | square | 7 |"):
+        assert any(line.startswith(start) for line in lines), (start, lines)
     assert "| new | oracle | 14.3 | 14.3 | 28.6 | 42.9 |" in lines, lines
     assert "| old | oracle | 14.3 | - | - | - |" in lines, lines
 
@@ -299,8 +299,8 @@ def test_agents_record_every_setting_they_resolved(room_env):
     from ecl_jax.perception.segmenter import make_segmenter
 
     mapped = MappingWrapper(room_env, make_segmenter("oracle"))
-    assert get_agent("fbe", mapped).settings == dataclasses.asdict(ModularConfig())
-    assert get_agent("fbe", mapped).settings["approach_shape"] == "disc"
+    fbe = get_agent("fbe", mapped).settings
+    assert fbe == dataclasses.asdict(ModularConfig()) and fbe["approach_shape"] == "disc"
     square = get_agent("random_sample", mapped, approach_shape="square").settings
     assert square == {**dataclasses.asdict(ModularConfig()), "approach_shape": "square"}
     assert get_agent("random", room_env, stop_prob=0.0).settings == {"stop_prob": 0.0, "forward_prob": 0.6}

@@ -13,7 +13,8 @@ A *frontier cell* is a free cell with an unexplored 4-neighbour. Frontier cells
 are clustered on a fixed grid of ``block`` x ``block`` cells (fixed shapes under
 ``jit``): each block holding frontier cells is one cluster, represented by its
 frontier cell nearest (geodesically) to the agent. Information gain U(f) counts
-the unexplored cells within ``gain_radius`` of that cell, in square metres.
+the unexplored cells within ``gain_radius`` of that cell per axis (a square window,
+:func:`box_sum`), in square metres.
 Score(f) = U(f) - alpha d_g(p, f) (paper Section III-D). Local mode keeps the
 best N_E clusters with d_thre < d_g < d_max / 2, masking the rest (Eq. 6 masks
 their logits); with none valid, global mode offers N_E compass guides instead.
@@ -72,7 +73,7 @@ class Frontiers:
 
     ``cell`` (N, 2) int32 row/column of the representative cell; ``valid`` (N,)
     bool; ``distance`` (N,) metres (geodesic from the agent); ``gain`` (N,) square
-    metres of unexplored area within ``gain_radius``; ``score`` (N,).
+    metres of unexplored area within ``gain_radius`` per axis; ``score`` (N,).
     """
 
     cell: jax.Array
