@@ -1,5 +1,5 @@
 """Collects ``results.json`` files of ``eval_objectnav.py`` runs into Markdown tables: the
-overall metrics with the modular agents' approach rule, SR/SPL per goal category, and why
+overall metrics with the modular agents' approach rule and check before STOP, SR/SPL per goal category, and why
 the failed episodes failed (runs written before ``eval_objectnav.py`` recorded that show ``-``
 there).
 
@@ -26,20 +26,30 @@ def approach_rule(run: dict) -> str:
     return "-"
 
 
+def stop_check(run: dict) -> str:
+    """A modular agent's check before STOP (``ModularConfig.verify_goal_pixels``): ``off``, or
+    the goal pixels it needs within a depth; runs saved before the check existed ran without it."""
+    settings = run.get("agent_settings", {})
+    if run.get("agent") not in ("fbe", "random_sample") and "verify_goal_pixels" not in settings:
+        return "-"
+    pixels = settings.get("verify_goal_pixels", 0)
+    return f"{pixels} px <= {settings.get('verify_max_depth')} m" if pixels else "off"
+
+
 def main(argv=None) -> int:
     dirs = sys.argv[1:] if argv is None else argv
     if not dirs:
         print(__doc__)
         return 2
-    print("| agent | segmenter | approach | episodes | SR % | SPL % | DTS m | steps | resolution | seconds |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| agent | segmenter | approach | STOP check | episodes | SR % | SPL % | DTS m | steps | resolution | seconds |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     per_category = []
     for d in dirs:
         with open(os.path.join(d, "results.json")) as f:
             r = json.load(f)
         o = r["overall"]
         res = "x".join(str(v) for v in r.get("resolution", []))
-        print(f"| {r['agent']} | {r.get('segmenter', '?')} | {approach_rule(r)} | {o['episodes']} | {100 * o['SR']:.1f} | {100 * o['SPL']:.1f} | "
+        print(f"| {r['agent']} | {r.get('segmenter', '?')} | {approach_rule(r)} | {stop_check(r)} | {o['episodes']} | {100 * o['SR']:.1f} | {100 * o['SPL']:.1f} | "
               f"{o['DTS']:.2f} | {o['steps']:.0f} | {res} | {r.get('seconds', 0):.0f} |")
         per_category.append((r, d))
     print()

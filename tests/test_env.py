@@ -275,14 +275,16 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
         failure_breakdown(episodes, goal, max_steps=10, region_tolerance=-1.0)
     # results_table.py: a run with the breakdown and the agent's settings, and runs written
     # before either was saved (an FBE run of then ran the square approach rule).
-    runs = (("new", {"failures": out, "agent_settings": {"approach_shape": "disc"}}), ("old", {}), ("fbe", {}))
+    settings = {"approach_shape": "disc", "verify_goal_pixels": 16, "verify_max_depth": 2.0}
+    runs = (("new", {"failures": out, "agent_settings": settings}), ("old", {}), ("fbe", {}))
     for name, extra in runs:
         (tmp_path / name).mkdir()
         row = {**results, "agent": name, "segmenter": "oracle", "resolution": [16, 16], "seconds": 1.0, **extra}
         (tmp_path / name / "results.json").write_text(json.dumps(row))
     assert results_table.main([str(tmp_path / name) for name, _ in runs]) == 0
     lines = capsys.readouterr().out.splitlines()
-    for start in ("| new | oracle | disc | 7 | 14.3 |", "| old | oracle | - | 7 |", "| fbe | oracle | square | 7 |"):
+    for start in ("| new | oracle | disc | 16 px <= 2.0 m | 7 | 14.3 |", "| old | oracle | - | - | 7 |",
+                  "| fbe | oracle | square | off | 7 |"):
         assert any(line.startswith(start) for line in lines), (start, lines)
     assert "| new | oracle | 14.3 | 14.3 | 28.6 | 42.9 |" in lines, lines
     assert "| old | oracle | 14.3 | - | - | - |" in lines, lines
@@ -301,6 +303,7 @@ def test_agents_record_every_setting_they_resolved(room_env):
     mapped = MappingWrapper(room_env, make_segmenter("oracle"))
     fbe = get_agent("fbe", mapped).settings
     assert fbe == dataclasses.asdict(ModularConfig()) and fbe["approach_shape"] == "disc"
+    assert fbe["verify_goal_pixels"] == 0  # no check before STOP, the rule of the recorded baselines
     square = get_agent("random_sample", mapped, approach_shape="square").settings
     assert square == {**dataclasses.asdict(ModularConfig()), "approach_shape": "square"}
     assert get_agent("random", room_env, stop_prob=0.0).settings == {"stop_prob": 0.0, "forward_prob": 0.6}

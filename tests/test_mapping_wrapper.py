@@ -21,6 +21,7 @@ from ecl_jax.mapping import (
     update_map2d,
 )
 from ecl_jax.perception import make_segmenter, oracle
+from ecl_jax.perception.segmenter import BACKGROUND, label_table
 from ecl_jax.sim import motion
 
 MAP = MapConfig(size=272, cell_size=0.05, explored_range=3.0)
@@ -65,8 +66,12 @@ def rollout(env):
 def test_wrapper_updates_both_maps_every_step(rollout):
     mapper, states = rollout
     s = states[4]
-    for key in ("map2d", "map3d", "cloud", "neighbours", "map_key"):
+    for key in ("map2d", "map3d", "cloud", "neighbours", "map_key", "labels"):
         assert key in s.info
+    # The latest frame's labels: the oracle's are the truth's, through the class table in numpy.
+    expected = label_table()[np.asarray(s.obs["semantic"])]
+    np.testing.assert_array_equal(np.asarray(s.info["labels"]), expected)
+    assert s.info["labels"].dtype == jnp.uint8 and (expected != BACKGROUND).any()  # some object is in view
     chex.assert_shape(s.info["map2d"].grid, (4, MAP.size, MAP.size, MAP.num_channels))
     assert s.info["map2d"].grid.dtype == jnp.uint8
     chex.assert_shape(s.info["cloud"].xyz, (4, CLOUD.num_points, 3))

@@ -103,6 +103,83 @@ def test_modular_config_checks_the_approach_shape():
         ModularConfig(approach_shape="circle")
 
 
+def _agent_world(patches):
+    """A small map (8 m square, everything explored, no obstacle) whose goal-category channel
+    holds the given (x0, x1, y0, y1) m patches, and an env stand-in for the agent's factory."""
+    from types import SimpleNamespace
+
+    from ecl_jax.mapping import MapConfig, init_map2d
+    from ecl_jax.mapping import map2d as map2d_lib
+    from ecl_jax.sim.env import EnvConfig
+
+    cfg = MapConfig(size=160)
+    cells = np.zeros((cfg.size, cfg.size, cfg.num_channels), np.uint8)
+    cells[..., map2d_lib.EXPLORED] = 255
+    for x0, x1, y0, y1 in patches:
+        rows = slice(int(round(y0 / cfg.cell_size)) + cfg.size // 2, int(round(y1 / cfg.cell_size)) + cfg.size // 2)
+        cols = slice(int(round(x0 / cfg.cell_size)) + cfg.size // 2, int(round(x1 / cfg.cell_size)) + cfg.size // 2)
+        cells[rows, cols, map2d_lib.FIRST_CLASS + 0] = 255  # goal category 0
+    m2 = init_map2d(cfg)
+    m2 = m2.replace(cells=jnp.asarray(cells), stamp=jnp.full(m2.stamp.shape, m2.epoch, jnp.uint8))
+    env = SimpleNamespace(map_cfg=cfg, unwrapped=SimpleNamespace(config=EnvConfig()))
+    return env, m2
+
+
+def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
+    """Facing a mapped goal 0.5 m ahead, the agent STOPs without the check; with it, only when
+    its segmentation of the current frame has enough goal pixels within ``verify_max_depth``.
+    A refuted goal's cells are rejected for the episode (the agent turns and plans on), and a
+    goal 2 m behind is kept."""
+    import chex
+
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+    from ecl_jax.perception.segmenter import BACKGROUND
+
+    near, far = (0.5, 0.7, -0.1, 0.1), (-2.2, -2.0, -0.1, 0.1)
+    env, m2 = _agent_world([near, far])
+
+    def observe(goal_pixels, steps, goal_depth=1.0):
+        """A 16 x 16 frame whose first ``goal_pixels`` pixels show the goal at ``goal_depth`` m, the
+        rest background at 1.5 m."""
+        labels = jnp.where(jnp.arange(256) < goal_pixels, 0, BACKGROUND).astype(jnp.uint8).reshape(16, 16)
+        depth = jnp.where(jnp.arange(256) < goal_pixels, goal_depth, 1.5).reshape(16, 16, 1)
+        return {"map2d": m2, "pose": jnp.zeros((3,), jnp.float32), "steps": jnp.asarray(steps, jnp.int32),
+                "goal": jnp.asarray(0, jnp.int32), "labels": labels, "depth": depth}
+
+    key = jax.random.PRNGKey(0)
+    plain = make_modular_agent(env, "fbe")
+    _, action = jax.jit(plain.act)(plain.init(key), observe(0, 0), key)
+    assert int(action) == motion.STOP  # the recorded rule: the map alone decides
+    assert plain.init(key).rejected.shape == (0, 0)
+
+    checked = make_modular_agent(env, "fbe", ModularConfig(verify_goal_pixels=16))
+    act = jax.jit(chex.assert_max_traces(checked.act, n=1))
+    carry = checked.init(key)
+    _, action = act(carry, observe(16, 0), key)
+    assert int(action) == motion.STOP
+    _, action = act(carry, observe(16, 0, goal_depth=2.5), key)  # beyond verify_max_depth = 2 m
+    assert int(action) == motion.TURN_LEFT
+    carry, action = act(carry, observe(15, 0), key)
+    assert int(action) == motion.TURN_LEFT
+    rejected = np.asarray(carry.rejected)
+    pooled = 2 * env.map_cfg.cell_size  # the agent plans on 10 cm cells
+    half = env.map_cfg.size // 4
+    cell = lambda x, y: (int(np.floor(y / pooled)) + half, int(np.floor(x / pooled)) + half)
+    (i0, j0), (i1, j1) = cell(near[0], near[2]), cell(near[1] - 1e-3, near[3] - 1e-3)
+    assert rejected[i0:i1 + 1, j0:j1 + 1].all() and rejected.sum() == (i1 - i0 + 1) * (j1 - j0 + 1)
+    # Next step: the near goal stays rejected whatever the frame shows; the far one is the goal now.
+    carry, action = act(carry, observe(16, 1), key)
+    assert int(action) in (motion.TURN_LEFT, motion.TURN_RIGHT)  # toward the goal behind
+    assert np.asarray(carry.rejected).sum() == rejected.sum()
+    chex.clear_trace_counter()
+    with pytest.raises(ValueError, match="verify_goal_pixels=16 needs obs\\['labels'\\]"):
+        checked.act(carry, {k: v for k, v in observe(0, 1).items() if k != "labels"}, key)
+    with pytest.raises(ValueError, match="ModularConfig.verify_goal_pixels=-1: must be a non-negative integer"):
+        ModularConfig(verify_goal_pixels=-1)
+    with pytest.raises(ValueError, match="ModularConfig.verify_max_depth=0.0: must be positive"):
+        ModularConfig(verify_max_depth=0.0)
+
+
 def test_clustering_scores_and_selection_rules():
     free, explored = hand_map()
     source = np.zeros_like(free)

@@ -22,6 +22,16 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
 4. **Stop.** Within reach of the object goal, the agent turns toward the nearest
    goal-category cell and calls STOP once it lies within ``stop_half_angle`` of
    straight ahead (so the object is in view, as success requires).
+5. **Check before STOP** (``verify_goal_pixels`` > 0; off by default, the rule of the
+   recorded baselines). The map fuses every frame since the start by taking the
+   maximum, so one false detection, or an object seen through a gap, stays a goal for
+   the whole episode. With the check, the agent calls STOP only when its segmentation
+   of the current frame (``obs['labels']``, from
+   :class:`~ecl_jax.mapping.wrapper.MappingWrapper`) has at least that many pixels of
+   the goal category no farther than ``verify_max_depth`` (z-depth; far pixels are the
+   segmenter's least reliable, and success needs the goal within 1 m). Otherwise it rejects, for the rest of the episode, the mapped
+   goal cells within ``approach_radius`` of the one it faces, turns left and plans
+   again: to the next goal cell if any is left, else back to exploring.
 
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
@@ -58,6 +68,8 @@ class ModularConfig:
     resample_every: int = 20
     max_iters: int = 512
     collision_memory: bool = True
+    verify_goal_pixels: int = 0
+    verify_max_depth: float = 2.0
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
@@ -77,15 +89,22 @@ class ModularConfig:
             fail("stop_half_angle_deg", "must be in (0, 90) degrees")
         if not isinstance(self.resample_every, int) or self.resample_every < 1:
             fail("resample_every", "must be a positive integer")
+        if not isinstance(self.verify_goal_pixels, int) or self.verify_goal_pixels < 0:
+            fail("verify_goal_pixels", "must be a non-negative integer (0 turns the check before STOP off)")
+        if not self.verify_max_depth > 0.0:
+            fail("verify_max_depth", "must be positive (m of z-depth)")
 
 
 @struct.dataclass
 class ModularState:
     """Per-environment carry. ``blocked`` (Sp, Sp) bool collision cells on the pooled map;
+    ``rejected`` (Sp, Sp) bool goal-category cells that a check before STOP refuted ((0, 0)
+    when the check is off, so the default agent carries nothing more);
     ``goal`` (2,) int32 random goal cell (pooled-map coordinates); ``age`` () steps since it
     was drawn; ``last_xy`` (2,) pose of the previous step; ``last_action`` ()."""
 
     blocked: jax.Array
+    rejected: jax.Array
     goal: jax.Array
     age: jax.Array
     last_xy: jax.Array
@@ -119,13 +138,17 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     approach = max(1, int(round(cfg.approach_radius / cell)))
     reach = int(math.ceil(local.forward_step / cell)) + 1  # cells the local policy reads around the agent
     stop_angle = jnp.deg2rad(cfg.stop_half_angle_deg)
+    rejected_shape = (size, size) if cfg.verify_goal_pixels else (0, 0)
 
     def init(key):
-        return ModularState(blocked=jnp.zeros((size, size), bool), goal=jnp.full((2,), size // 2, jnp.int32),
+        return ModularState(blocked=jnp.zeros((size, size), bool), rejected=jnp.zeros(rejected_shape, bool), goal=jnp.full((2,), size // 2, jnp.int32),
                             age=jnp.full((), cfg.resample_every, jnp.int32), last_xy=jnp.zeros((2,), jnp.float32),
                             last_action=jnp.full((), -1, jnp.int32))
 
     def act(carry: ModularState, obs, key):
+        if cfg.verify_goal_pixels and "labels" not in obs:
+            raise ValueError(f"ModularConfig.verify_goal_pixels={cfg.verify_goal_pixels} needs obs['labels'] "
+                             "(the agent's segmentation of the current frame, from MappingWrapper)")
         m2: map2d_lib.Map2D = obs["map2d"]
         pose = obs["pose"]
         start_of_episode = obs["steps"] == 0
@@ -146,6 +169,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
                               map2d_lib.FIRST_CLASS + obs["goal"].astype(jnp.int32)])
         layers = _window_channels(m2, corner, win, cfg.pool, channels)
         obstacle, explored, target = layers[0] > 0, layers[1] > 0, layers[2] >= cfg.object_threshold
+        if cfg.verify_goal_pixels:
+            target = target & ~crop(carry.rejected)
         traversable = box_sum(obstacle | blocked_win, inflate) == 0
         # The agent's own cell is always traversable (the map may mark it after a scrape).
         ai, aj = jnp.floor(window_rc[0]).astype(jnp.int32), jnp.floor(window_rc[1]).astype(jnp.int32)
@@ -184,9 +209,22 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         error = motion.wrap_angle(bearing - pose[2])
         at_object = seen_object & reached
         facing = jnp.abs(error) <= stop_angle
-        final = jnp.where(facing, motion.STOP, jnp.where(error > 0, motion.TURN_LEFT, motion.TURN_RIGHT))
+        rejected = carry.rejected
+        if cfg.verify_goal_pixels:
+            depth = obs["depth"].reshape(obs["labels"].shape)
+            goal_pixels = (obs["labels"] == obs["goal"].astype(jnp.uint8)) & (depth <= cfg.verify_max_depth)
+            confirmed = jnp.sum(goal_pixels) >= cfg.verify_goal_pixels
+            facing_action = jnp.where(confirmed, motion.STOP, motion.TURN_LEFT)
+            refuted = at_object & facing & ~confirmed
+            faced_disc = (rows - ti) ** 2 + (cols - tj) ** 2 <= approach ** 2
+            rejected_win = crop(carry.rejected) | (refuted & faced_disc & target)
+            rejected = jax.lax.dynamic_update_slice(carry.rejected, rejected_win, (corner[0], corner[1]))
+        else:
+            facing_action = motion.STOP
+        final = jnp.where(facing, facing_action, jnp.where(error > 0, motion.TURN_LEFT, motion.TURN_RIGHT))
         action = jnp.where(at_object, final, action).astype(jnp.int32)
-        new_carry = ModularState(blocked=blocked_full, goal=carry_goal, age=age, last_xy=pose[:2], last_action=action)
+        new_carry = ModularState(blocked=blocked_full, rejected=rejected, goal=carry_goal, age=age,
+                                 last_xy=pose[:2], last_action=action)
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))

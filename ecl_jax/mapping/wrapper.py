@@ -7,10 +7,13 @@
     state.info["map3d"]    # CloudWindow of the last h frames
     state.info["cloud"]    # fused PointCloud (CloudConfig.fuse_every_step)
     state.info["neighbours"]  # Neighbours (CloudConfig.neighbours_every_step)
+    state.info["labels"]    # (B, H, W) uint8 the segmenter's most probable label of the latest frame
 
 The maps use only what a policy may see: the observation's depth, pose (relative to
 the episode start, so the map frame is the start frame) and the segmenter's output
-on the semantic image. They restart with every episode: a state whose
+on the semantic image; ``labels`` keeps the segmenter's most probable label of every pixel
+of the latest frame (object classes, background last), so an agent can check its own
+segmentation of what it sees now (the maps fuse every frame since the start). They restart with every episode: a state whose
 ``info['steps']`` is 0 starts a fresh episode (reset, or an auto-reset by
 :class:`~ecl_jax.sim.wrappers.AutoResetWrapper` underneath). The segmenter's key is
 carried in ``info['map_key']``.
@@ -19,6 +22,7 @@ carried in ``info['map_key']``.
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 from brax.envs.base import State, Wrapper
 from brax.envs.wrappers.training import VmapWrapper
 
@@ -32,7 +36,8 @@ _KEY_SALT = 0x6D6170  # "map"
 
 
 class MappingWrapper(Wrapper):
-    """Adds ``map2d``, ``map3d`` (and the fused ``cloud``, ``neighbours``) to ``state.info``.
+    """Adds ``map2d``, ``map3d``, ``labels`` (and the fused ``cloud``, ``neighbours``) to
+    ``state.info``.
 
     Raises ``ValueError`` at construction when the map cannot hold the environment's
     scenes from every episode start (needs ``env.pool`` and ``env.episodes``), or is
@@ -57,13 +62,15 @@ class MappingWrapper(Wrapper):
 
     def update_maps(self, maps: dict, obs: dict, key: jax.Array) -> dict:
         """Segments ``obs`` and adds it to both maps (one environment); returns the new
-        ``map2d``, ``map3d`` and, as configured, ``cloud`` and ``neighbours``."""
+        ``map2d``, ``map3d``, the frame's ``labels`` (H, W) uint8 and, as configured,
+        ``cloud`` and ``neighbours``."""
         k_seg, k_pts = jax.random.split(key)
         probs = self.segmenter(obs["semantic"], obs["depth"], k_seg)
         m2 = map2d_lib.update_map2d(maps["map2d"], obs["depth"], probs, obs["pose"], self.camera, self.map_cfg)
         m3 = cloud_lib.update_window(maps["map3d"], obs["depth"], probs, obs["pose"], k_pts, self.camera,
                                      self.cloud_cfg)
-        out = {"map2d": m2, "map3d": m3}
+        labels = jnp.argmax(probs, axis=-1).astype(jnp.uint8)
+        out = {"map2d": m2, "map3d": m3, "labels": labels}
         cfg = self.cloud_cfg
         if cfg.fuse_every_step or cfg.neighbours_every_step:
             fused = cloud_lib.fused_cloud(m3, cfg)

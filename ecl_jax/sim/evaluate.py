@@ -14,12 +14,12 @@ import numpy as np
 from ecl_jax.sim.metrics import PER_EPISODE_KEYS
 
 
-AGENT_VISIBLE_INFO = ("map2d", "map3d", "cloud", "neighbours", "steps")
+AGENT_VISIBLE_INFO = ("map2d", "map3d", "cloud", "neighbours", "labels", "steps")
 
 
 def agent_view(state) -> dict:
     """What an agent may read: the observation plus the maps a mapping wrapper keeps
-    (``info['map2d']``, ...) and the step count, never privileged information."""
+    (``info['map2d']``, ``info['labels']``, ...) and the step count, never privileged information."""
     view = dict(state.obs)
     view.update({k: state.info[k] for k in AGENT_VISIBLE_INFO if k in state.info})
     return view
