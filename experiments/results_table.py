@@ -36,6 +36,11 @@ def stop_check(run: dict) -> str:
     return f"{pixels} px <= {settings.get('verify_max_depth')} m" if pixels else "off"
 
 
+def rule(run: dict) -> str:
+    """The first four cells of a run's row: agent, segmenter, approach rule, check before STOP."""
+    return f"{run['agent']} | {run.get('segmenter', '?')} | {approach_rule(run)} | {stop_check(run)}"
+
+
 def main(argv=None) -> int:
     dirs = sys.argv[1:] if argv is None else argv
     if not dirs:
@@ -49,25 +54,25 @@ def main(argv=None) -> int:
             r = json.load(f)
         o = r["overall"]
         res = "x".join(str(v) for v in r.get("resolution", []))
-        print(f"| {r['agent']} | {r.get('segmenter', '?')} | {approach_rule(r)} | {stop_check(r)} | {o['episodes']} | {100 * o['SR']:.1f} | {100 * o['SPL']:.1f} | "
+        print(f"| {rule(r)} | {o['episodes']} | {100 * o['SR']:.1f} | {100 * o['SPL']:.1f} | "
               f"{o['DTS']:.2f} | {o['steps']:.0f} | {res} | {r.get('seconds', 0):.0f} |")
         per_category.append((r, d))
     print()
     names = list(per_category[0][0]["per_category"])
-    print("| agent | segmenter | " + " | ".join(f"{n} SR/SPL %" for n in names) + " |")
-    print("|---|---|" + "---|" * len(names))
+    print("| agent | segmenter | approach | STOP check | " + " | ".join(f"{n} SR/SPL %" for n in names) + " |")
+    print("|---|---|---|---|" + "---|" * len(names))
     for r, _ in per_category:
         cells = [f"{100 * r['per_category'][n]['SR']:.0f}/{100 * r['per_category'][n]['SPL']:.0f}"
                  if n in r["per_category"] else "-" for n in names]
-        print(f"| {r['agent']} | {r.get('segmenter', '?')} | " + " | ".join(cells) + " |")
+        print(f"| {rule(r)} | " + " | ".join(cells) + " |")
     print()
-    print("| agent | segmenter | SR % | out of steps % | STOP in the region, goal not in view % | "
+    print("| agent | segmenter | approach | STOP check | SR % | out of steps % | STOP in the region, goal not in view % | "
           "STOP outside the region % |")
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for r, _ in per_category:
         failures = r.get("failures", {}).get("overall")
         cells = [f"{100 * failures[k]:.1f}" if failures else "-" for k in FAILURE_KINDS]
-        print(f"| {r['agent']} | {r.get('segmenter', '?')} | {100 * r['overall']['SR']:.1f} | " + " | ".join(cells) + " |")
+        print(f"| {rule(r)} | {100 * r['overall']['SR']:.1f} | " + " | ".join(cells) + " |")
     return 0
 
 

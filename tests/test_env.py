@@ -286,8 +286,8 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
     for start in ("| new | oracle | disc | 16 px <= 2.0 m | 7 | 14.3 |", "| old | oracle | - | - | 7 |",
                   "| fbe | oracle | square | off | 7 |"):
         assert any(line.startswith(start) for line in lines), (start, lines)
-    assert "| new | oracle | 14.3 | 14.3 | 28.6 | 42.9 |" in lines, lines
-    assert "| old | oracle | 14.3 | - | - | - |" in lines, lines
+    assert "| new | oracle | disc | 16 px <= 2.0 m | 14.3 | 14.3 | 28.6 | 42.9 |" in lines, lines
+    assert "| old | oracle | - | - | 14.3 | - | - | - |" in lines, lines
 
 
 def test_agents_record_every_setting_they_resolved(room_env):
