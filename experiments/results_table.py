@@ -66,8 +66,8 @@ def main(argv=None) -> int:
                  if n in r["per_category"] else "-" for n in names]
         print(f"| {rule(r)} | " + " | ".join(cells) + " |")
     print()
-    print("| agent | segmenter | approach | STOP check | SR % | out of steps % | STOP in the region, goal not in view % | "
-          "STOP outside the region % |")
+    print("| agent | segmenter | approach | STOP check | SR % | out of steps % | "
+          "STOP in the region, goal not in view % | STOP outside the region % |")
     print("|---|---|---|---|---|---|---|---|")
     for r, _ in per_category:
         failures = r.get("failures", {}).get("overall")

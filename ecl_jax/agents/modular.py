@@ -29,9 +29,10 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    of the current frame (``obs['labels']``, from
    :class:`~ecl_jax.mapping.wrapper.MappingWrapper`) has at least that many pixels of
    the goal category no farther than ``verify_max_depth`` (z-depth; far pixels are the
-   segmenter's least reliable, and success needs the goal within 1 m). Otherwise it rejects, for the rest of the episode, the mapped
-   goal cells within ``approach_radius`` of the one it faces, turns left and plans
-   again: to the next goal cell if any is left, else back to exploring.
+   segmenter's least reliable, and success needs the goal within 1 m). Otherwise it
+   rejects, for the rest of the episode, the mapped goal cells within
+   ``approach_radius`` of the one it faces, turns left and plans again: to the next
+   goal cell if any is left, else back to exploring.
 
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
@@ -141,9 +142,9 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     rejected_shape = (size, size) if cfg.verify_goal_pixels else (0, 0)
 
     def init(key):
-        return ModularState(blocked=jnp.zeros((size, size), bool), rejected=jnp.zeros(rejected_shape, bool), goal=jnp.full((2,), size // 2, jnp.int32),
-                            age=jnp.full((), cfg.resample_every, jnp.int32), last_xy=jnp.zeros((2,), jnp.float32),
-                            last_action=jnp.full((), -1, jnp.int32))
+        return ModularState(blocked=jnp.zeros((size, size), bool), rejected=jnp.zeros(rejected_shape, bool),
+                            goal=jnp.full((2,), size // 2, jnp.int32), age=jnp.full((), cfg.resample_every, jnp.int32),
+                            last_xy=jnp.zeros((2,), jnp.float32), last_action=jnp.full((), -1, jnp.int32))
 
     def act(carry: ModularState, obs, key):
         if cfg.verify_goal_pixels and "labels" not in obs:
