@@ -128,8 +128,8 @@ def _agent_world(patches):
 def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
     """Facing a mapped goal 0.5 m ahead, the agent STOPs without the check; with it, only when
     its segmentation of the current frame has enough goal pixels within ``verify_max_depth``.
-    A refuted goal's cells are rejected for the episode (the agent turns and plans on), and a
-    goal 2 m behind is kept."""
+    A refuted goal's cells are rejected for the episode (the agent turns and plans on; a new
+    episode forgets them), and a goal 2 m behind is kept."""
     import chex
 
     from ecl_jax.agents.modular import ModularConfig, make_modular_agent
@@ -171,6 +171,8 @@ def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
     carry, action = act(carry, observe(16, 1), key)
     assert int(action) in (motion.TURN_LEFT, motion.TURN_RIGHT)  # toward the goal behind
     assert np.asarray(carry.rejected).sum() == rejected.sum()
+    fresh, action = act(carry, observe(16, 0), key)  # a new episode forgets the rejections
+    assert int(action) == motion.STOP and not np.asarray(fresh.rejected).any()
     chex.clear_trace_counter()
     with pytest.raises(ValueError, match="verify_goal_pixels=16 needs obs\\['labels'\\]"):
         checked.act(carry, {k: v for k, v in observe(0, 1).items() if k != "labels"}, key)
