@@ -171,7 +171,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         layers = _window_channels(m2, corner, win, cfg.pool, channels)
         obstacle, explored, target = layers[0] > 0, layers[1] > 0, layers[2] >= cfg.object_threshold
         if cfg.verify_goal_pixels:
-            target = target & ~crop(carry.rejected)
+            rejected_win = crop(carry.rejected)
+            target = target & ~rejected_win
         traversable = box_sum(obstacle | blocked_win, inflate) == 0
         # The agent's own cell is always traversable (the map may mark it after a scrape).
         ai, aj = jnp.floor(window_rc[0]).astype(jnp.int32), jnp.floor(window_rc[1]).astype(jnp.int32)
@@ -218,7 +219,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             facing_action = jnp.where(confirmed, motion.STOP, motion.TURN_LEFT)
             refuted = at_object & facing & ~confirmed
             faced_disc = (rows - ti) ** 2 + (cols - tj) ** 2 <= approach ** 2
-            rejected_win = crop(carry.rejected) | (refuted & faced_disc & target)
+            rejected_win = rejected_win | (refuted & faced_disc & target)
             rejected = jax.lax.dynamic_update_slice(carry.rejected, rejected_win, (corner[0], corner[1]))
         else:
             facing_action = motion.STOP

@@ -14,9 +14,9 @@ the episode start, so the map frame is the start frame) and the segmenter's outp
 on the semantic image; ``labels`` keeps the segmenter's most probable label of every pixel
 of the latest frame (object classes, background last), so an agent can check its own
 segmentation of what it sees now (the maps fuse every frame since the start). They
-restart with every episode: a state whose ``info['steps']`` is 0 starts a fresh episode (reset, or an auto-reset by
-:class:`~ecl_jax.sim.wrappers.AutoResetWrapper` underneath). The segmenter's key is
-carried in ``info['map_key']``.
+restart with every episode: a state whose ``info['steps']`` is 0 starts a fresh episode
+(reset, or an auto-reset by :class:`~ecl_jax.sim.wrappers.AutoResetWrapper` underneath).
+The segmenter's key is carried in ``info['map_key']``.
 """
 
 from __future__ import annotations
