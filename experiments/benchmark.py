@@ -278,14 +278,27 @@ def _agent_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--agent-scenes", type=int, default=25)
     g.add_argument("--agent-name", default="fbe")
     g.add_argument("--agent-segmenter", default="noisy")
+    g.add_argument("--agent-option", type=parse_agent_option, action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of the agent (as eval_objectnav.py's --agent-option); repeatable")
+    g.add_argument("--agent-reference-option", type=parse_agent_option, action="append", default=None,
+                   metavar="KEY=VALUE", help="also time the agent with this setting changed, in the same run "
+                   "(e.g. verify_goal_pixels=0: without the check before STOP); repeatable")
+
+
+def parse_agent_option(text: str) -> tuple[str, object]:
+    from eval_objectnav import parse_option  # sibling module; imported only when the flag is given
+
+    return parse_option(text)
 
 
 @suite("agent", _agent_flags)
 def agent_suite(args) -> list[dict]:
     import benchmark_agent
 
+    reference = None if args.agent_reference_option is None else dict(args.agent_reference_option)
     return benchmark_agent.run(parse_ints(args.agent_batches), parse_res(args.agent_res), args.agent_steps,
-                               args.agent_scenes, args.agent_name, args.agent_segmenter, min_time=args.min_time)
+                               args.agent_scenes, args.agent_name, args.agent_segmenter, min_time=args.min_time,
+                               options=dict(args.agent_option), reference_options=reference)
 
 
 def _scatter_flags(p: argparse.ArgumentParser) -> None:

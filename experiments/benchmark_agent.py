@@ -5,7 +5,9 @@ Called by ``experiments/benchmark.py --suite=agent``; also runnable alone:
     python experiments/benchmark_agent.py --batches=1024 --res=128x128
 
 Reference in the same run: the environment alone (random actions, same batch and
-resolution), and the environment with mapping but a random agent.
+resolution), and the environment with mapping but a random agent. ``reference_options``
+adds one more: the same agent with other settings (e.g. ``{"verify_goal_pixels": 0}``, the
+agent without its check before STOP), timed right after it on the same states.
 """
 
 from __future__ import annotations
@@ -41,11 +43,14 @@ def planner_call(window: int, batch: int, cell: float = 0.1):
 
 
 def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name: str = "fbe",
-        segmenter: str = "noisy", min_time: float = 0.0) -> list[dict]:
+        segmenter: str = "noisy", min_time: float = 0.0, options: "dict | None" = None,
+        reference_options: "dict | None" = None) -> list[dict]:
     """One row per resolution and batch. The goal's pair is timed and printed first: the
     environment alone, then the agent (each line as soon as it is measured, with its compile
-    seconds); then the environment with mapping under random moves and one geodesic solve.
-    ``min_time``: seconds of timed calls per figure (at least 3 calls)."""
+    seconds); then, with ``reference_options``, the agent with ``{**options,
+    **reference_options}``; then the environment with mapping under random moves and one
+    geodesic solve. ``options``: the agent's settings (``get_agent`` keywords). ``min_time``:
+    seconds of timed calls per figure (at least 3 calls)."""
     from brax.envs.wrappers.training import VmapWrapper
 
     import ecl_jax.agents.modular  # noqa: F401
@@ -59,43 +64,60 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
     for (h, w) in resolutions:
         base = AutoResetWrapper(bench_common.make_env(num_scenes, (h, w)))
         mapped = MappingWrapper(base, make_segmenter(segmenter))
-        agent = get_agent(agent_name, mapped)
+        options = dict(options or {})
+        agent = get_agent(agent_name, mapped, **options)
+        reference = None if reference_options is None else get_agent(agent_name, mapped,
+                                                                      **{**options, **reference_options})
         for batch in batches:
             n = batch * steps
             label = f"agent {agent_name} batch {batch} {h}x{w}:"
 
-            def policy(carry, state, key):
-                return jax.vmap(agent.act)(carry, agent_view(state), jax.random.split(key, batch))
-
-            def rollout(env, use_agent):
+            def rollout(env, use_agent=None):
+                def policy(carry, state, key):
+                    return jax.vmap(use_agent.act)(carry, agent_view(state), jax.random.split(key, batch))
                 return bench_common.make_rollout(VmapWrapper(env).step, batch, steps, first_action=1,
-                                                 policy=policy if use_agent else None)
+                                                 policy=policy if use_agent is not None else None)
 
             keys = bench_common.batch_keys(batch)
             carry = jax.vmap(agent.init)(keys)
             env_state = jax.jit(VmapWrapper(base).reset)(keys)
-            env_t = bench_common.time_steps(rollout(base, False), env_state, jax.random.PRNGKey(1), steps=n,
+            env_t = bench_common.time_steps(rollout(base), env_state, jax.random.PRNGKey(1), steps=n,
                                             min_time=min_time)
             print(f"# {label} env alone {env_t.steps_per_s:,.0f} steps/s (compile {env_t.compile_s:.1f} s)", flush=True)
             del env_state
             map_state = jax.jit(VmapWrapper(mapped).reset)(keys)
-            agent_t = bench_common.time_steps(rollout(mapped, True), (map_state, carry), jax.random.PRNGKey(1),
+            agent_t = bench_common.time_steps(rollout(mapped, agent), (map_state, carry), jax.random.PRNGKey(1),
                                               steps=n, min_time=min_time)
             print(f"# {label} {agent_t.steps_per_s:,.0f} steps/s (compile {agent_t.compile_s:.1f} s) beside env alone "
                   f"{env_t.steps_per_s:,.0f} steps/s", flush=True)
-            map_t = bench_common.time_steps(rollout(mapped, False), map_state, jax.random.PRNGKey(1), steps=n,
+            ref_t = None
+            if reference is not None:
+                ref_t = bench_common.time_steps(rollout(mapped, reference), (map_state, jax.vmap(reference.init)(keys)),
+                                                jax.random.PRNGKey(1), steps=n, min_time=min_time)
+                print(f"# {label} with {reference_options}: {ref_t.steps_per_s:,.0f} steps/s "
+                      f"(compile {ref_t.compile_s:.1f} s)", flush=True)
+            map_t = bench_common.time_steps(rollout(mapped), map_state, jax.random.PRNGKey(1), steps=n,
                                             min_time=min_time)
             plan_ms = 1e3 * bench_common.time_call(planner_call(agent_cfg_window(), batch), min_time=min_time)
             row = {"batch": batch, "res": f"{h}x{w}", "agent": agent_name, "segmenter": segmenter,
-                   "agent_steps_per_s": agent_t.steps_per_s, "env_mapping_steps_per_s": map_t.steps_per_s,
+                   "agent_steps_per_s": agent_t.steps_per_s,
+                   **({} if ref_t is None else {"reference_options": format_options(reference_options),
+                                                "reference_agent_steps_per_s": ref_t.steps_per_s}),
+                   "env_mapping_steps_per_s": map_t.steps_per_s,
                    "env_steps_per_s": env_t.steps_per_s, "mapping_overhead": map_t.seconds / env_t.seconds - 1.0,
                    "geodesic_ms_per_batch_call": plan_ms}
             rows.append(row)
-            print(f"{label} {row['agent_steps_per_s']:10,.0f} steps/s; env+maps "
+            reference_text = "" if ref_t is None else f" (with {row['reference_options']}: {ref_t.steps_per_s:,.0f})"
+            print(f"{label} {row['agent_steps_per_s']:10,.0f} steps/s{reference_text}; env+maps "
                   f"{row['env_mapping_steps_per_s']:10,.0f}; env alone {row['env_steps_per_s']:10,.0f} "
                   f"(mapping adds {100 * row['mapping_overhead']:.0f}%); one full geodesic solve for the batch "
                   f"{plan_ms:.1f} ms", flush=True)
     return rows
+
+
+def format_options(options: dict) -> str:
+    """``{"verify_goal_pixels": 0}`` -> ``"verify_goal_pixels=0"`` (a table cell)."""
+    return " ".join(f"{k}={v}" for k, v in options.items())
 
 
 def main(argv=None) -> int:
