@@ -85,15 +85,21 @@ def test_mapping_suite_prints_the_goal_pair_first(tmp_path, capsys):
 
 
 def test_agent_suite_prints_the_agent_beside_env_alone_first(tmp_path, capsys):
+    """The agent (with its check before STOP, the default), then the same agent without it,
+    the same-run reference that ``--agent-reference-option`` asks for."""
     result = run_suite(tmp_path, "agent", f"--agent-batches={TOY['batch']}", f"--agent-res={TOY['res']}",
-                       f"--agent-steps={TOY['steps']}", f"--agent-scenes={TOY['scenes']}")
+                       f"--agent-steps={TOY['steps']}", f"--agent-scenes={TOY['scenes']}",
+                       "--agent-option=verify_max_depth=2.5", "--agent-reference-option=verify_goal_pixels=0")
     (row,) = result["rows"]
-    assert list(row) == ["batch", "res", "agent", "segmenter", "agent_steps_per_s", "env_mapping_steps_per_s",
-                         "env_steps_per_s", "mapping_overhead", "geodesic_ms_per_batch_call"]
-    assert_speeds(row, ["agent_steps_per_s", "env_mapping_steps_per_s", "env_steps_per_s",
-                        "geodesic_ms_per_batch_call"])
+    assert list(row) == ["batch", "res", "agent", "segmenter", "agent_steps_per_s", "reference_options",
+                         "reference_agent_steps_per_s", "env_mapping_steps_per_s", "env_steps_per_s",
+                         "mapping_overhead", "geodesic_ms_per_batch_call"]
+    assert row["reference_options"] == "verify_goal_pixels=0"
+    assert_speeds(row, ["agent_steps_per_s", "reference_agent_steps_per_s", "env_mapping_steps_per_s",
+                        "env_steps_per_s", "geodesic_ms_per_batch_call"])
     lines = [line for line in capsys.readouterr().out.splitlines() if "steps/s" in line]
-    assert "env alone" in lines[0] and "beside env alone" in lines[1] and "env+maps" in lines[2], lines
+    assert "env alone" in lines[0] and "beside env alone" in lines[1], lines
+    assert "with {'verify_goal_pixels': 0}" in lines[2] and "env+maps" in lines[3], lines
 
 
 def test_ppo_suite(tmp_path):
