@@ -147,12 +147,13 @@ def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
                 "goal": jnp.asarray(0, jnp.int32), "labels": labels, "depth": depth}
 
     key = jax.random.PRNGKey(0)
-    plain = make_modular_agent(env, "fbe")
+    plain = make_modular_agent(env, "fbe", ModularConfig(verify_goal_pixels=0))
     _, action = jax.jit(plain.act)(plain.init(key), observe(0, 0), key)
-    assert int(action) == motion.STOP  # the recorded rule: the map alone decides
+    assert int(action) == motion.STOP  # the first baselines' rule: the map alone decides
     assert plain.init(key).rejected.shape == (0, 0)
 
-    checked = make_modular_agent(env, "fbe", ModularConfig(verify_goal_pixels=16))
+    checked = make_modular_agent(env, "fbe")  # the check is on by default, at 16 pixels
+    assert ModularConfig().verify_goal_pixels == 16
     act = jax.jit(chex.assert_max_traces(checked.act, n=1))
     carry = checked.init(key)
     _, action = act(carry, observe(16, 0), key)

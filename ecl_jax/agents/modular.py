@@ -22,8 +22,8 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
 4. **Stop.** Within reach of the object goal, the agent turns toward the nearest
    goal-category cell and calls STOP once it lies within ``stop_half_angle`` of
    straight ahead (so the object is in view, as success requires).
-5. **Check before STOP** (``verify_goal_pixels`` > 0; off by default, the rule of the
-   recorded baselines). The map fuses every frame since the start by taking the
+5. **Check before STOP** (``verify_goal_pixels`` = 16 by default; 0 turns it off, the
+   rule of the baselines recorded before 2026-12-18). The map fuses every frame since the start by taking the
    maximum, so one false detection, or an object seen through a gap, stays a goal for
    the whole episode. With the check, the agent calls STOP only when its segmentation
    of the current frame (``obs['labels']``, from
@@ -69,7 +69,7 @@ class ModularConfig:
     resample_every: int = 20
     max_iters: int = 512
     collision_memory: bool = True
-    verify_goal_pixels: int = 0
+    verify_goal_pixels: int = 16
     verify_max_depth: float = 2.0
 
     def __post_init__(self) -> None:
