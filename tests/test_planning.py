@@ -103,9 +103,10 @@ def test_modular_config_checks_the_approach_shape():
         ModularConfig(approach_shape="circle")
 
 
-def _agent_world(patches):
-    """A small map (8 m square, everything explored, no obstacle) whose goal-category channel
-    holds the given (x0, x1, y0, y1) m patches, and an env stand-in for the agent's factory."""
+def _agent_world(patches, unexplored=()):
+    """A small map (8 m square, no obstacle, explored but for the ``unexplored`` (x0, x1, y0,
+    y1) m patches) whose goal-category channel holds the given patches, and an env stand-in
+    for the agent's factory."""
     from types import SimpleNamespace
 
     from ecl_jax.mapping import MapConfig, init_map2d
@@ -115,10 +116,14 @@ def _agent_world(patches):
     cfg = MapConfig(size=160)
     cells = np.zeros((cfg.size, cfg.size, cfg.num_channels), np.uint8)
     cells[..., map2d_lib.EXPLORED] = 255
-    for x0, x1, y0, y1 in patches:
-        rows = slice(int(round(y0 / cfg.cell_size)) + cfg.size // 2, int(round(y1 / cfg.cell_size)) + cfg.size // 2)
-        cols = slice(int(round(x0 / cfg.cell_size)) + cfg.size // 2, int(round(x1 / cfg.cell_size)) + cfg.size // 2)
-        cells[rows, cols, map2d_lib.FIRST_CLASS + 0] = 255  # goal category 0
+    def cells_of(x0, x1, y0, y1):
+        return (slice(int(round(y0 / cfg.cell_size)) + cfg.size // 2, int(round(y1 / cfg.cell_size)) + cfg.size // 2),
+                slice(int(round(x0 / cfg.cell_size)) + cfg.size // 2, int(round(x1 / cfg.cell_size)) + cfg.size // 2))
+
+    for patch in patches:
+        cells[cells_of(*patch) + (map2d_lib.FIRST_CLASS + 0,)] = 255  # goal category 0
+    for patch in unexplored:
+        cells[cells_of(*patch) + (map2d_lib.EXPLORED,)] = 0
     m2 = init_map2d(cfg)
     m2 = m2.replace(cells=jnp.asarray(cells), stamp=jnp.full(m2.stamp.shape, m2.epoch, jnp.uint8))
     env = SimpleNamespace(map_cfg=cfg, unwrapped=SimpleNamespace(config=EnvConfig()))
@@ -181,6 +186,45 @@ def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
         ModularConfig(verify_goal_pixels=-1)
     with pytest.raises(ValueError, match="ModularConfig.verify_max_depth=0.0: must be positive"):
         ModularConfig(verify_max_depth=0.0)
+
+
+def test_fbe_spins_when_it_stands_on_the_nearest_frontier():
+    """Everything behind the agent unexplored (x < 0), so its own cell is a frontier: plain FBE
+    turns toward the frontier line beside it (the dithering of the recorded stuck episodes);
+    with ``spin_at_frontier`` it turns left to look, at every heading. A frontier 2 m ahead, or
+    a goal in reach, is handled as before."""
+    import chex
+
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+    from ecl_jax.perception.segmenter import BACKGROUND
+
+    key = jax.random.PRNGKey(0)
+    behind = [(-4.0, 0.0, -4.0, 4.0)]
+    env, m2 = _agent_world([], unexplored=behind)
+    plain = make_modular_agent(env, "fbe")
+    spin = make_modular_agent(env, "fbe", ModularConfig(spin_at_frontier=True))
+    act_plain = jax.jit(plain.act)
+    act_spin = jax.jit(chex.assert_max_traces(spin.act, n=1))
+
+    def observe(m2, yaw, goal_pixels=0):
+        labels = jnp.where(jnp.arange(256) < goal_pixels, 0, BACKGROUND).astype(jnp.uint8).reshape(16, 16)
+        return {"map2d": m2, "pose": jnp.asarray([0.0, 0.0, yaw], jnp.float32), "steps": jnp.asarray(1, jnp.int32),
+                "goal": jnp.asarray(0, jnp.int32), "labels": labels, "depth": jnp.ones((16, 16, 1))}
+
+    _, action = act_plain(plain.init(key), observe(m2, -np.pi / 3), key)
+    assert int(action) == motion.TURN_RIGHT  # toward the frontier line at -90 degrees
+    for yaw in np.deg2rad(np.arange(-180, 180, 30)):
+        _, action = act_spin(spin.init(key), observe(m2, yaw), key)
+        assert int(action) == motion.TURN_LEFT, np.rad2deg(yaw)
+    _, far = _agent_world([], unexplored=[(2.0, 4.0, -4.0, 4.0)])
+    for act, agent in ((act_plain, plain), (act_spin, spin)):
+        _, action = act(agent.init(key), observe(far, 0.0), key)
+        assert int(action) == motion.MOVE_FORWARD
+    _, goal_ahead = _agent_world([(0.5, 0.7, -0.1, 0.1)], unexplored=behind)
+    _, action = act_spin(spin.init(key), observe(goal_ahead, 0.0, goal_pixels=16), key)
+    assert int(action) == motion.STOP
+    with pytest.raises(ValueError, match="ModularConfig.spin_at_frontier=1: must be True or False"):
+        ModularConfig(spin_at_frontier=1)
 
 
 def test_clustering_scores_and_selection_rules():

@@ -34,6 +34,12 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    ``approach_radius`` of the one it faces, turns left and plans again: to the next
    goal cell if any is left, else back to exploring.
 
+6. **Spin at a frontier** (``spin_at_frontier``, FBE only; off by default, under evaluation).
+   The camera sees nothing behind the agent, so the nearest frontier can be the agent's
+   own cell, with its unexplored side behind it; steering toward distance 0 from there
+   turns left and right forever. With the option, FBE turns left in place until the cell
+   stops being a frontier.
+
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
 """
@@ -71,6 +77,7 @@ class ModularConfig:
     collision_memory: bool = True
     verify_goal_pixels: int = 16
     verify_max_depth: float = 2.0
+    spin_at_frontier: bool = False
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
@@ -94,6 +101,8 @@ class ModularConfig:
             fail("verify_goal_pixels", "must be a non-negative integer (0 turns the check before STOP off)")
         if not self.verify_max_depth > 0.0:
             fail("verify_max_depth", "must be positive (m of z-depth)")
+        if not isinstance(self.spin_at_frontier, bool):
+            fail("spin_at_frontier", "must be True or False")
 
 
 @struct.dataclass
@@ -204,6 +213,10 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         watch = (jnp.abs(rows - ai) <= reach) & (jnp.abs(cols - aj) <= reach) & traversable
         field = geodesic_distance(traversable, sources, cell_size=cell, max_iters=cfg.max_iters, watch=watch)
         action, reached = steer(field, window_rc, pose[2], local)
+        if mode == "fbe" and cfg.spin_at_frontier:
+            # On the nearest frontier already (its unexplored side beside or behind the agent):
+            # every step leads away from it, so steering dithers left and right; look instead.
+            action = jnp.where(reached & ~seen_object, motion.TURN_LEFT, action)
         # At the object: face the nearest goal cell, then STOP.
         d2 = jnp.where(target, (rows + 0.5 - window_rc[0]) ** 2 + (cols + 0.5 - window_rc[1]) ** 2, jnp.inf)
         ti, tj = jnp.unravel_index(jnp.argmin(d2), (win, win))
