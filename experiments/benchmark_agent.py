@@ -61,10 +61,10 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
     from ecl_jax.sim.wrappers import AutoResetWrapper
 
     rows = []
+    options = dict(options or {})
     for (h, w) in resolutions:
         base = AutoResetWrapper(bench_common.make_env(num_scenes, (h, w)))
         mapped = MappingWrapper(base, make_segmenter(segmenter))
-        options = dict(options or {})
         agent = get_agent(agent_name, mapped, **options)
         reference = None if reference_options is None else get_agent(agent_name, mapped,
                                                                       **{**options, **reference_options})

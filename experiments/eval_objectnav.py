@@ -63,8 +63,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--agent", default="random", choices=registered_agents())
     parser.add_argument("--agent-option", type=parse_option, action="append", default=[], metavar="KEY=VALUE",
-                        help="a setting of the agent, e.g. approach_shape=square or verify_goal_pixels=0 for fbe and random_sample "
-                             "(ecl_jax.agents.modular.ModularConfig); repeatable")
+                        help="a setting of the agent, e.g. approach_shape=square or verify_goal_pixels=0 for fbe and "
+                             "random_sample (ecl_jax.agents.modular.ModularConfig); repeatable")
     parser.add_argument("--split", default="val", choices=("train", "val", "test"))
     parser.add_argument("--scenes", default=None, help="scene directory from make_scenes.py (default: generate the split)")
     parser.add_argument("--episodes", type=int, default=50)

@@ -23,9 +23,9 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    goal-category cell and calls STOP once it lies within ``stop_half_angle`` of
    straight ahead (so the object is in view, as success requires).
 5. **Check before STOP** (``verify_goal_pixels`` = 16 by default; 0 turns it off, the
-   rule of the baselines recorded before 2026-12-18). The map fuses every frame since the start by taking the
-   maximum, so one false detection, or an object seen through a gap, stays a goal for
-   the whole episode. With the check, the agent calls STOP only when its segmentation
+   rule of the baselines recorded before 2026-12-18). The map fuses every frame since
+   the start by taking the maximum, so one false detection, or an object seen through a
+   gap, stays a goal for the whole episode. With the check, the agent calls STOP only when its segmentation
    of the current frame (``obs['labels']``, from
    :class:`~ecl_jax.mapping.wrapper.MappingWrapper`) has at least that many pixels of
    the goal category no farther than ``verify_max_depth`` (z-depth; far pixels are the
@@ -33,7 +33,6 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    rejects, for the rest of the episode, the mapped goal cells within
    ``approach_radius`` of the one it faces, turns left and plans again: to the next
    goal cell if any is left, else back to exploring.
-
 6. **Spin at a frontier** (``spin_at_frontier``, FBE only; off by default, under evaluation).
    The camera sees nothing behind the agent, so the nearest frontier can be the agent's
    own cell, with its unexplored side behind it; steering toward distance 0 from there
