@@ -1,5 +1,6 @@
 """Collects ``results.json`` files of ``eval_objectnav.py`` runs into Markdown tables: the
-overall metrics with the modular agents' approach rule and check before STOP, SR/SPL per goal category, and why
+overall metrics with the modular agents' approach rule, check before STOP and rules for getting
+unstuck, SR/SPL per goal category, and why
 the failed episodes failed (runs written before ``eval_objectnav.py`` recorded that show ``-``
 there).
 
@@ -36,9 +37,24 @@ def stop_check(run: dict) -> str:
     return f"{pixels} px <= {settings.get('verify_max_depth')} m" if pixels else "off"
 
 
+def unstuck(run: dict) -> str:
+    """A modular agent's rules for getting unstuck: ``spin`` (``spin_at_frontier``, FBE only)
+    and ``squeeze N`` (``squeeze_steps``), or ``off``; runs saved before they existed ran without."""
+    settings = run.get("agent_settings", {})
+    if run.get("agent") not in ("fbe", "random_sample") and "squeeze_steps" not in settings:
+        return "-"
+    rules = ["spin"] if settings.get("spin_at_frontier") and run["agent"] == "fbe" else []
+    rules += [f"squeeze {settings['squeeze_steps']}"] if settings.get("squeeze_steps") else []
+    return ", ".join(rules) or "off"
+
+
+RULE_COLUMNS = "| agent | segmenter | approach | STOP check | unstuck |"
+
+
 def rule(run: dict) -> str:
-    """The first four cells of a run's row: agent, segmenter, approach rule, check before STOP."""
-    return f"{run['agent']} | {run.get('segmenter', '?')} | {approach_rule(run)} | {stop_check(run)}"
+    """The first cells of a run's row (:data:`RULE_COLUMNS`): agent, segmenter, approach rule,
+    check before STOP, rules for getting unstuck."""
+    return f"{run['agent']} | {run.get('segmenter', '?')} | {approach_rule(run)} | {stop_check(run)} | {unstuck(run)}"
 
 
 def main(argv=None) -> int:
@@ -46,8 +62,8 @@ def main(argv=None) -> int:
     if not dirs:
         print(__doc__)
         return 2
-    print("| agent | segmenter | approach | STOP check | episodes | SR % | SPL % | DTS m | steps | resolution | seconds |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print(RULE_COLUMNS + " episodes | SR % | SPL % | DTS m | steps | resolution | seconds |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     per_category = []
     for d in dirs:
         with open(os.path.join(d, "results.json")) as f:
@@ -59,16 +75,16 @@ def main(argv=None) -> int:
         per_category.append((r, d))
     print()
     names = list(per_category[0][0]["per_category"])
-    print("| agent | segmenter | approach | STOP check | " + " | ".join(f"{n} SR/SPL %" for n in names) + " |")
-    print("|---|---|---|---|" + "---|" * len(names))
+    print(RULE_COLUMNS + " " + " | ".join(f"{n} SR/SPL %" for n in names) + " |")
+    print("|---|---|---|---|---|" + "---|" * len(names))
     for r, _ in per_category:
         cells = [f"{100 * r['per_category'][n]['SR']:.0f}/{100 * r['per_category'][n]['SPL']:.0f}"
                  if n in r["per_category"] else "-" for n in names]
         print(f"| {rule(r)} | " + " | ".join(cells) + " |")
     print()
-    print("| agent | segmenter | approach | STOP check | SR % | out of steps % | "
-          "STOP in the region, goal not in view % | STOP outside the region % |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(RULE_COLUMNS + " SR % | out of steps % | STOP in the region, goal not in view % | "
+          "STOP outside the region % |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r, _ in per_category:
         failures = r.get("failures", {}).get("overall")
         cells = [f"{100 * failures[k]:.1f}" if failures else "-" for k in FAILURE_KINDS]

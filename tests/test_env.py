@@ -274,20 +274,24 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
     with pytest.raises(ValueError, match="region_tolerance=-1"):
         failure_breakdown(episodes, goal, max_steps=10, region_tolerance=-1.0)
     # results_table.py: a run with the breakdown and the agent's settings, and runs written
-    # before either was saved (an FBE run of then ran the square approach rule).
-    settings = {"approach_shape": "disc", "verify_goal_pixels": 16, "verify_max_depth": 2.0}
-    runs = (("new", {"failures": out, "agent_settings": settings}), ("old", {}), ("fbe", {}))
+    # before either was saved (an FBE run of then ran the square approach rule, no unstuck rule).
+    settings = {"approach_shape": "disc", "verify_goal_pixels": 16, "verify_max_depth": 2.0,
+                "spin_at_frontier": True, "squeeze_steps": 20}
+    runs = (("new", {"failures": out, "agent_settings": settings}), ("old", {}), ("fbe", {}),
+            ("random_sample", {"agent_settings": settings}), ("spin", {"agent": "fbe", "agent_settings": settings}))
     for name, extra in runs:
         (tmp_path / name).mkdir()
         row = {**results, "agent": name, "segmenter": "oracle", "resolution": [16, 16], "seconds": 1.0, **extra}
         (tmp_path / name / "results.json").write_text(json.dumps(row))
     assert results_table.main([str(tmp_path / name) for name, _ in runs]) == 0
     lines = capsys.readouterr().out.splitlines()
-    for start in ("| new | oracle | disc | 16 px <= 2.0 m | 7 | 14.3 |", "| old | oracle | - | - | 7 |",
-                  "| fbe | oracle | square | off | 7 |"):
+    for start in ("| new | oracle | disc | 16 px <= 2.0 m | squeeze 20 | 7 | 14.3 |", "| old | oracle | - | - | - | 7 |",
+                  "| fbe | oracle | square | off | off | 7 |",
+                  "| random_sample | oracle | disc | 16 px <= 2.0 m | squeeze 20 | 7 |",  # spin is FBE's
+                  "| fbe | oracle | disc | 16 px <= 2.0 m | spin, squeeze 20 | 7 |"):
         assert any(line.startswith(start) for line in lines), (start, lines)
-    assert "| new | oracle | disc | 16 px <= 2.0 m | 14.3 | 14.3 | 28.6 | 42.9 |" in lines, lines
-    assert "| old | oracle | - | - | 14.3 | - | - | - |" in lines, lines
+    assert "| new | oracle | disc | 16 px <= 2.0 m | squeeze 20 | 14.3 | 14.3 | 28.6 | 42.9 |" in lines, lines
+    assert "| old | oracle | - | - | - | 14.3 | - | - | - |" in lines, lines
 
 
 def test_agents_record_every_setting_they_resolved(room_env):

@@ -103,10 +103,10 @@ def test_modular_config_checks_the_approach_shape():
         ModularConfig(approach_shape="circle")
 
 
-def _agent_world(patches, unexplored=()):
-    """A small map (8 m square, no obstacle, explored but for the ``unexplored`` (x0, x1, y0,
-    y1) m patches) whose goal-category channel holds the given patches, and an env stand-in
-    for the agent's factory."""
+def _agent_world(patches, unexplored=(), obstacles=()):
+    """A small map (8 m square, explored but for the ``unexplored`` (x0, x1, y0, y1) m patches,
+    free but for the ``obstacles`` patches) whose goal-category channel holds the given
+    patches, and an env stand-in for the agent's factory."""
     from types import SimpleNamespace
 
     from ecl_jax.mapping import MapConfig, init_map2d
@@ -124,6 +124,8 @@ def _agent_world(patches, unexplored=()):
         cells[cells_of(*patch) + (map2d_lib.FIRST_CLASS + 0,)] = 255  # goal category 0
     for patch in unexplored:
         cells[cells_of(*patch) + (map2d_lib.EXPLORED,)] = 0
+    for patch in obstacles:
+        cells[cells_of(*patch) + (map2d_lib.OBSTACLE,)] = 255
     m2 = init_map2d(cfg)
     m2 = m2.replace(cells=jnp.asarray(cells), stamp=jnp.full(m2.stamp.shape, m2.epoch, jnp.uint8))
     env = SimpleNamespace(map_cfg=cfg, unwrapped=SimpleNamespace(config=EnvConfig()))
@@ -225,6 +227,39 @@ def test_fbe_spins_when_it_stands_on_the_nearest_frontier():
     assert int(action) == motion.STOP
     with pytest.raises(ValueError, match="ModularConfig.spin_at_frontier=1: must be True or False"):
         ModularConfig(spin_at_frontier=1)
+
+
+def test_squeeze_plans_through_a_gap_that_the_inflation_closes():
+    """The agent in a 2 m room whose only way out is a 0.4 m gap ahead (a frontier behind it):
+    inflated by 2 cells of 10 cm, the gap is shut, so its own cell has no path and it turns
+    left; with ``squeeze_steps`` the next steps plan with 1 cell and it walks to the gap."""
+    import chex
+
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+
+    walls = [(-1.0, 1.0, 0.8, 1.0), (-1.0, 1.0, -1.0, -0.8), (-1.0, -0.8, -1.0, 1.0),
+             (0.8, 1.0, 0.2, 1.0), (0.8, 1.0, -1.0, -0.2)]  # the gap: x in [0.8, 1], |y| < 0.2
+    env, m2 = _agent_world([], unexplored=[(1.0, 4.0, -4.0, 4.0)], obstacles=walls)
+    obs = {"map2d": m2, "pose": jnp.zeros((3,), jnp.float32), "steps": jnp.asarray(1, jnp.int32),
+           "goal": jnp.asarray(0, jnp.int32), "labels": jnp.full((16, 16), 255, jnp.uint8),
+           "depth": jnp.ones((16, 16, 1))}
+    key = jax.random.PRNGKey(0)
+    plain = make_modular_agent(env, "fbe")
+    squeeze = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3))
+    act = jax.jit(chex.assert_max_traces(squeeze.act, n=1))
+    carry, action = jax.jit(plain.act)(plain.init(key), obs, key)
+    assert int(action) == motion.TURN_LEFT and int(carry.squeeze) == 0
+    carry, action = act(squeeze.init(key), obs, key)
+    assert int(action) == motion.TURN_LEFT and int(carry.squeeze) == 3  # cut off: squeeze from now on
+    at = lambda x: {**obs, "pose": jnp.asarray([x, 0.0, 0.0], jnp.float32)}  # each step moves (no collision)
+    for x, left in ((0.05, 2), (0.1, 1), (0.15, 0)):
+        carry, action = act(carry, at(x), key)
+        assert int(action) == motion.MOVE_FORWARD and int(carry.squeeze) == left
+    carry, action = act(carry, at(0.2), key)  # the countdown is over: cut off again, squeeze again
+    assert int(action) == motion.TURN_LEFT and int(carry.squeeze) == 3
+    for bad in (-1, True):
+        with pytest.raises(ValueError, match=f"ModularConfig.squeeze_steps={bad}: must be a non-negative integer"):
+            ModularConfig(squeeze_steps=bad)
 
 
 def test_clustering_scores_and_selection_rules():

@@ -38,6 +38,12 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    own cell, with its unexplored side behind it; steering toward distance 0 from there
    turns left and right forever. With the option, FBE turns left in place until the cell
    stops being a frontier.
+7. **Squeeze through** (``squeeze_steps``; 0, off, by default, under evaluation). The
+   inflation is a square of ``agent_radius`` on a max-pooled map, so it can close a gap
+   the agent fits through, e.g. a start between furniture. Then the agent's own cell has
+   no path to any goal, and it would turn in place for the rest of the episode. With the
+   option, such a step is followed by ``squeeze_steps`` steps planned with obstacles
+   inflated by one cell less (still one geodesic solve a step).
 
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
@@ -77,6 +83,7 @@ class ModularConfig:
     verify_goal_pixels: int = 16
     verify_max_depth: float = 2.0
     spin_at_frontier: bool = False
+    squeeze_steps: int = 0
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
@@ -102,6 +109,8 @@ class ModularConfig:
             fail("verify_max_depth", "must be positive (m of z-depth)")
         if not isinstance(self.spin_at_frontier, bool):
             fail("spin_at_frontier", "must be True or False")
+        if not isinstance(self.squeeze_steps, int) or isinstance(self.squeeze_steps, bool) or self.squeeze_steps < 0:
+            fail("squeeze_steps", "must be a non-negative integer (0 turns squeezing off)")
 
 
 @struct.dataclass
@@ -110,12 +119,14 @@ class ModularState:
     ``rejected`` (Sp, Sp) bool goal-category cells that a check before STOP refuted ((0, 0)
     when the check is off, so the default agent carries nothing more);
     ``goal`` (2,) int32 random goal cell (pooled-map coordinates); ``age`` () steps since it
-    was drawn; ``last_xy`` (2,) pose of the previous step; ``last_action`` ()."""
+    was drawn; ``squeeze`` () int32 steps left of planning with the smaller inflation;
+    ``last_xy`` (2,) pose of the previous step; ``last_action`` ()."""
 
     blocked: jax.Array
     rejected: jax.Array
     goal: jax.Array
     age: jax.Array
+    squeeze: jax.Array
     last_xy: jax.Array
     last_action: jax.Array
 
@@ -152,6 +163,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     def init(key):
         return ModularState(blocked=jnp.zeros((size, size), bool), rejected=jnp.zeros(rejected_shape, bool),
                             goal=jnp.full((2,), size // 2, jnp.int32), age=jnp.full((), cfg.resample_every, jnp.int32),
+                            squeeze=jnp.zeros((), jnp.int32),
                             last_xy=jnp.zeros((2,), jnp.float32), last_action=jnp.full((), -1, jnp.int32))
 
     def act(carry: ModularState, obs, key):
@@ -182,6 +194,9 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             rejected_win = crop(carry.rejected)
             target = target & ~rejected_win
         traversable = box_sum(obstacle | blocked_win, inflate) == 0
+        if cfg.squeeze_steps:
+            narrow = box_sum(obstacle | blocked_win, inflate - 1) == 0
+            traversable = jnp.where(carry.squeeze > 0, narrow, traversable)
         # The agent's own cell is always traversable (the map may mark it after a scrape).
         ai, aj = jnp.floor(window_rc[0]).astype(jnp.int32), jnp.floor(window_rc[1]).astype(jnp.int32)
         rows, cols = jnp.arange(win)[:, None], jnp.arange(win)[None, :]
@@ -212,6 +227,10 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         watch = (jnp.abs(rows - ai) <= reach) & (jnp.abs(cols - aj) <= reach) & traversable
         field = geodesic_distance(traversable, sources, cell_size=cell, max_iters=cfg.max_iters, watch=watch)
         action, reached = steer(field, window_rc, pose[2], local)
+        squeeze = carry.squeeze
+        if cfg.squeeze_steps:
+            cut_off = ~jnp.isfinite(field[ai, aj])  # no path from the agent's cell to any goal cell
+            squeeze = jnp.where(cut_off & (carry.squeeze == 0), cfg.squeeze_steps, jnp.maximum(carry.squeeze - 1, 0))
         if mode == "fbe" and cfg.spin_at_frontier:
             # On the nearest frontier already (its unexplored side beside or behind the agent):
             # every step leads away from it, so steering dithers left and right; look instead.
@@ -238,7 +257,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         final = jnp.where(facing, facing_action, jnp.where(error > 0, motion.TURN_LEFT, motion.TURN_RIGHT))
         action = jnp.where(at_object, final, action).astype(jnp.int32)
         new_carry = ModularState(blocked=blocked_full, rejected=rejected, goal=carry_goal, age=age,
-                                 last_xy=pose[:2], last_action=action)
+                                 squeeze=squeeze, last_xy=pose[:2], last_action=action)
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))
