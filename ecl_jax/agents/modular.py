@@ -43,7 +43,8 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    the agent fits through, e.g. a start between furniture. Then the agent's own cell has
    no path to any goal, and it would turn in place for the rest of the episode. With the
    option, such a step is followed by ``squeeze_steps`` steps planned with obstacles
-   inflated by one cell less (still one geodesic solve a step).
+   inflated by one cell less and collision marks not inflated (still one geodesic solve
+   a step).
 
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
@@ -195,7 +196,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             target = target & ~rejected_win
         traversable = box_sum(obstacle | blocked_win, inflate) == 0
         if cfg.squeeze_steps:
-            narrow = box_sum(obstacle | blocked_win, inflate - 1) == 0
+            # Collision marks, already a 30 cm box where the agent hit something, not inflated again.
+            narrow = (box_sum(obstacle, inflate - 1) == 0) & ~blocked_win
             traversable = jnp.where(carry.squeeze > 0, narrow, traversable)
         # The agent's own cell is always traversable (the map may mark it after a scrape).
         ai, aj = jnp.floor(window_rc[0]).astype(jnp.int32), jnp.floor(window_rc[1]).astype(jnp.int32)
