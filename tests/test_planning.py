@@ -203,8 +203,9 @@ def test_fbe_spins_when_it_stands_on_the_nearest_frontier():
     key = jax.random.PRNGKey(0)
     behind = [(-4.0, 0.0, -4.0, 4.0)]
     env, m2 = _agent_world([], unexplored=behind)
-    plain = make_modular_agent(env, "fbe")
-    spin = make_modular_agent(env, "fbe", ModularConfig(spin_at_frontier=True))
+    plain = make_modular_agent(env, "fbe", ModularConfig(spin_at_frontier=False))
+    spin = make_modular_agent(env, "fbe")  # the default since 2026-12-18
+    assert ModularConfig().spin_at_frontier is True
     act_plain = jax.jit(plain.act)
     act_spin = jax.jit(chex.assert_max_traces(spin.act, n=1))
 

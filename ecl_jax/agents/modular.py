@@ -33,7 +33,9 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    rejects, for the rest of the episode, the mapped goal cells within
    ``approach_radius`` of the one it faces, turns left and plans again: to the next
    goal cell if any is left, else back to exploring.
-6. **Spin at a frontier** (``spin_at_frontier``, FBE only; off by default, under evaluation).
+6. **Spin at a frontier** (``spin_at_frontier``, FBE only; on by default since 2026-12-18,
+   ``False`` gives the rule of the baselines recorded before; Random Sample ignores it, as it
+   redraws its goal when it reaches it).
    The camera sees nothing behind the agent, so the nearest frontier can be the agent's
    own cell, with its unexplored side behind it; steering toward distance 0 from there
    turns left and right forever. With the option, FBE turns left in place until the cell
@@ -83,7 +85,7 @@ class ModularConfig:
     collision_memory: bool = True
     verify_goal_pixels: int = 16
     verify_max_depth: float = 2.0
-    spin_at_frontier: bool = False
+    spin_at_frontier: bool = True
     squeeze_steps: int = 0
 
     def __post_init__(self) -> None:
