@@ -233,7 +233,8 @@ def test_fbe_spins_when_it_stands_on_the_nearest_frontier():
 def test_squeeze_plans_through_a_gap_that_the_inflation_closes():
     """The agent in a 2 m room whose only way out is a 0.4 m gap ahead (a frontier behind it):
     inflated by 2 cells of 10 cm, the gap is shut, so its own cell has no path and it turns
-    left; with ``squeeze_steps`` the next steps plan with 1 cell and it walks to the gap."""
+    left; with ``squeeze_steps`` the next steps plan with 1 cell (collision marks not inflated)
+    and it walks to the gap, until the countdown ends."""
     import chex
 
     from ecl_jax.agents.modular import ModularConfig, make_modular_agent
@@ -253,6 +254,11 @@ def test_squeeze_plans_through_a_gap_that_the_inflation_closes():
     carry, action = act(squeeze.init(key), obs, key)
     assert int(action) == motion.TURN_LEFT and int(carry.squeeze) == 3  # cut off: squeeze from now on
     at = lambda x: {**obs, "pose": jnp.asarray([x, 0.0, 0.0], jnp.float32)}  # each step moves (no collision)
+    # Collision marks on the gap's outer rows (pooled rows 38 and 41, the gap's cells 48-49) are
+    # not inflated while squeezing: rows 39-40 stay open (inflated, they would shut the gap).
+    marks = carry.blocked.at[jnp.asarray([38, 41])[:, None], jnp.asarray([48, 49])[None, :]].set(True)
+    _, action = act(carry.replace(blocked=marks), at(0.05), key)
+    assert int(action) == motion.MOVE_FORWARD
     for x, left in ((0.05, 2), (0.1, 1), (0.15, 0)):
         carry, action = act(carry, at(x), key)
         assert int(action) == motion.MOVE_FORWARD and int(carry.squeeze) == left
