@@ -314,7 +314,7 @@ def _simulate(free, start_rc, yaw, goal_rc, steps=200):
     step = jax.jit(lambda rc, yaw: steer(field, rc, yaw, cfg))
     visited = []
     for _ in range(steps):
-        action, reached = step(jnp.asarray(rc, jnp.float32), jnp.float32(yaw))
+        action, reached, _ = step(jnp.asarray(rc, jnp.float32), jnp.float32(yaw))
         if bool(reached):
             return rc, True, visited
         action = int(action)
@@ -339,6 +339,24 @@ def test_local_policy_reaches_the_goal_in_an_l_shaped_corridor():
     assert reached
     assert np.linalg.norm(end - np.array([100.5, 100.5])) * CELL <= 0.3 + 1e-6
     assert len(path) < 120
+
+
+def test_steer_reports_a_stall():
+    """``stalled``: not reached and no heading's step lowers the distance (a pit in the field, or
+    no finite value); a field that falls along +col is followed without a stall."""
+    cfg = LocalPolicyConfig(cell_size=0.1)
+    rows, cols = np.mgrid[0:40, 0:40] + 0.5
+    agent = jnp.asarray([20.5, 20.5], jnp.float32)
+    slope = jnp.asarray((40 - cols) * 0.1, jnp.float32)
+    pit = jnp.asarray(np.where(np.hypot(rows - 20.5, cols - 20.5) < 1.0, 0.5, 2.0), jnp.float32)
+    step = jax.jit(lambda field: steer(field, agent, jnp.float32(0.0), cfg))
+    action, reached, stalled = step(slope)
+    assert int(action) == motion.MOVE_FORWARD and not bool(reached) and not bool(stalled)
+    for field in (pit, jnp.full((40, 40), jnp.inf)):
+        action, reached, stalled = step(field)
+        assert not bool(reached) and bool(stalled)
+    action, reached, stalled = step(slope.at[20, 20].set(0.0))
+    assert bool(reached) and not bool(stalled)
 
 
 def test_collision_marks_cells_ahead():

@@ -42,8 +42,10 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    stops being a frontier.
 7. **Squeeze through** (``squeeze_steps``; 0, off, by default, under evaluation). The
    inflation is a square of ``agent_radius`` on a max-pooled map, so it can close a gap
-   the agent fits through, e.g. a start between furniture. Then the agent's own cell has
-   no path to any goal, and it would turn in place for the rest of the episode. With the
+   the agent fits through (e.g. a start between furniture: the agent's own cell has no
+   path, and it turns in place for the rest of the episode), or leave a way so narrow
+   that no straight 25 cm step follows it (the agent steps back and forth). In both the
+   local policy is *stalled*: no heading's step lowers the distance to the goal. With the
    option, such a step is followed by ``squeeze_steps`` steps planned with obstacles
    inflated by one cell less and collision marks not inflated (still one geodesic solve
    a step).
@@ -230,11 +232,10 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         # Only the cells the local policy looks at (one step around the agent) must be exact.
         watch = (jnp.abs(rows - ai) <= reach) & (jnp.abs(cols - aj) <= reach) & traversable
         field = geodesic_distance(traversable, sources, cell_size=cell, max_iters=cfg.max_iters, watch=watch)
-        action, reached = steer(field, window_rc, pose[2], local)
+        action, reached, stalled = steer(field, window_rc, pose[2], local)
         squeeze = carry.squeeze
         if cfg.squeeze_steps:
-            cut_off = ~jnp.isfinite(field[ai, aj])  # no path from the agent's cell to any goal cell
-            squeeze = jnp.where(cut_off & (carry.squeeze == 0), cfg.squeeze_steps, jnp.maximum(carry.squeeze - 1, 0))
+            squeeze = jnp.where(stalled & (carry.squeeze == 0), cfg.squeeze_steps, jnp.maximum(carry.squeeze - 1, 0))
         if mode == "fbe" and cfg.spin_at_frontier:
             # On the nearest frontier already (its unexplored side beside or behind the agent):
             # every step leads away from it, so steering dithers left and right; look instead.

@@ -38,10 +38,13 @@ def grid_value(field: jax.Array, rc: jax.Array) -> jax.Array:
 
 
 def steer(distance_to_goal: jax.Array, agent_rc: jax.Array, yaw: jax.Array, cfg: LocalPolicyConfig):
-    """One action toward the goal: (action (), reached ()).
+    """One action toward the goal: (action (), reached (), stalled ()).
 
     ``agent_rc`` is the agent's continuous (row, col) on the grid, ``yaw`` its
-    heading in the grid frame (0 along +col, pi/2 along +row).
+    heading in the grid frame (0 along +col, pi/2 along +row). ``stalled``: the goal is
+    not reached and no heading's step lowers the distance (the agent's cell has no path,
+    or every way on is too narrow for a straight step), so the action only turns or
+    goes back.
     """
     turn = jnp.deg2rad(cfg.turn_angle_deg)
     n = int(round(360.0 / cfg.turn_angle_deg))
@@ -67,7 +70,8 @@ def steer(distance_to_goal: jax.Array, agent_rc: jax.Array, yaw: jax.Array, cfg:
     forward = (jnp.abs(best_offset) < 1e-6) & ~no_way
     turn_action = jnp.where(best_offset > 0, motion.TURN_LEFT, motion.TURN_RIGHT)
     action = jnp.where(forward, motion.MOVE_FORWARD, jnp.where(no_way, motion.TURN_LEFT, turn_action))
-    return action.astype(jnp.int32), reached
+    stalled = ~reached & ~(values[best] < here)
+    return action.astype(jnp.int32), reached, stalled
 
 
 def mark_collision(blocked: jax.Array, agent_rc: jax.Array, yaw: jax.Array, cfg: LocalPolicyConfig) -> jax.Array:
