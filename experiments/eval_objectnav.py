@@ -8,7 +8,8 @@ Every agent sees the scene through the chosen segmenter and the maps of
 episodes failed: out of steps, STOP in the goal's region without the goal in view, or
 STOP outside it), ``episodes.npz`` (per-episode metrics), ``episode_0.gif``
 (RGB | depth | semantic of the first episode) and ``trajectories.png`` (top-down paths
-of the first episodes).
+of the first episodes). ``--episode-ids=50,85`` plays only those episodes of the set (to
+look again at the failures of a run: its ``episodes.npz`` holds each row's ``episode``).
 """
 
 from __future__ import annotations
@@ -59,6 +60,17 @@ def parse_option(text: str) -> tuple[str, object]:
         return key, value
 
 
+def parse_ids(text: str) -> list[int]:
+    """'50,85,320' -> [50, 85, 320]: distinct, non-negative episode indices."""
+    try:
+        ids = [int(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated episode indices, e.g. 50,85,320") from None
+    if min(ids) < 0 or len(set(ids)) != len(ids):
+        raise argparse.ArgumentTypeError(f"{text!r}: episode indices must be distinct and non-negative")
+    return ids
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--agent", default="random", choices=registered_agents())
@@ -69,6 +81,8 @@ def main(argv=None) -> int:
     parser.add_argument("--scenes", default=None, help="scene directory from make_scenes.py (default: generate the split)")
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--episode-file", default=None, help="load (or, if missing, save) the episode set here")
+    parser.add_argument("--episode-ids", type=parse_ids, default=None, metavar="I,J,...",
+                        help="play only these episodes of the set (indices below --episodes)")
     parser.add_argument("--episode-seed", type=int, default=0)
     parser.add_argument("--min-start-distance", type=float, default=1.0)
     parser.add_argument("--res", type=parse_res, default=(128, 128))
@@ -106,6 +120,9 @@ def main(argv=None) -> int:
             save_episodes(args.episode_file, episodes)
     if args.episodes > episodes.num_episodes:
         raise ValueError(f"--episodes={args.episodes}: the episode set holds only {episodes.num_episodes}")
+    if args.episode_ids and max(args.episode_ids) >= args.episodes:
+        parser.error(f"--episode-ids: {max(args.episode_ids)} is not below --episodes={args.episodes}")
+    indices = np.asarray(args.episode_ids if args.episode_ids else np.arange(args.episodes), np.int32)
     env = MappingWrapper(ObjectNavEnv(pool, episodes, EnvConfig(height=args.res[0], width=args.res[1],
                                                                 max_steps=args.max_steps),
                                       render_config=render_config),
@@ -116,22 +133,22 @@ def main(argv=None) -> int:
     except TypeError as err:                      # an option the agent does not take
         parser.error(f"--agent-option for --agent={args.agent}: {err}")
     start = time.perf_counter()
-    per_episode, frames = evaluate(env, agent, np.arange(args.episodes), jax.random.PRNGKey(args.seed),
-                                   batch_size=min(args.batch, args.episodes),
+    per_episode, frames = evaluate(env, agent, indices, jax.random.PRNGKey(args.seed),
+                                   batch_size=min(args.batch, indices.size),
                                    record_first=not args.no_video or args.plots > 0,
                                    progress=lambda chunks: tqdm(chunks, desc=f"{args.agent} on {args.split}", unit="batch"))
     seconds = time.perf_counter() - start
-    goals = np.asarray(episodes.goal)[: args.episodes]
+    goals = np.asarray(episodes.goal)[indices]
     results = aggregate(per_episode, goals)
     failures = failure_breakdown(per_episode, goals, args.max_steps, env.unwrapped.region_tolerance)
-    title = (f"{args.agent} agent, {args.segmenter} segmenter, {args.split} split, {args.episodes} episodes, "
+    title = (f"{args.agent} agent, {args.segmenter} segmenter, {args.split} split, {indices.size} episodes, "
              f"{args.res[0]}x{args.res[1]}, {pool.num_scenes} scenes")
     print(format_table(results, title, failures))
     to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, segmenter=args.segmenter, split=args.split,
-            episodes=args.episodes, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint,
+            episodes=int(indices.size), episode_ids=args.episode_ids, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint,
             texture_cell=args.texture_cell, texture_contrast=args.texture_contrast, max_steps=args.max_steps,
             agent_options=agent_options, agent_settings=dict(agent.settings), failures=failures)
-    np.savez(os.path.join(args.out, "episodes.npz"), goal=goals, **per_episode)
+    np.savez(os.path.join(args.out, "episodes.npz"), episode=indices, goal=goals, **per_episode)
     if frames is not None and not args.no_video:
         done0 = frames["done"][:, 0]
         steps = int(np.argmax(done0)) + 1 if done0.any() else len(done0)
@@ -140,7 +157,7 @@ def main(argv=None) -> int:
         write_video(os.path.join(args.out, "episode_0.gif"), video)
     if frames is not None and args.plots > 0:
         plot_trajectories(os.path.join(args.out, "trajectories.png"), houses, cfg, pool, episodes, frames,
-                          per_episode, min(args.plots, frames["xy"].shape[1]))
+                          per_episode, min(args.plots, frames["xy"].shape[1]), indices=indices)
     print(f"wrote {args.out}/results.json ({seconds:.1f} s)")
     return 0
 

@@ -353,3 +353,7 @@ def test_eval_agent_options_parse_as_literals_or_strings():
     assert eval_objectnav.parse_option("collision_memory=False") == ("collision_memory", False)
     with pytest.raises(argparse.ArgumentTypeError, match="expected KEY=VALUE"):
         eval_objectnav.parse_option("disc")
+    assert eval_objectnav.parse_ids("50,85,320") == [50, 85, 320]
+    for bad, why in (("50,x", "comma-separated episode indices"), ("3,3", "distinct"), ("-1", "non-negative")):
+        with pytest.raises(argparse.ArgumentTypeError, match=why):
+            eval_objectnav.parse_ids(bad)

@@ -26,8 +26,11 @@ def write_video(path: str, frames: np.ndarray, fps: int = 8) -> None:
         imageio.mimsave(path, list(frames), fps=fps)
 
 
-def plot_trajectories(path: str, houses, cfg, pool, episodes, frames: dict, per_episode: dict, count: int) -> None:
-    """Top-down plots of the first ``count`` episodes: house, start, path, end, outcome."""
+def plot_trajectories(path: str, houses, cfg, pool, episodes, frames: dict, per_episode: dict, count: int,
+                      indices=None) -> None:
+    """Top-down plots of the first ``count`` played episodes: house, start, path, end, outcome.
+    ``indices`` (default 0, 1, ...): the episode-set index of each played episode, in the
+    order of ``frames``' batch axis and ``per_episode``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -44,19 +47,20 @@ def plot_trajectories(path: str, houses, cfg, pool, episodes, frames: dict, per_
         if k >= count:
             ax.axis("off")
             continue
-        scene = int(np.asarray(episodes.scene)[k])
+        e = k if indices is None else int(indices[k])
+        scene = int(np.asarray(episodes.scene)[e])
         nav = pool.navigation
         plot_house(houses[scene], cfg, np.asarray(nav.navigable[scene]), np.asarray(nav.grid_origin[scene]), ax=ax)
         ax.get_legend().remove()
         done = frames["done"][:, k]
         end = int(np.argmax(done)) + 1 if done.any() else len(done)
         xy = frames["xy"][:end, k]
-        start = np.asarray(episodes.start)[k]
+        start = np.asarray(episodes.start)[e]
         ax.plot(np.r_[start[0], xy[:, 0]], np.r_[start[1], xy[:, 1]], "-", color="black", lw=1.5)
         ax.plot(start[0], start[1], "o", color="blue", ms=7)
         ax.plot(xy[-1, 0], xy[-1, 1], "*", color="green" if per_episode["success"][k] else "red", ms=12)
-        goal = GOAL_CATEGORIES[int(np.asarray(episodes.goal)[k])]
-        ax.set_title(f"episode {k}: {goal}, {'success' if per_episode['success'][k] else 'failure'}, "
+        goal = GOAL_CATEGORIES[int(np.asarray(episodes.goal)[e])]
+        ax.set_title(f"episode {e}: {goal}, {'success' if per_episode['success'][k] else 'failure'}, "
                      f"SPL {per_episode['spl'][k]:.2f}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
