@@ -246,8 +246,9 @@ def test_squeeze_plans_through_a_gap_that_the_inflation_closes():
            "goal": jnp.asarray(0, jnp.int32), "labels": jnp.full((16, 16), 255, jnp.uint8),
            "depth": jnp.ones((16, 16, 1))}
     key = jax.random.PRNGKey(0)
-    plain = make_modular_agent(env, "fbe")
+    plain = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=0))
     squeeze = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3))
+    assert ModularConfig().squeeze_steps == 20  # the default since 2026-12-18
     act = jax.jit(chex.assert_max_traces(squeeze.act, n=1))
     carry, action = jax.jit(plain.act)(plain.init(key), obs, key)
     assert int(action) == motion.TURN_LEFT and int(carry.squeeze) == 0

@@ -40,15 +40,15 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    own cell, with its unexplored side behind it; steering toward distance 0 from there
    turns left and right forever. With the option, FBE turns left in place until the cell
    stops being a frontier.
-7. **Squeeze through** (``squeeze_steps``; 0, off, by default, under evaluation). The
-   inflation is a square of ``agent_radius`` on a max-pooled map, so it can close a gap
-   the agent fits through (e.g. a start between furniture: the agent's own cell has no
-   path, and it turns in place for the rest of the episode), or leave a way so narrow
-   that no straight 25 cm step follows it (the agent steps back and forth). In both the
-   local policy is *stalled*: no heading's step lowers the distance to the goal. With the
-   option, such a step is followed by ``squeeze_steps`` steps planned with obstacles
-   inflated by one cell less and collision marks not inflated (still one geodesic solve
-   a step).
+7. **Squeeze through** (``squeeze_steps``, 20 by default since 2026-12-18; 0 turns it off,
+   the rule of the baselines recorded before). The inflation is a square of
+   ``agent_radius`` on a max-pooled map, so it can close a gap the agent fits through
+   (e.g. a start between furniture: the agent's own cell has no path, and it turns in
+   place for the rest of the episode), or leave a way so narrow that no straight 25 cm
+   step follows it (the agent steps back and forth). In both the local policy is
+   *stalled*: no heading's step lowers the distance to the goal. Such a step is followed
+   by ``squeeze_steps`` steps planned with obstacles inflated by one cell less and
+   collision marks not inflated (still one geodesic solve a step).
 
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
@@ -88,7 +88,7 @@ class ModularConfig:
     verify_goal_pixels: int = 16
     verify_max_depth: float = 2.0
     spin_at_frontier: bool = True
-    squeeze_steps: int = 0
+    squeeze_steps: int = 20
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
