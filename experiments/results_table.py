@@ -16,13 +16,16 @@ import sys
 from ecl_jax.sim.metrics import FAILURE_KINDS
 
 
+MODULAR_AGENTS = ("fbe", "random_sample")
+
+
 def approach_rule(run: dict) -> str:
     """The object-approach rule of a modular agent's run: from its saved settings, else from
     its options; FBE and Random Sample runs saved before either was recorded ran the square,
     the default until the disc replaced it."""
     if "agent_settings" in run:
         return run["agent_settings"].get("approach_shape", "-")
-    if run.get("agent") in ("fbe", "random_sample"):
+    if run.get("agent") in MODULAR_AGENTS:
         return run.get("agent_options", {}).get("approach_shape", "square")
     return "-"
 
@@ -31,7 +34,7 @@ def stop_check(run: dict) -> str:
     """A modular agent's check before STOP (``ModularConfig.verify_goal_pixels``): ``off``, or
     the goal pixels it needs within a depth; runs saved before the check existed ran without it."""
     settings = run.get("agent_settings", {})
-    if run.get("agent") not in ("fbe", "random_sample") and "verify_goal_pixels" not in settings:
+    if run.get("agent") not in MODULAR_AGENTS and "verify_goal_pixels" not in settings:
         return "-"
     pixels = settings.get("verify_goal_pixels", 0)
     return f"{pixels} px <= {settings.get('verify_max_depth')} m" if pixels else "off"
@@ -41,7 +44,7 @@ def unstuck(run: dict) -> str:
     """A modular agent's rules for getting unstuck: ``spin`` (``spin_at_frontier``, FBE only)
     and ``squeeze N`` (``squeeze_steps``), or ``off``; runs saved before they existed ran without."""
     settings = run.get("agent_settings", {})
-    if run.get("agent") not in ("fbe", "random_sample") and "squeeze_steps" not in settings:
+    if run.get("agent") not in MODULAR_AGENTS and "squeeze_steps" not in settings:
         return "-"
     rules = ["spin"] if settings.get("spin_at_frontier") and run["agent"] == "fbe" else []
     rules += [f"squeeze {settings['squeeze_steps']}"] if settings.get("squeeze_steps") else []
@@ -57,13 +60,18 @@ def rule(run: dict) -> str:
     return f"{run['agent']} | {run.get('segmenter', '?')} | {approach_rule(run)} | {stop_check(run)} | {unstuck(run)}"
 
 
+def print_header(line: str) -> None:
+    """A Markdown table's header ``line`` and the separator row under it."""
+    print(line)
+    print("|---" * (line.count("|") - 1) + "|")
+
+
 def main(argv=None) -> int:
     dirs = sys.argv[1:] if argv is None else argv
     if not dirs:
         print(__doc__)
         return 2
-    print(RULE_COLUMNS + " episodes | SR % | SPL % | DTS m | steps | resolution | seconds |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print_header(RULE_COLUMNS + " episodes | SR % | SPL % | DTS m | steps | resolution | seconds |")
     per_category = []
     for d in dirs:
         with open(os.path.join(d, "results.json")) as f:
@@ -75,16 +83,14 @@ def main(argv=None) -> int:
         per_category.append((r, d))
     print()
     names = list(per_category[0][0]["per_category"])
-    print(RULE_COLUMNS + " " + " | ".join(f"{n} SR/SPL %" for n in names) + " |")
-    print("|---|---|---|---|---|" + "---|" * len(names))
+    print_header(RULE_COLUMNS + " " + " | ".join(f"{n} SR/SPL %" for n in names) + " |")
     for r, _ in per_category:
         cells = [f"{100 * r['per_category'][n]['SR']:.0f}/{100 * r['per_category'][n]['SPL']:.0f}"
                  if n in r["per_category"] else "-" for n in names]
         print(f"| {rule(r)} | " + " | ".join(cells) + " |")
     print()
-    print(RULE_COLUMNS + " SR % | out of steps % | STOP in the region, goal not in view % | "
-          "STOP outside the region % |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print_header(RULE_COLUMNS + " SR % | out of steps % | STOP in the region, goal not in view % | "
+                 "STOP outside the region % |")
     for r, _ in per_category:
         failures = r.get("failures", {}).get("overall")
         cells = [f"{100 * failures[k]:.1f}" if failures else "-" for k in FAILURE_KINDS]
