@@ -132,6 +132,19 @@ def _agent_world(patches, unexplored=(), obstacles=()):
     return env, m2
 
 
+def _agent_obs(m2, pose=(0.0, 0.0, 0.0), steps=1, goal_pixels=0, goal_depth=1.0):
+    """What a modular agent reads for goal category 0: the map ``m2``, the pose (x, y, yaw)
+    and a 16 x 16 frame whose first ``goal_pixels`` pixels show the goal at ``goal_depth`` m,
+    the rest background at 1.5 m."""
+    from ecl_jax.perception.segmenter import BACKGROUND
+
+    shows_goal = jnp.arange(256) < goal_pixels
+    return {"map2d": m2, "pose": jnp.asarray(pose, jnp.float32), "steps": jnp.asarray(steps, jnp.int32),
+            "goal": jnp.asarray(0, jnp.int32),
+            "labels": jnp.where(shows_goal, 0, BACKGROUND).astype(jnp.uint8).reshape(16, 16),
+            "depth": jnp.where(shows_goal, goal_depth, 1.5).reshape(16, 16, 1)}
+
+
 def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
     """Facing a mapped goal 0.5 m ahead, the agent STOPs without the check; with it, only when
     its segmentation of the current frame has enough goal pixels within ``verify_max_depth``.
@@ -140,18 +153,12 @@ def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
     import chex
 
     from ecl_jax.agents.modular import ModularConfig, make_modular_agent
-    from ecl_jax.perception.segmenter import BACKGROUND
 
     near, far = (0.5, 0.7, -0.1, 0.1), (-2.2, -2.0, -0.1, 0.1)
     env, m2 = _agent_world([near, far])
 
     def observe(goal_pixels, steps, goal_depth=1.0):
-        """A 16 x 16 frame whose first ``goal_pixels`` pixels show the goal at ``goal_depth`` m, the
-        rest background at 1.5 m."""
-        labels = jnp.where(jnp.arange(256) < goal_pixels, 0, BACKGROUND).astype(jnp.uint8).reshape(16, 16)
-        depth = jnp.where(jnp.arange(256) < goal_pixels, goal_depth, 1.5).reshape(16, 16, 1)
-        return {"map2d": m2, "pose": jnp.zeros((3,), jnp.float32), "steps": jnp.asarray(steps, jnp.int32),
-                "goal": jnp.asarray(0, jnp.int32), "labels": labels, "depth": depth}
+        return _agent_obs(m2, steps=steps, goal_pixels=goal_pixels, goal_depth=goal_depth)
 
     key = jax.random.PRNGKey(0)
     plain = make_modular_agent(env, "fbe", ModularConfig(verify_goal_pixels=0))
@@ -198,7 +205,6 @@ def test_fbe_spins_when_it_stands_on_the_nearest_frontier():
     import chex
 
     from ecl_jax.agents.modular import ModularConfig, make_modular_agent
-    from ecl_jax.perception.segmenter import BACKGROUND
 
     key = jax.random.PRNGKey(0)
     behind = [(-4.0, 0.0, -4.0, 4.0)]
@@ -210,9 +216,7 @@ def test_fbe_spins_when_it_stands_on_the_nearest_frontier():
     act_spin = jax.jit(chex.assert_max_traces(spin.act, n=1))
 
     def observe(m2, yaw, goal_pixels=0):
-        labels = jnp.where(jnp.arange(256) < goal_pixels, 0, BACKGROUND).astype(jnp.uint8).reshape(16, 16)
-        return {"map2d": m2, "pose": jnp.asarray([0.0, 0.0, yaw], jnp.float32), "steps": jnp.asarray(1, jnp.int32),
-                "goal": jnp.asarray(0, jnp.int32), "labels": labels, "depth": jnp.ones((16, 16, 1))}
+        return _agent_obs(m2, pose=(0.0, 0.0, yaw), goal_pixels=goal_pixels)
 
     _, action = act_plain(plain.init(key), observe(m2, -np.pi / 3), key)
     assert int(action) == motion.TURN_RIGHT  # toward the frontier line at -90 degrees
@@ -242,9 +246,7 @@ def test_squeeze_plans_through_a_gap_that_the_inflation_closes():
     walls = [(-1.0, 1.0, 0.8, 1.0), (-1.0, 1.0, -1.0, -0.8), (-1.0, -0.8, -1.0, 1.0),
              (0.8, 1.0, 0.2, 1.0), (0.8, 1.0, -1.0, -0.2)]  # the gap: x in [0.8, 1], |y| < 0.2
     env, m2 = _agent_world([], unexplored=[(1.0, 4.0, -4.0, 4.0)], obstacles=walls)
-    obs = {"map2d": m2, "pose": jnp.zeros((3,), jnp.float32), "steps": jnp.asarray(1, jnp.int32),
-           "goal": jnp.asarray(0, jnp.int32), "labels": jnp.full((16, 16), 255, jnp.uint8),
-           "depth": jnp.ones((16, 16, 1))}
+    obs = _agent_obs(m2)
     key = jax.random.PRNGKey(0)
     plain = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=0))
     squeeze = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3))
@@ -254,7 +256,7 @@ def test_squeeze_plans_through_a_gap_that_the_inflation_closes():
     assert int(action) == motion.TURN_LEFT and int(carry.squeeze) == 0
     carry, action = act(squeeze.init(key), obs, key)
     assert int(action) == motion.TURN_LEFT and int(carry.squeeze) == 3  # cut off: squeeze from now on
-    at = lambda x: {**obs, "pose": jnp.asarray([x, 0.0, 0.0], jnp.float32)}  # each step moves (no collision)
+    at = lambda x: _agent_obs(m2, pose=(x, 0.0, 0.0))  # each step moves (no collision)
     # Collision marks on the gap's outer rows (pooled rows 38 and 41, the gap's cells 48-49) are
     # not inflated while squeezing: rows 39-40 stay open (inflated, they would shut the gap).
     marks = carry.blocked.at[jnp.asarray([38, 41])[:, None], jnp.asarray([48, 49])[None, :]].set(True)
