@@ -276,7 +276,7 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
     # results_table.py: a run with the breakdown and the agent's settings, and runs written
     # before either was saved (an FBE run of then ran the square approach rule, no unstuck rule).
     settings = {"approach_shape": "disc", "verify_goal_pixels": 16, "verify_max_depth": 2.0,
-                "spin_at_frontier": True, "squeeze_steps": 20}
+                "spin_at_frontier": True, "squeeze_steps": 20, "redraw_unreachable": True}
     runs = (("new", {"failures": out, "agent_settings": settings}), ("old", {}), ("fbe", {}),
             ("random_sample", {"agent_settings": settings}), ("spin", {"agent": "fbe", "agent_settings": settings}))
     for name, extra in runs:
@@ -287,7 +287,7 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
     lines = capsys.readouterr().out.splitlines()
     for start in ("| new | oracle | disc | 16 px <= 2.0 m | squeeze 20 | 7 | 14.3 |", "| old | oracle | - | - | - | 7 |",
                   "| fbe | oracle | square | off | off | 7 |",
-                  "| random_sample | oracle | disc | 16 px <= 2.0 m | squeeze 20 | 7 |",  # spin is FBE's
+                  "| random_sample | oracle | disc | 16 px <= 2.0 m | squeeze 20, redraw | 7 |",  # spin is FBE's
                   "| fbe | oracle | disc | 16 px <= 2.0 m | spin, squeeze 20 | 7 |"):
         assert any(line.startswith(start) for line in lines), (start, lines)
     assert "| new | oracle | disc | 16 px <= 2.0 m | squeeze 20 | 14.3 | 14.3 | 28.6 | 42.9 |" in lines, lines

@@ -272,6 +272,39 @@ def test_squeeze_plans_through_a_gap_that_the_inflation_closes():
             ModularConfig(squeeze_steps=bad)
 
 
+def test_random_sample_redraws_a_goal_it_cannot_reach():
+    """Random Sample in a closed 2 m room, its goal drawn 3 m away outside: with
+    ``redraw_unreachable`` the goal is redrawn at the next step and no squeeze starts; a second
+    unreachable goal in a row starts one. A goal in the room keeps its age counting. Without
+    the option the agent keeps the goal and squeezes at once (the rule recorded before)."""
+    import chex
+
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+
+    walls = [(-1.0, 1.0, 0.8, 1.0), (-1.0, 1.0, -1.0, -0.8), (-1.0, -0.8, -1.0, 1.0), (0.8, 1.0, -1.0, 1.0)]
+    env, m2 = _agent_world([], obstacles=walls)
+    obs = _agent_obs(m2)
+    key = jax.random.PRNGKey(0)
+    half = env.map_cfg.size // 4  # the agent's pooled cell (10 cm cells)
+    outside, inside = jnp.asarray([half, half + 30], jnp.int32), jnp.asarray([half, half + 5], jnp.int32)
+    agent = make_modular_agent(env, "random", ModularConfig(squeeze_steps=3, resample_every=20))
+    assert ModularConfig().redraw_unreachable is True  # the default since 2026-12-18
+    act = jax.jit(chex.assert_max_traces(agent.act, n=1))
+    fresh = agent.init(key).replace(goal=outside, age=jnp.asarray(0, jnp.int32))
+    carry, action = act(fresh, obs, key)
+    assert bool(carry.unreachable) and int(carry.age) == 20 and int(carry.squeeze) == 0
+    assert int(action) == motion.TURN_LEFT
+    carry, _ = act(carry.replace(goal=outside, age=jnp.asarray(0, jnp.int32)), obs, key)  # again unreachable
+    assert bool(carry.unreachable) and int(carry.squeeze) == 3
+    carry, _ = act(fresh.replace(goal=inside), obs, key)
+    assert not bool(carry.unreachable) and int(carry.age) == 1 and int(carry.squeeze) == 0
+    before = make_modular_agent(env, "random", ModularConfig(squeeze_steps=3, redraw_unreachable=False))
+    carry, _ = jax.jit(before.act)(fresh, obs, key)
+    assert not bool(carry.unreachable) and int(carry.age) == 1 and int(carry.squeeze) == 3
+    with pytest.raises(ValueError, match="ModularConfig.redraw_unreachable=0: must be True or False"):
+        ModularConfig(redraw_unreachable=0)
+
+
 def test_clustering_scores_and_selection_rules():
     free, explored = hand_map()
     source = np.zeros_like(free)

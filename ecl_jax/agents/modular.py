@@ -49,6 +49,14 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    *stalled*: no heading's step lowers the distance to the goal. Such a step is followed
    by ``squeeze_steps`` steps planned with obstacles inflated by one cell less and
    collision marks not inflated (still one geodesic solve a step).
+8. **Redraw an unreachable goal** (``redraw_unreachable``, Random Sample only; on by
+   default since 2026-12-18, ``False`` gives the rule of the baselines recorded before).
+   The random goal is drawn among the window's traversable cells, not among the ones the
+   agent can reach (that would take a second solve), so it can lie in a closed-off pocket;
+   the agent then turned in place until ``resample_every`` ran out, and the stall started
+   a squeeze it did not need. With the option, a goal without a path to the agent's cell
+   is redrawn at the next step, and only a second unreachable goal in a row (the agent is
+   likely in a pocket itself) starts a squeeze.
 
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
@@ -89,6 +97,7 @@ class ModularConfig:
     verify_max_depth: float = 2.0
     spin_at_frontier: bool = True
     squeeze_steps: int = 20
+    redraw_unreachable: bool = True
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
@@ -116,6 +125,8 @@ class ModularConfig:
             fail("spin_at_frontier", "must be True or False")
         if not isinstance(self.squeeze_steps, int) or isinstance(self.squeeze_steps, bool) or self.squeeze_steps < 0:
             fail("squeeze_steps", "must be a non-negative integer (0 turns squeezing off)")
+        if not isinstance(self.redraw_unreachable, bool):
+            fail("redraw_unreachable", "must be True or False")
 
 
 @struct.dataclass
@@ -125,6 +136,7 @@ class ModularState:
     when the check is off, so the default agent carries nothing more);
     ``goal`` (2,) int32 random goal cell (pooled-map coordinates); ``age`` () steps since it
     was drawn; ``squeeze`` () int32 steps left of planning with the smaller inflation;
+    ``unreachable`` () bool: the last step's random goal had no path to the agent;
     ``last_xy`` (2,) pose of the previous step; ``last_action`` ()."""
 
     blocked: jax.Array
@@ -132,6 +144,7 @@ class ModularState:
     goal: jax.Array
     age: jax.Array
     squeeze: jax.Array
+    unreachable: jax.Array
     last_xy: jax.Array
     last_action: jax.Array
 
@@ -168,7 +181,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     def init(key):
         return ModularState(blocked=jnp.zeros((size, size), bool), rejected=jnp.zeros(rejected_shape, bool),
                             goal=jnp.full((2,), size // 2, jnp.int32), age=jnp.full((), cfg.resample_every, jnp.int32),
-                            squeeze=jnp.zeros((), jnp.int32),
+                            squeeze=jnp.zeros((), jnp.int32), unreachable=jnp.zeros((), bool),
                             last_xy=jnp.zeros((2,), jnp.float32), last_action=jnp.full((), -1, jnp.int32))
 
     def act(carry: ModularState, obs, key):
@@ -233,6 +246,11 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         watch = (jnp.abs(rows - ai) <= reach) & (jnp.abs(cols - aj) <= reach) & traversable
         field = geodesic_distance(traversable, sources, cell_size=cell, max_iters=cfg.max_iters, watch=watch)
         action, reached, stalled = steer(field, window_rc, pose[2], local)
+        unreachable = jnp.zeros((), bool)
+        if mode == "random" and cfg.redraw_unreachable:
+            unreachable = ~seen_object & ~jnp.isfinite(field[ai, aj])
+            age = jnp.where(unreachable, cfg.resample_every, age)  # redraw at the next step
+            stalled = stalled & ~(unreachable & ~carry.unreachable)  # a first unreachable goal: redraw only
         squeeze = carry.squeeze
         if cfg.squeeze_steps:
             squeeze = jnp.where(stalled & (carry.squeeze == 0), cfg.squeeze_steps, jnp.maximum(carry.squeeze - 1, 0))
@@ -262,7 +280,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         final = jnp.where(facing, facing_action, jnp.where(error > 0, motion.TURN_LEFT, motion.TURN_RIGHT))
         action = jnp.where(at_object, final, action).astype(jnp.int32)
         new_carry = ModularState(blocked=blocked_full, rejected=rejected, goal=carry_goal, age=age,
-                                 squeeze=squeeze, last_xy=pose[:2], last_action=action)
+                                 squeeze=squeeze, unreachable=unreachable, last_xy=pose[:2], last_action=action)
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))
