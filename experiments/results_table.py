@@ -42,13 +42,15 @@ def stop_check(run: dict) -> str:
 
 def unstuck(run: dict) -> str:
     """A modular agent's rules for getting unstuck: ``spin`` (``spin_at_frontier``, FBE only),
-    ``squeeze N`` (``squeeze_steps``) and ``redraw`` (``redraw_unreachable``, Random Sample only),
-    or ``off``; runs saved before they existed ran without."""
+    ``squeeze N`` (``squeeze_steps``; ``squeeze N tight`` with ``squeeze_tight``) and
+    ``redraw`` (``redraw_unreachable``, Random Sample only), or ``off``; runs saved before
+    they existed ran without."""
     settings = run.get("agent_settings", {})
     if run.get("agent") not in MODULAR_AGENTS and "squeeze_steps" not in settings:
         return "-"
     rules = ["spin"] if settings.get("spin_at_frontier") and run["agent"] == "fbe" else []
-    rules += [f"squeeze {settings['squeeze_steps']}"] if settings.get("squeeze_steps") else []
+    tight = " tight" if settings.get("squeeze_tight") else ""
+    rules += [f"squeeze {settings['squeeze_steps']}{tight}"] if settings.get("squeeze_steps") else []
     rules += ["redraw"] if settings.get("redraw_unreachable") and run["agent"] == "random_sample" else []
     return ", ".join(rules) or "off"
 

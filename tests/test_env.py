@@ -278,7 +278,7 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
     settings = {"approach_shape": "disc", "verify_goal_pixels": 16, "verify_max_depth": 2.0,
                 "spin_at_frontier": True, "squeeze_steps": 20, "redraw_unreachable": True}
     runs = (("new", {"failures": out, "agent_settings": settings}), ("old", {}), ("fbe", {}),
-            ("random_sample", {"agent_settings": settings}), ("spin", {"agent": "fbe", "agent_settings": settings}))
+            ("random_sample", {"agent_settings": settings}), ("spin", {"agent": "fbe", "agent_settings": {**settings, "squeeze_tight": True}}))
     for name, extra in runs:
         (tmp_path / name).mkdir()
         row = {**results, "agent": name, "segmenter": "oracle", "resolution": [16, 16], "seconds": 1.0, **extra}
@@ -288,7 +288,7 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
     for start in ("| new | oracle | disc | 16 px <= 2.0 m | squeeze 20 | 7 | 14.3 |", "| old | oracle | - | - | - | 7 |",
                   "| fbe | oracle | square | off | off | 7 |",
                   "| random_sample | oracle | disc | 16 px <= 2.0 m | squeeze 20, redraw | 7 |",  # spin is FBE's
-                  "| fbe | oracle | disc | 16 px <= 2.0 m | spin, squeeze 20 | 7 |"):
+                  "| fbe | oracle | disc | 16 px <= 2.0 m | spin, squeeze 20 tight | 7 |"):
         assert any(line.startswith(start) for line in lines), (start, lines)
     assert "| new | oracle | disc | 16 px <= 2.0 m | squeeze 20 | 14.3 | 14.3 | 28.6 | 42.9 |" in lines, lines
     assert "| old | oracle | - | - | - | 14.3 | - | - | - |" in lines, lines

@@ -272,6 +272,45 @@ def test_squeeze_plans_through_a_gap_that_the_inflation_closes():
             ModularConfig(squeeze_steps=bad)
 
 
+def test_squeeze_tight_plans_without_inflation_after_a_second_stall():
+    """A 0.2 m gap, which even 1-cell inflation shuts: the squeeze stalls again, and with
+    ``squeeze_tight`` its countdown restarts with no inflation at all, so the agent walks to the
+    gap; at the end of the countdown the next squeeze starts at 1 cell again. Without the option
+    the agent keeps turning."""
+    import chex
+
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+
+    walls = [(-1.0, 1.0, 0.8, 1.0), (-1.0, 1.0, -1.0, -0.8), (-1.0, -0.8, -1.0, 1.0),
+             (0.8, 1.0, 0.1, 1.0), (0.8, 1.0, -1.0, -0.1)]  # the gap: x in [0.8, 1], |y| < 0.1
+    env, m2 = _agent_world([], unexplored=[(1.0, 4.0, -4.0, 4.0)], obstacles=walls)
+    obs = _agent_obs(m2)
+    key = jax.random.PRNGKey(0)
+    assert ModularConfig().squeeze_tight is False
+    one_cell = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3))
+    tight = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3, squeeze_tight=True))
+    act = jax.jit(chex.assert_max_traces(tight.act, n=1))
+    act_one = jax.jit(one_cell.act)
+    carry, action = act(tight.init(key), obs, key)
+    assert int(action) == motion.TURN_LEFT and int(carry.squeeze) == 3 and not bool(carry.tight)
+    carry, action = act(carry, obs, key)  # 1 cell: still shut, so tighten
+    assert int(action) == motion.TURN_LEFT and int(carry.squeeze) == 3 and bool(carry.tight)
+    at = lambda x: _agent_obs(m2, pose=(x, 0.0, 0.0))
+    for x, left in ((0.0, 2), (0.05, 1)):
+        carry, action = act(carry, at(x), key)
+        assert int(action) == motion.MOVE_FORWARD and int(carry.squeeze) == left and bool(carry.tight)
+    carry, action = act(carry, at(0.1), key)
+    assert int(carry.squeeze) == 0 and not bool(carry.tight)  # the countdown is over
+    carry, action = act(carry, at(0.15), key)  # stalled again: a squeeze at 1 cell first
+    assert int(action) == motion.TURN_LEFT and int(carry.squeeze) == 3 and not bool(carry.tight)
+    carry, _ = act_one(one_cell.init(key), obs, key)
+    for left in (2, 1):
+        carry, action = act_one(carry, obs, key)
+        assert int(action) == motion.TURN_LEFT and int(carry.squeeze) == left
+    with pytest.raises(ValueError, match="ModularConfig.squeeze_tight=1: must be True or False"):
+        ModularConfig(squeeze_tight=1)
+
+
 def test_random_sample_redraws_a_goal_it_cannot_reach():
     """Random Sample in a closed 2 m room, its goal drawn 3 m away outside: with
     ``redraw_unreachable`` the goal is redrawn at the next step and no squeeze starts; a second

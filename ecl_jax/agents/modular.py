@@ -48,7 +48,11 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    step follows it (the agent steps back and forth). In both the local policy is
    *stalled*: no heading's step lowers the distance to the goal. Such a step is followed
    by ``squeeze_steps`` steps planned with obstacles inflated by one cell less and
-   collision marks not inflated (still one geodesic solve a step).
+   collision marks not inflated (still one geodesic solve a step). With ``squeeze_tight``
+   (off by default), a squeeze that stalls again restarts its countdown with no inflation
+   at all (obstacle cells and collision marks only): the pooled map can shut a passage that
+   the agent's start, navigable on the 5 cm grid, proves is there; the collision marks
+   close again whatever it cannot fit through.
 8. **Redraw an unreachable goal** (``redraw_unreachable``, Random Sample only; on by
    default since 2026-12-18, ``False`` gives the rule of the baselines recorded before).
    The random goal is drawn among the window's traversable cells, not among the ones the
@@ -97,6 +101,7 @@ class ModularConfig:
     verify_max_depth: float = 2.0
     spin_at_frontier: bool = True
     squeeze_steps: int = 20
+    squeeze_tight: bool = False
     redraw_unreachable: bool = True
 
     def __post_init__(self) -> None:
@@ -125,6 +130,8 @@ class ModularConfig:
             fail("spin_at_frontier", "must be True or False")
         if not isinstance(self.squeeze_steps, int) or isinstance(self.squeeze_steps, bool) or self.squeeze_steps < 0:
             fail("squeeze_steps", "must be a non-negative integer (0 turns squeezing off)")
+        if not isinstance(self.squeeze_tight, bool):
+            fail("squeeze_tight", "must be True or False")
         if not isinstance(self.redraw_unreachable, bool):
             fail("redraw_unreachable", "must be True or False")
 
@@ -136,6 +143,7 @@ class ModularState:
     when the check is off, so the default agent carries nothing more);
     ``goal`` (2,) int32 random goal cell (pooled-map coordinates); ``age`` () steps since it
     was drawn; ``squeeze`` () int32 steps left of planning with the smaller inflation;
+    ``tight`` () bool: that squeeze plans with no inflation at all (``squeeze_tight``);
     ``unreachable`` () bool: the last step's random goal had no path to the agent;
     ``last_xy`` (2,) pose of the previous step; ``last_action`` ()."""
 
@@ -144,6 +152,7 @@ class ModularState:
     goal: jax.Array
     age: jax.Array
     squeeze: jax.Array
+    tight: jax.Array
     unreachable: jax.Array
     last_xy: jax.Array
     last_action: jax.Array
@@ -181,7 +190,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     def init(key):
         return ModularState(blocked=jnp.zeros((size, size), bool), rejected=jnp.zeros(rejected_shape, bool),
                             goal=jnp.full((2,), size // 2, jnp.int32), age=jnp.full((), cfg.resample_every, jnp.int32),
-                            squeeze=jnp.zeros((), jnp.int32), unreachable=jnp.zeros((), bool),
+                            squeeze=jnp.zeros((), jnp.int32), tight=jnp.zeros((), bool), unreachable=jnp.zeros((), bool),
                             last_xy=jnp.zeros((2,), jnp.float32), last_action=jnp.full((), -1, jnp.int32))
 
     def act(carry: ModularState, obs, key):
@@ -215,6 +224,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         if cfg.squeeze_steps:
             # Collision marks, already a 30 cm box where the agent hit something, not inflated again.
             narrow = (box_sum(obstacle, inflate - 1) == 0) & ~blocked_win
+            if cfg.squeeze_tight:
+                narrow = jnp.where(carry.tight, ~obstacle & ~blocked_win, narrow)
             traversable = jnp.where(carry.squeeze > 0, narrow, traversable)
         # The agent's own cell is always traversable (the map may mark it after a scrape).
         ai, aj = jnp.floor(window_rc[0]).astype(jnp.int32), jnp.floor(window_rc[1]).astype(jnp.int32)
@@ -251,9 +262,12 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             unreachable = ~seen_object & ~jnp.isfinite(field[ai, aj])
             age = jnp.where(unreachable, cfg.resample_every, age)  # redraw at the next step
             stalled = stalled & ~(unreachable & ~carry.unreachable)  # a first unreachable goal: redraw only
-        squeeze = carry.squeeze
+        squeeze, tight = carry.squeeze, carry.tight
         if cfg.squeeze_steps:
-            squeeze = jnp.where(stalled & (carry.squeeze == 0), cfg.squeeze_steps, jnp.maximum(carry.squeeze - 1, 0))
+            tighten = stalled & (carry.squeeze > 0) & ~carry.tight if cfg.squeeze_tight else jnp.zeros((), bool)
+            restart = (stalled & (carry.squeeze == 0)) | tighten
+            squeeze = jnp.where(restart, cfg.squeeze_steps, jnp.maximum(carry.squeeze - 1, 0))
+            tight = tighten | (carry.tight & (squeeze > 0))
         if mode == "fbe" and cfg.spin_at_frontier:
             # On the nearest frontier already (its unexplored side beside or behind the agent):
             # every step leads away from it, so steering dithers left and right; look instead.
@@ -280,7 +294,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         final = jnp.where(facing, facing_action, jnp.where(error > 0, motion.TURN_LEFT, motion.TURN_RIGHT))
         action = jnp.where(at_object, final, action).astype(jnp.int32)
         new_carry = ModularState(blocked=blocked_full, rejected=rejected, goal=carry_goal, age=age,
-                                 squeeze=squeeze, unreachable=unreachable, last_xy=pose[:2], last_action=action)
+                                 squeeze=squeeze, tight=tight, unreachable=unreachable, last_xy=pose[:2], last_action=action)
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))
