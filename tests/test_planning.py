@@ -286,9 +286,9 @@ def test_squeeze_tight_plans_without_inflation_after_a_second_stall():
     env, m2 = _agent_world([], unexplored=[(1.0, 4.0, -4.0, 4.0)], obstacles=walls)
     obs = _agent_obs(m2)
     key = jax.random.PRNGKey(0)
-    assert ModularConfig().squeeze_tight is False
-    one_cell = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3))
-    tight = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3, squeeze_tight=True))
+    assert ModularConfig().squeeze_tight is True  # the default since 2026-12-18
+    one_cell = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3, squeeze_tight=False))
+    tight = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3))
     act = jax.jit(chex.assert_max_traces(tight.act, n=1))
     act_one = jax.jit(one_cell.act)
     carry, action = act(tight.init(key), obs, key)

@@ -49,7 +49,8 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    *stalled*: no heading's step lowers the distance to the goal. Such a step is followed
    by ``squeeze_steps`` steps planned with obstacles inflated by one cell less and
    collision marks not inflated (still one geodesic solve a step). With ``squeeze_tight``
-   (off by default), a squeeze that stalls again restarts its countdown with no inflation
+   (on by default since 2026-12-18; ``False`` gives the rule of the baselines recorded
+   before), a squeeze that stalls again restarts its countdown with no inflation
    at all (obstacle cells and collision marks only): the pooled map can shut a passage that
    the agent's start, navigable on the 5 cm grid, proves is there; the collision marks
    close again whatever it cannot fit through.
@@ -101,7 +102,7 @@ class ModularConfig:
     verify_max_depth: float = 2.0
     spin_at_frontier: bool = True
     squeeze_steps: int = 20
-    squeeze_tight: bool = False
+    squeeze_tight: bool = True
     redraw_unreachable: bool = True
 
     def __post_init__(self) -> None:
