@@ -277,8 +277,9 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
     # before either was saved (an FBE run of then ran the square approach rule, no unstuck rule).
     settings = {"approach_shape": "disc", "verify_goal_pixels": 16, "verify_max_depth": 2.0,
                 "spin_at_frontier": True, "squeeze_steps": 20, "redraw_unreachable": True}
+    tight = {**settings, "squeeze_tight": True}
     runs = (("new", {"failures": out, "agent_settings": settings}), ("old", {}), ("fbe", {}),
-            ("random_sample", {"agent_settings": settings}), ("spin", {"agent": "fbe", "agent_settings": {**settings, "squeeze_tight": True}}))
+            ("random_sample", {"agent_settings": settings}), ("spin", {"agent": "fbe", "agent_settings": tight}))
     for name, extra in runs:
         (tmp_path / name).mkdir()
         row = {**results, "agent": name, "segmenter": "oracle", "resolution": [16, 16], "seconds": 1.0, **extra}

@@ -80,7 +80,7 @@ from ecl_jax.agents.registry import Agent, register_agent
 from ecl_jax.mapping import map2d as map2d_lib
 from ecl_jax.planning.frontiers import box_sum, disc_any, frontier_cells
 from ecl_jax.planning.geodesic import geodesic_distance
-from ecl_jax.planning.local_policy import LocalPolicyConfig, mark_collision, steer
+from ecl_jax.planning.local_policy import LocalPolicyConfig, grid_value, mark_collision, steer
 from ecl_jax.sim import motion
 
 
@@ -191,7 +191,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     def init(key):
         return ModularState(blocked=jnp.zeros((size, size), bool), rejected=jnp.zeros(rejected_shape, bool),
                             goal=jnp.full((2,), size // 2, jnp.int32), age=jnp.full((), cfg.resample_every, jnp.int32),
-                            squeeze=jnp.zeros((), jnp.int32), tight=jnp.zeros((), bool), unreachable=jnp.zeros((), bool),
+                            squeeze=jnp.zeros((), jnp.int32), tight=jnp.zeros((), bool),
+                            unreachable=jnp.zeros((), bool),
                             last_xy=jnp.zeros((2,), jnp.float32), last_action=jnp.full((), -1, jnp.int32))
 
     def act(carry: ModularState, obs, key):
@@ -260,7 +261,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         action, reached, stalled = steer(field, window_rc, pose[2], local)
         unreachable = jnp.zeros((), bool)
         if mode == "random" and cfg.redraw_unreachable:
-            unreachable = ~seen_object & ~jnp.isfinite(field[ai, aj])
+            unreachable = ~seen_object & ~jnp.isfinite(grid_value(field, window_rc))
             age = jnp.where(unreachable, cfg.resample_every, age)  # redraw at the next step
             stalled = stalled & ~(unreachable & ~carry.unreachable)  # a first unreachable goal: redraw only
         squeeze, tight = carry.squeeze, carry.tight
@@ -295,7 +296,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         final = jnp.where(facing, facing_action, jnp.where(error > 0, motion.TURN_LEFT, motion.TURN_RIGHT))
         action = jnp.where(at_object, final, action).astype(jnp.int32)
         new_carry = ModularState(blocked=blocked_full, rejected=rejected, goal=carry_goal, age=age,
-                                 squeeze=squeeze, tight=tight, unreachable=unreachable, last_xy=pose[:2], last_action=action)
+                                 squeeze=squeeze, tight=tight, unreachable=unreachable,
+                                 last_xy=pose[:2], last_action=action)
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))
