@@ -197,6 +197,44 @@ def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
         ModularConfig(verify_max_depth=0.0)
 
 
+def test_check_before_stop_over_several_frames_turns_away_and_back():
+    """With ``verify_frames=2`` a confirming frame is not enough: the agent turns left, turns
+    back to face the goal, and STOPs only if that frame confirms too. A refuting frame on the
+    way rejects the goal and starts the count again; walking away from the goal resets it."""
+    import chex
+
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+
+    near = (0.5, 0.7, -0.1, 0.1)
+    env, m2 = _agent_world([near])
+    key = jax.random.PRNGKey(0)
+    agent = make_modular_agent(env, "fbe", ModularConfig(verify_frames=2))
+    act = jax.jit(chex.assert_max_traces(agent.act, n=1))
+    turned = (0.0, 0.0, np.deg2rad(30.0))
+
+    def observe(goal_pixels, steps, pose=(0.0, 0.0, 0.0)):
+        return _agent_obs(m2, pose=pose, steps=steps, goal_pixels=goal_pixels)
+
+    carry, action = act(agent.init(key), observe(16, 0), key)
+    assert int(action) == motion.TURN_LEFT and int(carry.confirmations) == 1  # look again
+    carry, action = act(carry, observe(0, 1, turned), key)  # not facing: this frame is not checked
+    assert int(action) == motion.TURN_RIGHT and int(carry.confirmations) == 1
+    _, action = act(carry, observe(16, 2), key)
+    assert int(action) == motion.STOP
+    refuted, action = act(carry, observe(15, 2), key)  # the second frame refutes: reject, count again
+    assert int(action) == motion.TURN_LEFT and int(refuted.confirmations) == 0
+    assert np.asarray(refuted.rejected).any()
+    away, _ = act(carry, observe(16, 2, (-1.0, 0.0, 0.0)), key)  # 1.5 m from the goal: not at it
+    assert int(away.confirmations) == 0
+    one = make_modular_agent(env, "fbe")  # the default: one frame decides
+    assert ModularConfig().verify_frames == 1
+    _, action = jax.jit(one.act)(one.init(key), observe(16, 0), key)
+    assert int(action) == motion.STOP
+    for bad in (0, True, 1.5):
+        with pytest.raises(ValueError, match=f"ModularConfig.verify_frames={bad!r}: must be a positive integer"):
+            ModularConfig(verify_frames=bad)
+
+
 def test_fbe_spins_when_it_stands_on_the_nearest_frontier():
     """Everything behind the agent unexplored (x < 0), so its own cell is a frontier: plain FBE
     turns toward the frontier line beside it (the dithering of the recorded stuck episodes);

@@ -32,7 +32,10 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    segmenter's least reliable, and success needs the goal within 1 m). Otherwise it
    rejects, for the rest of the episode, the mapped goal cells within
    ``approach_radius`` of the one it faces, turns left and plans again: to the next
-   goal cell if any is left, else back to exploring.
+   goal cell if any is left, else back to exploring. With ``verify_frames`` = k > 1 (1 by
+   default, one frame decides), STOP needs k frames in a row that confirm: after each
+   confirming frame but the last the agent turns left and back (two more frames, no path
+   length), and the segmenter's errors, drawn afresh every frame, get k chances to be caught.
 6. **Spin at a frontier** (``spin_at_frontier``, FBE only; on by default since 2026-12-18,
    ``False`` gives the rule of the baselines recorded before; Random Sample ignores it, as it
    redraws its goal when it reaches it).
@@ -100,6 +103,7 @@ class ModularConfig:
     collision_memory: bool = True
     verify_goal_pixels: int = 16
     verify_max_depth: float = 2.0
+    verify_frames: int = 1
     spin_at_frontier: bool = True
     squeeze_steps: int = 20
     squeeze_tight: bool = True
@@ -127,6 +131,8 @@ class ModularConfig:
             fail("verify_goal_pixels", "must be a non-negative integer (0 turns the check before STOP off)")
         if not self.verify_max_depth > 0.0:
             fail("verify_max_depth", "must be positive (m of z-depth)")
+        if not isinstance(self.verify_frames, int) or isinstance(self.verify_frames, bool) or self.verify_frames < 1:
+            fail("verify_frames", "must be a positive integer (frames in a row that confirm the goal before STOP)")
         if not isinstance(self.spin_at_frontier, bool):
             fail("spin_at_frontier", "must be True or False")
         if not isinstance(self.squeeze_steps, int) or isinstance(self.squeeze_steps, bool) or self.squeeze_steps < 0:
@@ -146,6 +152,7 @@ class ModularState:
     was drawn; ``squeeze`` () int32 steps left of planning with the smaller inflation;
     ``tight`` () bool: that squeeze plans with no inflation at all (``squeeze_tight``);
     ``unreachable`` () bool: the last step's random goal had no path to the agent;
+    ``confirmations`` () int32 frames in a row that confirmed the goal the agent stands at;
     ``last_xy`` (2,) pose of the previous step; ``last_action`` ()."""
 
     blocked: jax.Array
@@ -155,6 +162,7 @@ class ModularState:
     squeeze: jax.Array
     tight: jax.Array
     unreachable: jax.Array
+    confirmations: jax.Array
     last_xy: jax.Array
     last_action: jax.Array
 
@@ -192,7 +200,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         return ModularState(blocked=jnp.zeros((size, size), bool), rejected=jnp.zeros(rejected_shape, bool),
                             goal=jnp.full((2,), size // 2, jnp.int32), age=jnp.full((), cfg.resample_every, jnp.int32),
                             squeeze=jnp.zeros((), jnp.int32), tight=jnp.zeros((), bool),
-                            unreachable=jnp.zeros((), bool),
+                            unreachable=jnp.zeros((), bool), confirmations=jnp.zeros((), jnp.int32),
                             last_xy=jnp.zeros((2,), jnp.float32), last_action=jnp.full((), -1, jnp.int32))
 
     def act(carry: ModularState, obs, key):
@@ -281,13 +289,18 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         error = motion.wrap_angle(bearing - pose[2])
         at_object = seen_object & reached
         facing = jnp.abs(error) <= stop_angle
-        rejected = carry.rejected
+        rejected, confirmations = carry.rejected, jnp.zeros((), jnp.int32)
         if cfg.verify_goal_pixels:
             depth = obs["depth"].reshape(obs["labels"].shape)
             goal_pixels = (obs["labels"] == obs["goal"].astype(jnp.uint8)) & (depth <= cfg.verify_max_depth)
             confirmed = jnp.sum(goal_pixels) >= cfg.verify_goal_pixels
-            facing_action = jnp.where(confirmed, motion.STOP, motion.TURN_LEFT)
-            refuted = at_object & facing & ~confirmed
+            checked = at_object & facing
+            # Frames in a row that confirmed: kept while the agent turns away and back at the goal.
+            confirmations = jnp.where(at_object, carry.confirmations, 0)
+            confirmations = jnp.where(checked, jnp.where(confirmed, confirmations + 1, 0), confirmations)
+            look_again = confirmations < cfg.verify_frames
+            facing_action = jnp.where(confirmed & ~look_again, motion.STOP, motion.TURN_LEFT)
+            refuted = checked & ~confirmed
             faced_disc = (rows - ti) ** 2 + (cols - tj) ** 2 <= approach ** 2
             rejected_win = rejected_win | (refuted & faced_disc & target)
             rejected = jax.lax.dynamic_update_slice(carry.rejected, rejected_win, (corner[0], corner[1]))
@@ -297,7 +310,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         action = jnp.where(at_object, final, action).astype(jnp.int32)
         new_carry = ModularState(blocked=blocked_full, rejected=rejected, goal=carry_goal, age=age,
                                  squeeze=squeeze, tight=tight, unreachable=unreachable,
-                                 last_xy=pose[:2], last_action=action)
+                                 confirmations=confirmations, last_xy=pose[:2], last_action=action)
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))
