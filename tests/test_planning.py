@@ -166,8 +166,8 @@ def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
     assert int(action) == motion.STOP  # the first baselines' rule: the map alone decides
     assert plain.init(key).rejected.shape == (0, 0)
 
-    checked = make_modular_agent(env, "fbe")  # the check is on by default, at 16 pixels
-    assert ModularConfig().verify_goal_pixels == 16
+    checked = make_modular_agent(env, "fbe", ModularConfig(verify_frames=1))  # one frame decides
+    assert ModularConfig().verify_goal_pixels == 16  # the check is on by default, at 16 pixels
     act = jax.jit(chex.assert_max_traces(checked.act, n=1))
     carry = checked.init(key)
     _, action = act(carry, observe(16, 0), key)
@@ -198,7 +198,7 @@ def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
 
 
 def test_check_before_stop_over_several_frames_turns_away_and_back():
-    """With ``verify_frames=2`` a confirming frame is not enough: the agent turns left, turns
+    """With ``verify_frames=2`` (the default) a confirming frame is not enough: the agent turns left, turns
     back to face the goal, and STOPs only if that frame confirms too. A refuting frame on the
     way rejects the goal and starts the count again; walking away from the goal resets it."""
     import chex
@@ -208,7 +208,7 @@ def test_check_before_stop_over_several_frames_turns_away_and_back():
     near = (0.5, 0.7, -0.1, 0.1)
     env, m2 = _agent_world([near])
     key = jax.random.PRNGKey(0)
-    agent = make_modular_agent(env, "fbe", ModularConfig(verify_frames=2))
+    agent = make_modular_agent(env, "fbe")  # two frames by default since 2026-12-18
     act = jax.jit(chex.assert_max_traces(agent.act, n=1))
     turned = (0.0, 0.0, np.deg2rad(30.0))
 
@@ -226,8 +226,8 @@ def test_check_before_stop_over_several_frames_turns_away_and_back():
     assert np.asarray(refuted.rejected).any()
     away, _ = act(carry, observe(16, 2, (-1.0, 0.0, 0.0)), key)  # 1.5 m from the goal: not at it
     assert int(away.confirmations) == 0
-    one = make_modular_agent(env, "fbe")  # the default: one frame decides
-    assert ModularConfig().verify_frames == 1
+    assert ModularConfig().verify_frames == 2
+    one = make_modular_agent(env, "fbe", ModularConfig(verify_frames=1))  # the rule before
     _, action = jax.jit(one.act)(one.init(key), observe(16, 0), key)
     assert int(action) == motion.STOP
     for bad in (0, True, 1.5):
@@ -266,8 +266,8 @@ def test_fbe_spins_when_it_stands_on_the_nearest_frontier():
         _, action = act(agent.init(key), observe(far, 0.0), key)
         assert int(action) == motion.MOVE_FORWARD
     _, goal_ahead = _agent_world([(0.5, 0.7, -0.1, 0.1)], unexplored=behind)
-    _, action = act_spin(spin.init(key), observe(goal_ahead, 0.0, goal_pixels=16), key)
-    assert int(action) == motion.STOP
+    carry, action = act_spin(spin.init(key), observe(goal_ahead, 0.0, goal_pixels=16), key)
+    assert int(carry.confirmations) == 1  # the check before STOP took the step (and looks again), not the spin
     with pytest.raises(ValueError, match="ModularConfig.spin_at_frontier=1: must be True or False"):
         ModularConfig(spin_at_frontier=1)
 

@@ -32,10 +32,11 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    segmenter's least reliable, and success needs the goal within 1 m). Otherwise it
    rejects, for the rest of the episode, the mapped goal cells within
    ``approach_radius`` of the one it faces, turns left and plans again: to the next
-   goal cell if any is left, else back to exploring. With ``verify_frames`` = k > 1 (1 by
-   default, one frame decides), STOP needs k frames in a row that confirm: after each
-   confirming frame but the last the agent turns left and back (two more frames, no path
-   length), and the segmenter's errors, drawn afresh every frame, get k chances to be caught.
+   goal cell if any is left, else back to exploring. STOP needs ``verify_frames`` frames in
+   a row that confirm (2 by default since 2026-12-18; 1, one frame decides, gives the rule
+   of the baselines recorded before): after each confirming frame but the last the agent
+   turns left and back (two more steps, no path length), so the segmenter's errors, drawn
+   afresh every frame, get that many chances to be caught.
 6. **Spin at a frontier** (``spin_at_frontier``, FBE only; on by default since 2026-12-18,
    ``False`` gives the rule of the baselines recorded before; Random Sample ignores it, as it
    redraws its goal when it reaches it).
@@ -103,7 +104,7 @@ class ModularConfig:
     collision_memory: bool = True
     verify_goal_pixels: int = 16
     verify_max_depth: float = 2.0
-    verify_frames: int = 1
+    verify_frames: int = 2
     spin_at_frontier: bool = True
     squeeze_steps: int = 20
     squeeze_tight: bool = True
