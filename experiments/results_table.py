@@ -32,16 +32,18 @@ def approach_rule(run: dict) -> str:
 
 def stop_check(run: dict) -> str:
     """A modular agent's check before STOP (``ModularConfig.verify_goal_pixels``): ``off``, or
-    the goal pixels it needs within a depth, and ``, N frames`` when N frames in a row must
-    confirm (``verify_frames``); runs saved before the check existed ran without it."""
+    the goal pixels it needs within a depth, ``, N frames`` when N frames in a row must
+    confirm (``verify_frames``) and ``, share S`` when the goal must make that share of the near
+    object pixels (``verify_goal_share``); runs saved before the check existed ran without it."""
     settings = run.get("agent_settings", {})
     if run.get("agent") not in MODULAR_AGENTS and "verify_goal_pixels" not in settings:
         return "-"
     pixels = settings.get("verify_goal_pixels", 0)
     if not pixels:
         return "off"
-    frames = settings.get("verify_frames", 1)
-    return f"{pixels} px <= {settings.get('verify_max_depth')} m" + (f", {frames} frames" if frames > 1 else "")
+    frames, share = settings.get("verify_frames", 1), settings.get("verify_goal_share", 0.0)
+    return (f"{pixels} px <= {settings.get('verify_max_depth')} m" + (f", {frames} frames" if frames > 1 else "")
+            + (f", share {share:g}" if share else ""))
 
 
 def unstuck(run: dict) -> str:

@@ -235,6 +235,32 @@ def test_check_before_stop_over_several_frames_turns_away_and_back():
             ModularConfig(verify_frames=bad)
 
 
+def test_check_before_stop_can_ask_for_a_share_of_the_near_object_pixels():
+    """``verify_goal_share``: 16 goal pixels beside 40 pixels of another class, all 1 m away,
+    are 29% of the near object pixels: confirmed at a share of 0.25, refuted at 0.5, and
+    confirmed again when the other object is beyond ``verify_max_depth``."""
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+
+    env, m2 = _agent_world([(0.5, 0.7, -0.1, 0.1)])
+    key = jax.random.PRNGKey(0)
+
+    def observe(other_depth):
+        obs = _agent_obs(m2, steps=0, goal_pixels=16)
+        other = (jnp.arange(256) >= 16) & (jnp.arange(256) < 56)
+        labels = jnp.where(other, 1, obs["labels"].reshape(-1)).astype(jnp.uint8).reshape(16, 16)
+        depth = jnp.where(other, other_depth, obs["depth"].reshape(-1)).reshape(16, 16, 1)
+        return {**obs, "labels": labels, "depth": depth}
+
+    for share, other_depth, expect in ((0.25, 1.0, motion.STOP), (0.5, 1.0, motion.TURN_LEFT),
+                                       (0.5, 2.5, motion.STOP), (0.0, 1.0, motion.STOP)):
+        agent = make_modular_agent(env, "fbe", ModularConfig(verify_frames=1, verify_goal_share=share))
+        _, action = jax.jit(agent.act)(agent.init(key), observe(other_depth), key)
+        assert int(action) == expect, (share, other_depth)
+    assert ModularConfig().verify_goal_share == 0.0
+    with pytest.raises(ValueError, match="ModularConfig.verify_goal_share=1.5: must be in \\[0, 1\\]"):
+        ModularConfig(verify_goal_share=1.5)
+
+
 def test_fbe_spins_when_it_stands_on_the_nearest_frontier():
     """Everything behind the agent unexplored (x < 0), so its own cell is a frontier: plain FBE
     turns toward the frontier line beside it (the dithering of the recorded stuck episodes);

@@ -36,7 +36,11 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    a row that confirm (2 by default since 2026-12-18; 1, one frame decides, gives the rule
    of the baselines recorded before): after each confirming frame but the last the agent
    turns left and back (two more steps, no path length), so the segmenter's errors, drawn
-   afresh every frame, get that many chances to be caught.
+   afresh every frame, get that many chances to be caught. With ``verify_goal_share`` = s
+   > 0 (0, off, by default) a confirming frame also needs the goal category to make at least
+   that share of the object pixels within ``verify_max_depth``: a large object of a similar
+   class (a bed for a couch) fills a close-up frame with blobs, some of which come out as the
+   goal in nearly every frame, but rarely most of them.
 6. **Spin at a frontier** (``spin_at_frontier``, FBE only; on by default since 2026-12-18,
    ``False`` gives the rule of the baselines recorded before; Random Sample ignores it, as it
    redraws its goal when it reaches it).
@@ -82,6 +86,7 @@ from flax import struct
 
 from ecl_jax.agents.registry import Agent, register_agent
 from ecl_jax.mapping import map2d as map2d_lib
+from ecl_jax.perception.segmenter import BACKGROUND
 from ecl_jax.planning.frontiers import box_sum, disc_any, frontier_cells
 from ecl_jax.planning.geodesic import geodesic_distance
 from ecl_jax.planning.local_policy import LocalPolicyConfig, grid_value, mark_collision, steer
@@ -105,6 +110,7 @@ class ModularConfig:
     verify_goal_pixels: int = 16
     verify_max_depth: float = 2.0
     verify_frames: int = 2
+    verify_goal_share: float = 0.0
     spin_at_frontier: bool = True
     squeeze_steps: int = 20
     squeeze_tight: bool = True
@@ -134,6 +140,8 @@ class ModularConfig:
             fail("verify_max_depth", "must be positive (m of z-depth)")
         if not isinstance(self.verify_frames, int) or isinstance(self.verify_frames, bool) or self.verify_frames < 1:
             fail("verify_frames", "must be a positive integer (frames in a row that confirm the goal before STOP)")
+        if not 0.0 <= self.verify_goal_share <= 1.0:
+            fail("verify_goal_share", "must be in [0, 1] (0 turns the share test off)")
         if not isinstance(self.spin_at_frontier, bool):
             fail("spin_at_frontier", "must be True or False")
         if not isinstance(self.squeeze_steps, int) or isinstance(self.squeeze_steps, bool) or self.squeeze_steps < 0:
@@ -293,8 +301,12 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         rejected, confirmations = carry.rejected, jnp.zeros((), jnp.int32)
         if cfg.verify_goal_pixels:
             depth = obs["depth"].reshape(obs["labels"].shape)
-            goal_pixels = (obs["labels"] == obs["goal"].astype(jnp.uint8)) & (depth <= cfg.verify_max_depth)
-            confirmed = jnp.sum(goal_pixels) >= cfg.verify_goal_pixels
+            near = depth <= cfg.verify_max_depth
+            goal_pixels = jnp.sum((obs["labels"] == obs["goal"].astype(jnp.uint8)) & near)
+            confirmed = goal_pixels >= cfg.verify_goal_pixels
+            if cfg.verify_goal_share:
+                object_pixels = jnp.sum((obs["labels"] != BACKGROUND) & near)
+                confirmed = confirmed & (goal_pixels >= cfg.verify_goal_share * object_pixels)
             checked = at_object & facing
             # Frames in a row that confirmed: kept while the agent turns away and back at the goal.
             confirmations = jnp.where(at_object, carry.confirmations, 0)
