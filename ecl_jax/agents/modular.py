@@ -40,7 +40,8 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    > 0 (0, off, by default) a confirming frame also needs the goal category to make at least
    that share of the object pixels within ``verify_max_depth``: a large object of a similar
    class (a bed for a couch) fills a close-up frame with blobs, some of which come out as the
-   goal in nearly every frame, but rarely most of them.
+   goal in nearly every frame, but rarely most of them. It is off because it also refuses a
+   real goal that is small beside a larger object (a tv on its cabinet; RESULTS.md).
 6. **Spin at a frontier** (``spin_at_frontier``, FBE only; on by default since 2026-12-18,
    ``False`` gives the rule of the baselines recorded before; Random Sample ignores it, as it
    redraws its goal when it reaches it).
