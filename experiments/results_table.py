@@ -34,7 +34,9 @@ def stop_check(run: dict) -> str:
     """A modular agent's check before STOP (``ModularConfig.verify_goal_pixels``): ``off``, or
     the goal pixels it needs within a depth, ``, N frames`` when N frames in a row must
     confirm (``verify_frames``) and ``, share S`` when the goal must make that share of the near
-    object pixels (``verify_goal_share``); runs saved before the check existed ran without it."""
+    object pixels (``verify_goal_share``; ``, share S around M`` when only those within a margin
+    M of the goal pixels count, ``verify_share_margin``); runs saved before the check existed ran
+    without it, and runs saved before the margin existed took the share over the whole near view."""
     settings = run.get("agent_settings", {})
     if run.get("agent") not in MODULAR_AGENTS and "verify_goal_pixels" not in settings:
         return "-"
@@ -42,8 +44,9 @@ def stop_check(run: dict) -> str:
     if not pixels:
         return "off"
     frames, share = settings.get("verify_frames", 1), settings.get("verify_goal_share", 0.0)
+    margin = settings.get("verify_share_margin", 1.0)
     return (f"{pixels} px <= {settings.get('verify_max_depth')} m" + (f", {frames} frames" if frames > 1 else "")
-            + (f", share {share:g}" if share else ""))
+            + (f", share {share:g}" if share else "") + (f" around {margin:g}" if share and margin < 1.0 else ""))
 
 
 def unstuck(run: dict) -> str:

@@ -236,9 +236,10 @@ def test_check_before_stop_over_several_frames_turns_away_and_back():
 
 
 def test_check_before_stop_can_ask_for_a_share_of_the_near_object_pixels():
-    """``verify_goal_share``: 16 goal pixels beside 40 pixels of another class, all 1 m away,
-    are 29% of the near object pixels: confirmed at a share of 0.25, refuted at 0.5, and
-    confirmed again when the other object is beyond ``verify_max_depth``."""
+    """``verify_goal_share`` over the whole near view (``verify_share_margin=1``): 16 goal
+    pixels beside 40 pixels of another class, all 1 m away, are 29% of the near object pixels:
+    confirmed at a share of 0.25, refuted at 0.5, and confirmed again when the other object is
+    beyond ``verify_max_depth``."""
     from ecl_jax.agents.modular import ModularConfig, make_modular_agent
 
     env, m2 = _agent_world([(0.5, 0.7, -0.1, 0.1)])
@@ -253,12 +254,48 @@ def test_check_before_stop_can_ask_for_a_share_of_the_near_object_pixels():
 
     for share, other_depth, expect in ((0.25, 1.0, motion.STOP), (0.5, 1.0, motion.TURN_LEFT),
                                        (0.5, 2.5, motion.STOP), (0.0, 1.0, motion.STOP)):
-        agent = make_modular_agent(env, "fbe", ModularConfig(verify_frames=1, verify_goal_share=share))
+        config = ModularConfig(verify_frames=1, verify_goal_share=share, verify_share_margin=1.0)
+        agent = make_modular_agent(env, "fbe", config)
         _, action = jax.jit(agent.act)(agent.init(key), observe(other_depth), key)
         assert int(action) == expect, (share, other_depth)
     assert ModularConfig().verify_goal_share == 0.0
-    with pytest.raises(ValueError, match="ModularConfig.verify_goal_share=1.5: must be in \\[0, 1\\]"):
-        ModularConfig(verify_goal_share=1.5)
+    for field, value in (("verify_goal_share", 1.5), ("verify_goal_share", "0.5"), ("verify_share_margin", -0.1),
+                         ("verify_share_margin", True)):
+        with pytest.raises(ValueError, match=f"ModularConfig.{field}={value!r}: must be a number in \\[0, 1\\]"):
+            ModularConfig(**{field: value})
+
+
+def test_the_share_around_the_goal_pixels_keeps_a_small_goal_and_refuses_a_blob_in_another_object():
+    """The default ``verify_share_margin`` (1/16 of the frame side: 1 pixel at 16 x 16) takes
+    the share over the object pixels next to the goal pixels. A 4 x 4 goal on top of a larger
+    object (a tv on its cabinet: 16 goal pixels, 160 cabinet pixels) is 9% of the near view,
+    refused over the whole of it, but 16 of the 22 pixels around it: confirmed. The same 4 x 4
+    goal pixels inside another object (a blob of a chair taken for a couch) are 16 of 36:
+    refused either way."""
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+
+    env, m2 = _agent_world([(0.5, 0.7, -0.1, 0.1)])
+    key = jax.random.PRNGKey(0)
+    rows, cols = jnp.meshgrid(jnp.arange(16), jnp.arange(16), indexing="ij")
+    goal = (rows >= 2) & (rows < 6) & (cols >= 6) & (cols < 10)
+    cabinet = rows >= 6
+    chair = ~((rows >= 6) & (rows < 10) & (cols >= 6) & (cols < 10))
+    chair_goal = ~chair
+
+    def observe(goal_mask, other_mask):
+        obs = _agent_obs(m2, steps=0)
+        labels = jnp.where(goal_mask, 0, jnp.where(other_mask, 1, obs["labels"])).astype(jnp.uint8)
+        return {**obs, "labels": labels, "depth": jnp.ones((16, 16, 1))}
+
+    assert ModularConfig().verify_share_margin == 0.0625
+    for margin, goal_mask, other_mask, expect in ((0.0625, goal, cabinet, motion.STOP),
+                                                  (1.0, goal, cabinet, motion.TURN_LEFT),
+                                                  (0.0625, chair_goal, chair, motion.TURN_LEFT),
+                                                  (1.0, chair_goal, chair, motion.TURN_LEFT)):
+        config = ModularConfig(verify_frames=1, verify_goal_share=0.5, verify_share_margin=margin)
+        agent = make_modular_agent(env, "fbe", config)
+        _, action = jax.jit(agent.act)(agent.init(key), observe(goal_mask, other_mask), key)
+        assert int(action) == expect, (margin, int(goal_mask.sum()), int(other_mask.sum()))
 
 
 def test_fbe_spins_when_it_stands_on_the_nearest_frontier():

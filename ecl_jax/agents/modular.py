@@ -38,10 +38,14 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    turns left and back (two more steps, no path length), so the segmenter's errors, drawn
    afresh every frame, get that many chances to be caught. With ``verify_goal_share`` = s
    > 0 (0, off, by default) a confirming frame also needs the goal category to make at least
-   that share of the object pixels within ``verify_max_depth``: a large object of a similar
-   class (a bed for a couch) fills a close-up frame with blobs, some of which come out as the
-   goal in nearly every frame, but rarely most of them. It is off because it also refuses a
-   real goal that is small beside a larger object (a tv on its cabinet; RESULTS.md).
+   that share of the object pixels within ``verify_max_depth`` that lie around the goal
+   pixels: in the square of half-side ``verify_share_margin`` (a fraction of the frame's
+   larger side; 4 pixels at 64 x 64) around one of them. A large object of a similar class
+   (a bed for a couch) fills a close-up frame with blobs, some of which come out as the goal
+   in nearly every frame, but such a blob is surrounded by its object's own class. Over the whole near view
+   (``verify_share_margin=1``, the rule of the share rows recorded on 2026-12-18) the test
+   also refuses a real goal that is small beside a larger object (a tv on its cabinet;
+   RESULTS.md).
 6. **Spin at a frontier** (``spin_at_frontier``, FBE only; on by default since 2026-12-18,
    ``False`` gives the rule of the baselines recorded before; Random Sample ignores it, as it
    redraws its goal when it reaches it).
@@ -112,6 +116,7 @@ class ModularConfig:
     verify_max_depth: float = 2.0
     verify_frames: int = 2
     verify_goal_share: float = 0.0
+    verify_share_margin: float = 0.0625
     spin_at_frontier: bool = True
     squeeze_steps: int = 20
     squeeze_tight: bool = True
@@ -141,8 +146,12 @@ class ModularConfig:
             fail("verify_max_depth", "must be positive (m of z-depth)")
         if not isinstance(self.verify_frames, int) or isinstance(self.verify_frames, bool) or self.verify_frames < 1:
             fail("verify_frames", "must be a positive integer (frames in a row that confirm the goal before STOP)")
-        if not 0.0 <= self.verify_goal_share <= 1.0:
-            fail("verify_goal_share", "must be in [0, 1] (0 turns the share test off)")
+        for field, allowed in (("verify_goal_share", "must be a number in [0, 1] (0 turns the share test off)"),
+                               ("verify_share_margin", "must be a number in [0, 1] (a fraction of the frame's larger side; "
+                                                       "1 takes the share over the whole near view)")):
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+                fail(field, allowed)
         if not isinstance(self.spin_at_frontier, bool):
             fail("spin_at_frontier", "must be True or False")
         if not isinstance(self.squeeze_steps, int) or isinstance(self.squeeze_steps, bool) or self.squeeze_steps < 0:
@@ -303,11 +312,15 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         if cfg.verify_goal_pixels:
             depth = obs["depth"].reshape(obs["labels"].shape)
             near = depth <= cfg.verify_max_depth
-            goal_pixels = jnp.sum((obs["labels"] == obs["goal"].astype(jnp.uint8)) & near)
+            goal = obs["labels"] == obs["goal"].astype(jnp.uint8)
+            goal_pixels = jnp.sum(goal & near)
             confirmed = goal_pixels >= cfg.verify_goal_pixels
             if cfg.verify_goal_share:
-                object_pixels = jnp.sum((obs["labels"] != BACKGROUND) & near)
-                confirmed = confirmed & (goal_pixels >= cfg.verify_goal_share * object_pixels)
+                objects = (obs["labels"] != BACKGROUND) & near
+                if cfg.verify_share_margin < 1.0:
+                    margin = round(cfg.verify_share_margin * max(goal.shape))  # pixels
+                    objects = objects & (box_sum(goal & near, margin) > 0.5)
+                confirmed = confirmed & (goal_pixels >= cfg.verify_goal_share * jnp.sum(objects))
             checked = at_object & facing
             # Frames in a row that confirmed: kept while the agent turns away and back at the goal.
             confirmations = jnp.where(at_object, carry.confirmations, 0)
