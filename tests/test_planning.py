@@ -132,7 +132,7 @@ def _agent_world(patches, unexplored=(), obstacles=()):
     return env, m2
 
 
-def _agent_obs(m2, pose=(0.0, 0.0, 0.0), steps=1, goal_pixels=0, goal_depth=1.0):
+def _agent_obs(m2, pose=(0.0, 0.0, 0.0), steps=1, goal_pixels=0, goal_depth=0.8):
     """What a modular agent reads for goal category 0: the map ``m2``, the pose (x, y, yaw)
     and a 16 x 16 frame whose first ``goal_pixels`` pixels show the goal at ``goal_depth`` m,
     the rest background at 1.5 m."""
@@ -157,7 +157,7 @@ def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
     near, far = (0.5, 0.7, -0.1, 0.1), (-2.2, -2.0, -0.1, 0.1)
     env, m2 = _agent_world([near, far])
 
-    def observe(goal_pixels, steps, goal_depth=1.0):
+    def observe(goal_pixels, steps, goal_depth=0.8):
         return _agent_obs(m2, steps=steps, goal_pixels=goal_pixels, goal_depth=goal_depth)
 
     key = jax.random.PRNGKey(0)
@@ -172,8 +172,12 @@ def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
     carry = checked.init(key)
     _, action = act(carry, observe(16, 0), key)
     assert int(action) == motion.STOP
-    _, action = act(carry, observe(16, 0, goal_depth=2.5), key)  # beyond verify_max_depth = 2 m
+    _, action = act(carry, observe(16, 0, goal_depth=1.5), key)  # beyond verify_max_depth = 1 m
     assert int(action) == motion.TURN_LEFT
+    assert ModularConfig().verify_max_depth == 1.0  # since the thirtieth session; 2 m before
+    before = make_modular_agent(env, "fbe", ModularConfig(verify_frames=1, verify_max_depth=2.0))
+    _, action = jax.jit(before.act)(before.init(key), observe(16, 0, goal_depth=1.5), key)
+    assert int(action) == motion.STOP
     carry, action = act(carry, observe(15, 0), key)
     assert int(action) == motion.TURN_LEFT
     rejected = np.asarray(carry.rejected)
@@ -237,7 +241,7 @@ def test_check_before_stop_over_several_frames_turns_away_and_back():
 
 def test_check_before_stop_can_ask_for_a_share_of_the_near_object_pixels():
     """``verify_goal_share`` over the whole near view (``verify_share_margin=1``): 16 goal
-    pixels beside 40 pixels of another class, all 1 m away, are 29% of the near object pixels:
+    pixels beside 40 pixels of another class, all 0.8 m away, are 29% of the near object pixels:
     confirmed at a share of 0.25, refuted at 0.5, and confirmed again when the other object is
     beyond ``verify_max_depth``."""
     from ecl_jax.agents.modular import ModularConfig, make_modular_agent
@@ -252,13 +256,13 @@ def test_check_before_stop_can_ask_for_a_share_of_the_near_object_pixels():
         depth = jnp.where(other, other_depth, obs["depth"].reshape(-1)).reshape(16, 16, 1)
         return {**obs, "labels": labels, "depth": depth}
 
-    for share, other_depth, expect in ((0.25, 1.0, motion.STOP), (0.5, 1.0, motion.TURN_LEFT),
-                                       (0.5, 2.5, motion.STOP), (0.0, 1.0, motion.STOP)):
+    for share, other_depth, expect in ((0.25, 0.8, motion.STOP), (0.5, 0.8, motion.TURN_LEFT),
+                                       (0.5, 1.5, motion.STOP), (0.0, 0.8, motion.STOP)):
         config = ModularConfig(verify_frames=1, verify_goal_share=share, verify_share_margin=1.0)
         agent = make_modular_agent(env, "fbe", config)
         _, action = jax.jit(agent.act)(agent.init(key), observe(other_depth), key)
         assert int(action) == expect, (share, other_depth)
-    assert ModularConfig().verify_goal_share == 0.0
+    assert ModularConfig().verify_goal_share == 0.5  # since the thirtieth session; 0 (off) before
     for field, value in (("verify_goal_share", 1.5), ("verify_goal_share", "0.5"), ("verify_share_margin", -0.1),
                          ("verify_share_margin", True)):
         with pytest.raises(ValueError, match=f"ModularConfig.{field}={value!r}: must be a number in \\[0, 1\\]"):
@@ -285,7 +289,7 @@ def test_the_share_around_the_goal_pixels_keeps_a_small_goal_and_refuses_a_blob_
     def observe(goal_mask, other_mask):
         obs = _agent_obs(m2, steps=0)
         labels = jnp.where(goal_mask, 0, jnp.where(other_mask, 1, obs["labels"])).astype(jnp.uint8)
-        return {**obs, "labels": labels, "depth": jnp.ones((16, 16, 1))}
+        return {**obs, "labels": labels, "depth": jnp.full((16, 16, 1), 0.8)}
 
     assert ModularConfig().verify_share_margin == 0.0625
     for margin, goal_mask, other_mask, expect in ((0.0625, goal, cabinet, motion.STOP),

@@ -25,27 +25,29 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
 5. **Check before STOP** (``verify_goal_pixels`` = 16 by default; 0 turns it off, the
    rule of the baselines recorded before 2026-12-18). The map fuses every frame since
    the start by taking the maximum, so one false detection, or an object seen through a
-   gap, stays a goal for the whole episode. With the check, the agent calls STOP only when its segmentation
-   of the current frame (``obs['labels']``, from
+   gap, stays a goal for the whole episode. With the check, the agent calls STOP only when
+   its segmentation of the current frame (``obs['labels']``, from
    :class:`~ecl_jax.mapping.wrapper.MappingWrapper`) has at least that many pixels of
-   the goal category no farther than ``verify_max_depth`` (z-depth; far pixels are the
-   segmenter's least reliable, and success needs the goal within 1 m). Otherwise it
-   rejects, for the rest of the episode, the mapped goal cells within
+   the goal category no farther than ``verify_max_depth`` (z-depth; 1 m by default since
+   the thirtieth session, as success needs the agent within 1 m of the object; 2 m, the
+   rule before, also confirms a real instance seen from a false goal cell beyond that).
+   Otherwise it rejects, for the rest of the episode, the mapped goal cells within
    ``approach_radius`` of the one it faces, turns left and plans again: to the next
    goal cell if any is left, else back to exploring. STOP needs ``verify_frames`` frames in
    a row that confirm (2 by default since 2026-12-18; 1, one frame decides, gives the rule
    of the baselines recorded before): after each confirming frame but the last the agent
    turns left and back (two more steps, no path length), so the segmenter's errors, drawn
-   afresh every frame, get that many chances to be caught. With ``verify_goal_share`` = s
-   > 0 (0, off, by default) a confirming frame also needs the goal category to make at least
-   that share of the object pixels within ``verify_max_depth`` that lie around the goal
-   pixels: in the square of half-side ``verify_share_margin`` (a fraction of the frame's
-   larger side; 4 pixels at 64 x 64) around one of them. A large object of a similar class
-   (a bed for a couch) fills a close-up frame with blobs, some of which come out as the goal
-   in nearly every frame, but such a blob is surrounded by its object's own class. Over the whole near view
-   (``verify_share_margin=1``, the rule of the share rows recorded on 2026-12-18) the test
-   also refuses a real goal that is small beside a larger object (a tv on its cabinet;
-   RESULTS.md).
+   afresh every frame, get that many chances to be caught. A confirming frame also needs
+   the goal category to make at least a share ``verify_goal_share`` (0.5 by default since
+   the thirtieth session; 0 turns the test off) of the object pixels within
+   ``verify_max_depth`` that lie around the goal pixels: in the square of half-side
+   ``verify_share_margin`` (a fraction of the frame's larger side; 4 pixels at 64 x 64)
+   around one of them. A large object of a similar class (a bed for a couch) fills a
+   close-up frame with blobs, some of which come out as the goal in nearly every frame, but
+   such a blob is surrounded by its object's own class. Over the whole near view
+   (``verify_share_margin=1``, the share rows recorded in the twenty-ninth session) the
+   test also refuses a real goal that is small beside a larger object (a tv on its
+   cabinet; RESULTS.md).
 6. **Spin at a frontier** (``spin_at_frontier``, FBE only; on by default since 2026-12-18,
    ``False`` gives the rule of the baselines recorded before; Random Sample ignores it, as it
    redraws its goal when it reaches it).
@@ -113,9 +115,9 @@ class ModularConfig:
     max_iters: int = 512
     collision_memory: bool = True
     verify_goal_pixels: int = 16
-    verify_max_depth: float = 2.0
+    verify_max_depth: float = 1.0
     verify_frames: int = 2
-    verify_goal_share: float = 0.0
+    verify_goal_share: float = 0.5
     verify_share_margin: float = 0.0625
     spin_at_frontier: bool = True
     squeeze_steps: int = 20
