@@ -28,9 +28,9 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    gap, stays a goal for the whole episode. With the check, the agent calls STOP only when
    its segmentation of the current frame (``obs['labels']``, from
    :class:`~ecl_jax.mapping.wrapper.MappingWrapper`) has at least that many pixels of
-   the goal category no farther than ``verify_max_depth`` (z-depth; 1 m by default since
-   the thirtieth session, as success needs the agent within 1 m of the object; 2 m, the
-   rule before, also confirms a real instance seen from a false goal cell beyond that).
+   the goal category no farther than ``verify_max_depth`` (z-depth; 1 m by default, as
+   success needs the agent within 1 m of the object; 2 m, the earlier rule, also confirms a
+   real instance seen from a false goal cell beyond that).
    Otherwise it rejects, for the rest of the episode, the mapped goal cells within
    ``approach_radius`` of the one it faces, turns left and plans again: to the next
    goal cell if any is left, else back to exploring. STOP needs ``verify_frames`` frames in
@@ -38,16 +38,15 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    of the baselines recorded before): after each confirming frame but the last the agent
    turns left and back (two more steps, no path length), so the segmenter's errors, drawn
    afresh every frame, get that many chances to be caught. A confirming frame also needs
-   the goal category to make at least a share ``verify_goal_share`` (0.5 by default since
-   the thirtieth session; 0 turns the test off) of the object pixels within
+   the goal category to make at least a share ``verify_goal_share`` (0.5 by default; 0,
+   the earlier rule, turns the test off) of the object pixels within
    ``verify_max_depth`` that lie around the goal pixels: in the square of half-side
    ``verify_share_margin`` (a fraction of the frame's larger side; 4 pixels at 64 x 64)
    around one of them. A large object of a similar class (a bed for a couch) fills a
    close-up frame with blobs, some of which come out as the goal in nearly every frame, but
    such a blob is surrounded by its object's own class. Over the whole near view
-   (``verify_share_margin=1``, the share rows recorded in the twenty-ninth session) the
-   test also refuses a real goal that is small beside a larger object (a tv on its
-   cabinet; RESULTS.md).
+   (``verify_share_margin=1``, the first share rows recorded) the test also refuses a real
+   goal that is small beside a larger object (a tv on its cabinet; RESULTS.md).
 6. **Spin at a frontier** (``spin_at_frontier``, FBE only; on by default since 2026-12-18,
    ``False`` gives the rule of the baselines recorded before; Random Sample ignores it, as it
    redraws its goal when it reaches it).
