@@ -103,6 +103,23 @@ def test_modular_config_checks_the_approach_shape():
         ModularConfig(approach_shape="circle")
 
 
+def test_modular_config_names_the_field_of_any_value_of_the_wrong_type():
+    """A string (a flag left unparsed), a bool for a number and a number for a bool are each a
+    ``ValueError`` naming the field, never a ``TypeError`` from a comparison."""
+    import dataclasses
+
+    from ecl_jax.agents.modular import ModularConfig
+
+    for field in dataclasses.fields(ModularConfig):
+        default = getattr(ModularConfig(), field.name)
+        wrong = ["2"] + ([1] if isinstance(default, bool) else [True] if field.name != "approach_shape" else [])
+        for value in wrong:
+            with pytest.raises(ValueError, match=f"ModularConfig.{field.name}={value!r}: "):
+                ModularConfig(**{field.name: value})
+        assert getattr(ModularConfig(**{field.name: default}), field.name) == default
+    assert ModularConfig(verify_max_depth=2).verify_max_depth == 2  # an integer is a number of metres too
+
+
 def _agent_world(patches, unexplored=(), obstacles=()):
     """A small map (8 m square, explored but for the ``unexplored`` (x0, x1, y0, y1) m patches,
     free but for the ``obstacles`` patches) whose goal-category channel holds the given

@@ -17,6 +17,7 @@ import pytest
 import compile_report
 import m2d_variants  # experiments/ (tests/conftest.py puts it on the path)
 import profile_mapping
+import stop_frames
 from ecl_jax.mapping import map2d
 from ecl_jax.mapping.config import MapConfig
 from ecl_jax.render.camera import Camera
@@ -91,3 +92,35 @@ def test_compile_report_counts_each_tests_programs(tmp_path):
     (tmp_path / "bad.jsonl").write_text('{"test": "t"}\n')
     with pytest.raises(ValueError, match="bad.jsonl:1: not a compile-report row"):
         compile_report.read_report(str(tmp_path / "bad.jsonl"))
+
+
+def test_stop_frames_tables_score_hand_built_frames():
+    """Four 32 x 32 frames with goal category 0, each with 16 goal labels in the corner block:
+    0 a good frame (in the region, a real instance, 0.8 m), 1 the labels at 1.5 m, 2 another
+    object far from the labels (only the whole-view share refuses it), 3 another object beside
+    them (every share margin refuses it). Counted by hand below."""
+    from ecl_jax.perception.segmenter import BACKGROUND
+    from ecl_jax.scenes.classes import OBJECT_CATEGORIES
+
+    labels = np.full((4, 32, 32), BACKGROUND, np.int32)
+    labels[:, :4, :4] = 0
+    labels[2, 20:, 20:] = 1                         # 144 pixels, > 8 px from the goal labels
+    labels[3, :8, 4:12] = 1                         # 64 pixels touching them
+    truth = np.full_like(labels, BACKGROUND)
+    truth[0, :4, :4] = 0
+    depth = np.full((4, 32, 32), 0.5, np.float32)
+    depth[0], depth[1] = 0.8, 1.5
+    frames = {"labels": labels, "truth": truth, "depth": depth, "goal": np.zeros(4, np.int32),
+              "distance": np.array([0.5, 3.0, 3.0, 3.0]), "action": np.array([0, 1, 2, 0]),
+              "episode": np.array([5, 5, 7, 7]), "t": np.array([9, 3, 4, 12]),
+              "episodes": np.array([5, 7]), "success": np.array([1.0, 0.0])}
+    rows = stop_frames.rule_table(frames, region_tolerance=1.0)
+    assert rows[:2] == ["| depth limit m | share margin px | good frames confirmed | other frames confirmed |",
+                        "|---|---|---|---|"]
+    others = {"off": 2, "4": 1, "8": 1, "whole view": 0}  # frames 2, 3 below 1.5 m; frame 1 from 1.5 m on
+    want = [f"| {limit:g} | {margin} | 1 / 1 | {n + (limit >= 1.5)} / 3 |"
+            for limit in (0.8, 1.0, 1.2, 1.5, 2.0) for margin, n in others.items()]
+    assert rows[2:] == want
+    (line,) = stop_frames.failed_stops(frames)  # episode 5 succeeded: only frame 3's STOP is listed
+    assert line == (f"episode 7 step 12: {OBJECT_CATEGORIES[0]}, 16 goal labels at a median 0.50 m, 0 true goal "
+                    "pixels (no real instance); the labels lie on background 16")

@@ -127,40 +127,50 @@ class ModularConfig:
         def fail(field, allowed):
             raise ValueError(f"ModularConfig.{field}={getattr(self, field)!r}: {allowed}")
 
-        if not isinstance(self.pool, int) or self.pool < 1:
+        def number(field, low, high, low_open=True):  # a real number in (low, high], or [low, high]
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                return False
+            return (low < value if low_open else low <= value) and value <= high
+
+        def count(field, least):  # an integer, not a bool, at least ``least``
+            value = getattr(self, field)
+            return isinstance(value, int) and not isinstance(value, bool) and value >= least
+
+        if not count("pool", 1):
             fail("pool", "must be a positive integer")
-        if not isinstance(self.window, int) or self.window < 16 or self.window % 16:
+        if not count("window", 16) or self.window % 16:
             fail("window", "must be a multiple of 16, at least 16 cells")
-        if not 0.0 < self.object_threshold <= 1.0:
+        if not number("agent_radius", 0.0, 1.0):
+            fail("agent_radius", "must be a number in (0, 1] m")
+        if not number("object_threshold", 0.0, 1.0):
             fail("object_threshold", "must be in (0, 1]")
-        if not 0.0 < self.approach_radius <= 1.0:
+        if not number("approach_radius", 0.0, 1.0):
             fail("approach_radius", "must be in (0, 1] m: success needs the agent within 1 m")
         if self.approach_shape not in ("square", "disc"):
             fail("approach_shape", "must be 'square' or 'disc'")
-        if not 0.0 < self.stop_half_angle_deg < 90.0:
+        if not number("stop_half_angle_deg", 0.0, 90.0) or self.stop_half_angle_deg == 90.0:
             fail("stop_half_angle_deg", "must be in (0, 90) degrees")
-        if not isinstance(self.resample_every, int) or self.resample_every < 1:
+        if not count("resample_every", 1):
             fail("resample_every", "must be a positive integer")
-        if not isinstance(self.verify_goal_pixels, int) or self.verify_goal_pixels < 0:
+        if not count("max_iters", 1):
+            fail("max_iters", "must be a positive integer (sweeps of the geodesic solve)")
+        for field in ("collision_memory", "spin_at_frontier", "squeeze_tight", "redraw_unreachable"):
+            if not isinstance(getattr(self, field), bool):
+                fail(field, "must be True or False")
+        if not count("verify_goal_pixels", 0):
             fail("verify_goal_pixels", "must be a non-negative integer (0 turns the check before STOP off)")
-        if not self.verify_max_depth > 0.0:
+        if not number("verify_max_depth", 0.0, float("inf")):
             fail("verify_max_depth", "must be positive (m of z-depth)")
-        if not isinstance(self.verify_frames, int) or isinstance(self.verify_frames, bool) or self.verify_frames < 1:
+        if not count("verify_frames", 1):
             fail("verify_frames", "must be a positive integer (frames in a row that confirm the goal before STOP)")
         for field, allowed in (("verify_goal_share", "must be a number in [0, 1] (0 turns the share test off)"),
                                ("verify_share_margin", "must be a number in [0, 1] (a fraction of the frame's larger side; "
                                                        "1 takes the share over the whole near view)")):
-            value = getattr(self, field)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+            if not number(field, 0.0, 1.0, low_open=False):
                 fail(field, allowed)
-        if not isinstance(self.spin_at_frontier, bool):
-            fail("spin_at_frontier", "must be True or False")
-        if not isinstance(self.squeeze_steps, int) or isinstance(self.squeeze_steps, bool) or self.squeeze_steps < 0:
+        if not count("squeeze_steps", 0):
             fail("squeeze_steps", "must be a non-negative integer (0 turns squeezing off)")
-        if not isinstance(self.squeeze_tight, bool):
-            fail("squeeze_tight", "must be True or False")
-        if not isinstance(self.redraw_unreachable, bool):
-            fail("redraw_unreachable", "must be True or False")
 
 
 @struct.dataclass
