@@ -162,6 +162,36 @@ def _agent_obs(m2, pose=(0.0, 0.0, 0.0), steps=1, goal_pixels=0, goal_depth=0.8)
             "depth": jnp.where(shows_goal, goal_depth, 1.5).reshape(16, 16, 1)}
 
 
+def test_goal_must_lead_skips_goal_cells_another_class_holds_more_strongly():
+    """A goal patch 0.6 m ahead that another class holds with a larger probability (a chair seen
+    near, once labelled couch from afar) is a goal by default and not with ``goal_must_lead``:
+    the agent STOPs facing it by default, and turns toward the goal 2 m behind with the option.
+    A tie keeps the cell a goal; ``goal_must_lead=False`` is the rule before 2026-12-21."""
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+    from ecl_jax.mapping import map2d as map2d_lib
+
+    near, far = (0.5, 0.7, -0.1, 0.1), (-2.2, -2.0, -0.1, 0.1)
+    env, m2 = _agent_world([near, far])
+    cells = np.asarray(m2.cells).copy()
+    held = cells[..., map2d_lib.FIRST_CLASS] > 0
+    held[:, : cells.shape[1] // 2] = False            # the near patch only (x > 0)
+    key = jax.random.PRNGKey(0)
+    for other, lead_action in ((230, "turn"), (200, "stop")):
+        cells[..., map2d_lib.FIRST_CLASS] = np.where(held, 200, cells[..., map2d_lib.FIRST_CLASS])
+        cells[..., map2d_lib.FIRST_CLASS + 1] = np.where(held, other, 0)
+        world = m2.replace(cells=jnp.asarray(cells))
+        for lead in (False, True):
+            agent = make_modular_agent(env, "fbe", ModularConfig(verify_goal_pixels=0, goal_must_lead=lead))
+            _, action = agent.act(agent.init(key), _agent_obs(world), key)
+            want = lead_action if lead else "stop"
+            assert (int(action) == motion.STOP) == (want == "stop"), (other, lead, int(action))
+            if want == "turn":
+                assert int(action) in (motion.TURN_LEFT, motion.TURN_RIGHT)
+    assert ModularConfig().goal_must_lead is True  # since 2026-12-21
+    with pytest.raises(ValueError, match="ModularConfig.goal_must_lead=1: must be True or False"):
+        ModularConfig(goal_must_lead=1)
+
+
 def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
     """Facing a mapped goal 0.5 m ahead, the agent STOPs without the check; with it, only when
     its segmentation of the current frame has enough goal pixels within ``verify_max_depth``.

@@ -8,7 +8,8 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    Obstacles (and cells where the agent has collided) are inflated by the agent's
    radius; unexplored cells count as traversable (optimistic planning).
 2. **Long-term goal.** If the goal category appears in the map (any cell with
-   probability >= ``object_threshold``), the goal is the set of traversable cells
+   probability >= ``object_threshold`` where no other object class holds a larger one,
+   ``goal_must_lead``: see below), the goal is the set of traversable cells
    within ``approach_radius`` of those cells in Euclidean distance (``approach_shape=
    "disc"``, the default) or per axis (``"square"``, the rule of the first recorded
    baselines: its corners lie 1.41 x ``approach_radius`` away, where an agent can stop
@@ -76,6 +77,14 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    a squeeze it did not need. With the option, a goal without a path to the agent's cell
    is redrawn at the next step, and only a second unreachable goal in a row (the agent is
    likely in a pocket itself) starts a squeeze.
+9. **The goal class must lead its cell** (``goal_must_lead``, on by default since
+   2026-12-21; ``False`` gives the rule of the baselines recorded before). The map keeps each
+   class's largest probability over the episode, so a cell the segmenter once took for the
+   goal from afar (a chair labelled couch at 4 m) stays a goal cell after nearer frames have
+   labelled it a chair. The noisy segmenter's confidence falls with depth, as real ones' tends
+   to, so the nearer, truer label is usually the stronger: with the option a cell is a goal
+   cell only where no other object class holds a larger probability (a tie keeps it). One
+   more map layer a step, the max over the class channels, read in the same window.
 
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
@@ -122,6 +131,7 @@ class ModularConfig:
     squeeze_steps: int = 20
     squeeze_tight: bool = True
     redraw_unreachable: bool = True
+    goal_must_lead: bool = True
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
@@ -155,7 +165,7 @@ class ModularConfig:
             fail("resample_every", "must be a positive integer")
         if not count("max_iters", 1):
             fail("max_iters", "must be a positive integer (sweeps of the geodesic solve)")
-        for field in ("collision_memory", "spin_at_frontier", "squeeze_tight", "redraw_unreachable"):
+        for field in ("collision_memory", "spin_at_frontier", "squeeze_tight", "redraw_unreachable", "goal_must_lead"):
             if not isinstance(getattr(self, field), bool):
                 fail(field, "must be True or False")
         if not count("verify_goal_pixels", 0):
@@ -197,15 +207,21 @@ class ModularState:
     last_action: jax.Array
 
 
-def _window_channels(m2: map2d_lib.Map2D, corner: jax.Array, win: int, pool: int, channels: jax.Array) -> jax.Array:
-    """(len(channels), win, win) float in [0, 1]: the map's window at pooled ``corner``,
-    max-pooled over ``pool`` x ``pool`` cells. Only the window is read (not the whole map)."""
+def _window_channels(m2: map2d_lib.Map2D, corner: jax.Array, win: int, pool: int, channels: jax.Array,
+                     class_max: bool = False) -> jax.Array:
+    """(len(channels) [+ 1], win, win) float in [0, 1]: the map's window at pooled ``corner``,
+    max-pooled over ``pool`` x ``pool`` cells; with ``class_max`` one more layer, the largest
+    probability of any object class (max over classes, then pooled: the same as pooling each
+    class first, at one channel's cost). Only the window is read (not the whole map)."""
     side = win * pool
     start = (corner[0] * pool, corner[1] * pool)
     cells = jax.lax.dynamic_slice(m2.cells, (start[0], start[1], 0), (side, side, m2.cells.shape[-1]))
     stamp = jax.lax.dynamic_slice(m2.stamp, start, (side, side))
     cells = jnp.where((stamp == m2.epoch.astype(jnp.uint8))[..., None], cells, jnp.uint8(0))
-    picked = jnp.moveaxis(cells[..., channels], -1, 0).reshape(len(channels), win, pool, win, pool)
+    picked = jnp.moveaxis(cells[..., channels], -1, 0)
+    if class_max:
+        picked = jnp.concatenate([picked, cells[..., map2d_lib.FIRST_CLASS:].max(axis=-1)[None]], axis=0)
+    picked = picked.reshape(picked.shape[0], win, pool, win, pool)
     return picked.max(axis=(2, 4)).astype(jnp.float32) / 255.0
 
 
@@ -255,8 +271,10 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
 
         channels = jnp.stack([jnp.int32(map2d_lib.OBSTACLE), jnp.int32(map2d_lib.EXPLORED),
                               map2d_lib.FIRST_CLASS + obs["goal"].astype(jnp.int32)])
-        layers = _window_channels(m2, corner, win, cfg.pool, channels)
+        layers = _window_channels(m2, corner, win, cfg.pool, channels, class_max=cfg.goal_must_lead)
         obstacle, explored, target = layers[0] > 0, layers[1] > 0, layers[2] >= cfg.object_threshold
+        if cfg.goal_must_lead:
+            target = target & (layers[2] >= layers[3])
         if cfg.verify_goal_pixels:
             rejected_win = crop(carry.rejected)
             target = target & ~rejected_win
