@@ -112,8 +112,7 @@ def test_modular_config_names_the_field_of_any_value_of_the_wrong_type():
 
     for field in dataclasses.fields(ModularConfig):
         default = getattr(ModularConfig(), field.name)
-        wrong = ["2"] + ([1] if isinstance(default, bool) else [True] if field.name != "approach_shape" else [])
-        for value in wrong:
+        for value in ("2", 1 if isinstance(default, bool) else True):
             with pytest.raises(ValueError, match=f"ModularConfig.{field.name}={value!r}: "):
                 ModularConfig(**{field.name: value})
         assert getattr(ModularConfig(**{field.name: default}), field.name) == default
@@ -164,9 +163,9 @@ def _agent_obs(m2, pose=(0.0, 0.0, 0.0), steps=1, goal_pixels=0, goal_depth=0.8)
 
 def test_goal_must_lead_skips_goal_cells_another_class_holds_more_strongly():
     """A goal patch 0.6 m ahead that another class holds with a larger probability (a chair seen
-    near, once labelled couch from afar) is a goal by default and not with ``goal_must_lead``:
-    the agent STOPs facing it by default, and turns toward the goal 2 m behind with the option.
-    A tie keeps the cell a goal; ``goal_must_lead=False`` is the rule before 2026-12-21."""
+    near, once labelled couch from afar) is a goal with ``goal_must_lead=False`` (the rule before
+    2026-12-21) and not with the option (the default): the agent STOPs facing it without the
+    option, and turns toward the goal 2 m behind with it. A tie keeps the cell a goal."""
     from ecl_jax.agents.modular import ModularConfig, make_modular_agent
     from ecl_jax.mapping import map2d as map2d_lib
 

@@ -137,11 +137,11 @@ class ModularConfig:
         def fail(field, allowed):
             raise ValueError(f"ModularConfig.{field}={getattr(self, field)!r}: {allowed}")
 
-        def number(field, low, high, low_open=True):  # a real number in (low, high], or [low, high]
+        def number(field, low, high, low_open=True, high_open=False):  # a real number in (low, high] by default
             value = getattr(self, field)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 return False
-            return (low < value if low_open else low <= value) and value <= high
+            return (low < value if low_open else low <= value) and (value < high if high_open else value <= high)
 
         def count(field, least):  # an integer, not a bool, at least ``least``
             value = getattr(self, field)
@@ -159,7 +159,7 @@ class ModularConfig:
             fail("approach_radius", "must be in (0, 1] m: success needs the agent within 1 m")
         if self.approach_shape not in ("square", "disc"):
             fail("approach_shape", "must be 'square' or 'disc'")
-        if not number("stop_half_angle_deg", 0.0, 90.0) or self.stop_half_angle_deg == 90.0:
+        if not number("stop_half_angle_deg", 0.0, 90.0, high_open=True):
             fail("stop_half_angle_deg", "must be in (0, 90) degrees")
         if not count("resample_every", 1):
             fail("resample_every", "must be a positive integer")
