@@ -23,10 +23,12 @@ def approach_rule(run: dict) -> str:
     """The object-approach rule of a modular agent's run: from its saved settings, else from
     its options; FBE and Random Sample runs saved before either was recorded ran the square,
     the default until the disc replaced it. ``, goal leads`` when a goal cell must hold the
-    goal class as its strongest (``goal_must_lead``; runs saved before it existed ran without)."""
+    goal class as its strongest (``goal_must_lead``; runs saved before it existed ran without), and
+    ``, votes >= N`` when a goal cell needs N net frames' votes (``goal_votes``)."""
     if "agent_settings" in run:
         settings = run["agent_settings"]
-        return settings.get("approach_shape", "-") + (", goal leads" if settings.get("goal_must_lead") else "")
+        return (settings.get("approach_shape", "-") + (", goal leads" if settings.get("goal_must_lead") else "")
+                + (f", votes >= {settings['goal_votes']}" if settings.get("goal_votes") else ""))
     if run.get("agent") in MODULAR_AGENTS:
         return run.get("agent_options", {}).get("approach_shape", "square")
     return "-"

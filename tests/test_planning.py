@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -148,6 +150,14 @@ def _agent_world(patches, unexplored=(), obstacles=()):
     return env, m2
 
 
+def _hand_map_rules(**options):
+    """The modular agents' rules for a hand-built map: no goal votes (``goal_votes=0``), as no
+    frames built the map's goal cells; ``options`` as :class:`ModularConfig`'s."""
+    from ecl_jax.agents.modular import ModularConfig
+
+    return ModularConfig(goal_votes=0, **options)
+
+
 def _agent_obs(m2, pose=(0.0, 0.0, 0.0), steps=1, goal_pixels=0, goal_depth=0.8):
     """What a modular agent reads for goal category 0: the map ``m2``, the pose (x, y, yaw)
     and a 16 x 16 frame whose first ``goal_pixels`` pixels show the goal at ``goal_depth`` m,
@@ -180,7 +190,7 @@ def test_goal_must_lead_skips_goal_cells_another_class_holds_more_strongly():
         cells[..., map2d_lib.FIRST_CLASS + 1] = np.where(held, other, 0)
         world = m2.replace(cells=jnp.asarray(cells))
         for lead in (False, True):
-            agent = make_modular_agent(env, "fbe", ModularConfig(verify_goal_pixels=0, goal_must_lead=lead))
+            agent = make_modular_agent(env, "fbe", _hand_map_rules(verify_goal_pixels=0, goal_must_lead=lead))
             _, action = agent.act(agent.init(key), _agent_obs(world), key)
             want = lead_action if lead else "stop"
             assert (int(action) == motion.STOP) == (want == "stop"), (other, lead, int(action))
@@ -189,6 +199,65 @@ def test_goal_must_lead_skips_goal_cells_another_class_holds_more_strongly():
     assert ModularConfig().goal_must_lead is True  # since 2026-12-21
     with pytest.raises(ValueError, match="ModularConfig.goal_must_lead=1: must be True or False"):
         ModularConfig(goal_must_lead=1)
+
+
+def test_goal_votes_count_the_frames_that_label_a_cell_the_goal_against_those_that_label_it_another_class():
+    """With ``goal_votes=2`` (the default) a mapped goal cell is a goal only once two more frames
+    have labelled it the goal class than only other object classes. A frame votes once per
+    pooled cell: every pixel at z-depth 0.625 m, facing +x from the origin, votes on the one
+    pooled column at x = 0.6-0.7 m, in the rows of the pixel columns' y = 0.625 tan (hand-
+    computed pinhole). The goal patch 0.5-0.7 m ahead: STOP after two goal frames, not after
+    one; three are needed after a frame that labelled it another class; and frames whose top
+    rows show the goal above another class (a tv on its cabinet, in the same cells) vote for it."""
+    from types import SimpleNamespace
+
+    import chex
+
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+    from ecl_jax.render import Camera
+
+    stand_in, m2 = _agent_world([(0.5, 0.7, -0.1, 0.1)])
+    camera = Camera(height=16, width=16)
+    env = SimpleNamespace(map_cfg=stand_in.map_cfg, unwrapped=stand_in.unwrapped, camera=camera)
+    depth = 0.625
+
+    def frame(label, top_label=None, top_rows=4):
+        labels = jnp.full((16, 16), label, jnp.uint8)
+        if top_label is not None:
+            labels = labels.at[:top_rows].set(top_label)
+        return _agent_obs(m2) | {"labels": labels, "depth": jnp.full((16, 16, 1), depth, jnp.float32)}
+
+    key = jax.random.PRNGKey(0)
+    agent = make_modular_agent(env, "fbe", ModularConfig(verify_goal_pixels=0, goal_votes=2))
+    act = jax.jit(chex.assert_max_traces(agent.act, n=1))
+    carry, action = act(agent.init(key), frame(0), key)
+    assert int(action) != motion.STOP                      # one vote
+    cell, half = stand_in.map_cfg.cell_size, stand_in.map_cfg.size // 2
+    tan = math.tan(math.radians(camera.hfov_deg) / 2)
+    ys = [depth * tan * (1 - 2 * (c + 0.5) / camera.width) for c in range(camera.width)]
+    want = np.zeros_like(np.asarray(carry.votes))
+    for y in ys:
+        want[(math.floor(y / cell) + half) // 2, (math.floor(depth / cell) + half) // 2] = 1
+    np.testing.assert_array_equal(np.asarray(carry.votes), want)
+    _, action = act(carry, frame(0), key)
+    assert int(action) == motion.STOP                      # two votes
+
+    carry, _ = act(agent.init(key), frame(1), key)         # another class first: -1
+    for _ in range(2):
+        carry, action = act(carry, frame(0), key)
+        assert int(action) != motion.STOP
+    _, action = act(carry, frame(0), key)
+    assert int(action) == motion.STOP
+
+    carry, action = act(agent.init(key), frame(1, top_label=0), key)   # the goal above a cabinet
+    assert int(action) != motion.STOP
+    np.testing.assert_array_equal(np.asarray(carry.votes), want)
+    _, action = act(carry, frame(1, top_label=0), key)
+    assert int(action) == motion.STOP
+    assert ModularConfig().goal_votes == 2  # since 2026-12-21
+    assert make_modular_agent(stand_in, "fbe", _hand_map_rules()).init(key).votes.shape == (0, 0)
+    with pytest.raises(ValueError, match="ModularConfig.goal_votes=128: must be an integer in"):
+        ModularConfig(goal_votes=128)
 
 
 def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
@@ -207,12 +276,12 @@ def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
         return _agent_obs(m2, steps=steps, goal_pixels=goal_pixels, goal_depth=goal_depth)
 
     key = jax.random.PRNGKey(0)
-    plain = make_modular_agent(env, "fbe", ModularConfig(verify_goal_pixels=0))
+    plain = make_modular_agent(env, "fbe", _hand_map_rules(verify_goal_pixels=0))
     _, action = jax.jit(plain.act)(plain.init(key), observe(0, 0), key)
     assert int(action) == motion.STOP  # the first baselines' rule: the map alone decides
     assert plain.init(key).rejected.shape == (0, 0)
 
-    checked = make_modular_agent(env, "fbe", ModularConfig(verify_frames=1))  # one frame decides
+    checked = make_modular_agent(env, "fbe", _hand_map_rules(verify_frames=1))  # one frame decides
     assert ModularConfig().verify_goal_pixels == 16  # the check is on by default, at 16 pixels
     act = jax.jit(chex.assert_max_traces(checked.act, n=1))
     carry = checked.init(key)
@@ -221,7 +290,7 @@ def test_check_before_stop_rejects_a_goal_the_current_frame_does_not_show():
     _, action = act(carry, observe(16, 0, goal_depth=1.5), key)  # beyond verify_max_depth = 1 m
     assert int(action) == motion.TURN_LEFT
     assert ModularConfig().verify_max_depth == 1.0  # since the thirtieth session; 2 m before
-    before = make_modular_agent(env, "fbe", ModularConfig(verify_frames=1, verify_max_depth=2.0))
+    before = make_modular_agent(env, "fbe", _hand_map_rules(verify_frames=1, verify_max_depth=2.0))
     _, action = jax.jit(before.act)(before.init(key), observe(16, 0, goal_depth=1.5), key)
     assert int(action) == motion.STOP
     carry, action = act(carry, observe(15, 0), key)
@@ -258,7 +327,7 @@ def test_check_before_stop_over_several_frames_turns_away_and_back():
     near = (0.5, 0.7, -0.1, 0.1)
     env, m2 = _agent_world([near])
     key = jax.random.PRNGKey(0)
-    agent = make_modular_agent(env, "fbe")  # two frames by default since 2026-12-18
+    agent = make_modular_agent(env, "fbe", _hand_map_rules())  # two frames by default since 2026-12-18
     act = jax.jit(chex.assert_max_traces(agent.act, n=1))
     turned = (0.0, 0.0, np.deg2rad(30.0))
 
@@ -277,7 +346,7 @@ def test_check_before_stop_over_several_frames_turns_away_and_back():
     away, _ = act(carry, observe(16, 2, (-1.0, 0.0, 0.0)), key)  # 1.5 m from the goal: not at it
     assert int(away.confirmations) == 0
     assert ModularConfig().verify_frames == 2
-    one = make_modular_agent(env, "fbe", ModularConfig(verify_frames=1))  # the rule before
+    one = make_modular_agent(env, "fbe", _hand_map_rules(verify_frames=1))  # the rule before
     _, action = jax.jit(one.act)(one.init(key), observe(16, 0), key)
     assert int(action) == motion.STOP
     for bad in (0, True, 1.5):
@@ -304,7 +373,7 @@ def test_check_before_stop_can_ask_for_a_share_of_the_near_object_pixels():
 
     for share, other_depth, expect in ((0.25, 0.8, motion.STOP), (0.5, 0.8, motion.TURN_LEFT),
                                        (0.5, 1.5, motion.STOP), (0.0, 0.8, motion.STOP)):
-        config = ModularConfig(verify_frames=1, verify_goal_share=share, verify_share_margin=1.0)
+        config = _hand_map_rules(verify_frames=1, verify_goal_share=share, verify_share_margin=1.0)
         agent = make_modular_agent(env, "fbe", config)
         _, action = jax.jit(agent.act)(agent.init(key), observe(other_depth), key)
         assert int(action) == expect, (share, other_depth)
@@ -342,7 +411,7 @@ def test_the_share_around_the_goal_pixels_keeps_a_small_goal_and_refuses_a_blob_
                                                   (1.0, goal, cabinet, motion.TURN_LEFT),
                                                   (0.0625, chair_goal, chair, motion.TURN_LEFT),
                                                   (1.0, chair_goal, chair, motion.TURN_LEFT)):
-        config = ModularConfig(verify_frames=1, verify_goal_share=0.5, verify_share_margin=margin)
+        config = _hand_map_rules(verify_frames=1, verify_goal_share=0.5, verify_share_margin=margin)
         agent = make_modular_agent(env, "fbe", config)
         _, action = jax.jit(agent.act)(agent.init(key), observe(goal_mask, other_mask), key)
         assert int(action) == expect, (margin, int(goal_mask.sum()), int(other_mask.sum()))
@@ -360,8 +429,8 @@ def test_fbe_spins_when_it_stands_on_the_nearest_frontier():
     key = jax.random.PRNGKey(0)
     behind = [(-4.0, 0.0, -4.0, 4.0)]
     env, m2 = _agent_world([], unexplored=behind)
-    plain = make_modular_agent(env, "fbe", ModularConfig(spin_at_frontier=False))
-    spin = make_modular_agent(env, "fbe")  # the default since 2026-12-18
+    plain = make_modular_agent(env, "fbe", _hand_map_rules(spin_at_frontier=False))
+    spin = make_modular_agent(env, "fbe", _hand_map_rules())  # the default since 2026-12-18
     assert ModularConfig().spin_at_frontier is True
     act_plain = jax.jit(plain.act)
     act_spin = jax.jit(chex.assert_max_traces(spin.act, n=1))
@@ -399,8 +468,8 @@ def test_squeeze_plans_through_a_gap_that_the_inflation_closes():
     env, m2 = _agent_world([], unexplored=[(1.0, 4.0, -4.0, 4.0)], obstacles=walls)
     obs = _agent_obs(m2)
     key = jax.random.PRNGKey(0)
-    plain = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=0))
-    squeeze = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3))
+    plain = make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=0))
+    squeeze = make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=3))
     assert ModularConfig().squeeze_steps == 20  # the default since 2026-12-18
     act = jax.jit(chex.assert_max_traces(squeeze.act, n=1))
     carry, action = jax.jit(plain.act)(plain.init(key), obs, key)
@@ -438,8 +507,8 @@ def test_squeeze_tight_plans_without_inflation_after_a_second_stall():
     obs = _agent_obs(m2)
     key = jax.random.PRNGKey(0)
     assert ModularConfig().squeeze_tight is True  # the default since 2026-12-18
-    one_cell = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3, squeeze_tight=False))
-    tight = make_modular_agent(env, "fbe", ModularConfig(squeeze_steps=3))
+    one_cell = make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=3, squeeze_tight=False))
+    tight = make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=3))
     act = jax.jit(chex.assert_max_traces(tight.act, n=1))
     act_one = jax.jit(one_cell.act)
     carry, action = act(tight.init(key), obs, key)
@@ -477,7 +546,7 @@ def test_random_sample_redraws_a_goal_it_cannot_reach():
     key = jax.random.PRNGKey(0)
     half = env.map_cfg.size // 4  # the agent's pooled cell (10 cm cells)
     outside, inside = jnp.asarray([half, half + 30], jnp.int32), jnp.asarray([half, half + 5], jnp.int32)
-    agent = make_modular_agent(env, "random", ModularConfig(squeeze_steps=3, resample_every=20))
+    agent = make_modular_agent(env, "random", _hand_map_rules(squeeze_steps=3, resample_every=20))
     assert ModularConfig().redraw_unreachable is True  # the default since 2026-12-18
     act = jax.jit(chex.assert_max_traces(agent.act, n=1))
     fresh = agent.init(key).replace(goal=outside, age=jnp.asarray(0, jnp.int32))
@@ -488,7 +557,7 @@ def test_random_sample_redraws_a_goal_it_cannot_reach():
     assert bool(carry.unreachable) and int(carry.squeeze) == 3
     carry, _ = act(fresh.replace(goal=inside), obs, key)
     assert not bool(carry.unreachable) and int(carry.age) == 1 and int(carry.squeeze) == 0
-    before = make_modular_agent(env, "random", ModularConfig(squeeze_steps=3, redraw_unreachable=False))
+    before = make_modular_agent(env, "random", _hand_map_rules(squeeze_steps=3, redraw_unreachable=False))
     carry, _ = jax.jit(before.act)(fresh, obs, key)
     assert not bool(carry.unreachable) and int(carry.age) == 1 and int(carry.squeeze) == 3
     with pytest.raises(ValueError, match="ModularConfig.redraw_unreachable=0: must be True or False"):

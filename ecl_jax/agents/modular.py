@@ -9,7 +9,8 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    radius; unexplored cells count as traversable (optimistic planning).
 2. **Long-term goal.** If the goal category appears in the map (any cell with
    probability >= ``object_threshold`` where no other object class holds a larger one,
-   ``goal_must_lead``: see below), the goal is the set of traversable cells
+   ``goal_must_lead``, and that enough frames voted the goal, ``goal_votes``: see below),
+   the goal is the set of traversable cells
    within ``approach_radius`` of those cells in Euclidean distance (``approach_shape=
    "disc"``, the default) or per axis (``"square"``, the rule of the first recorded
    baselines: its corners lie 1.41 x ``approach_radius`` away, where an agent can stop
@@ -85,6 +86,16 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
    to, so the nearer, truer label is usually the stronger: with the option a cell is a goal
    cell only where no other object class holds a larger probability (a tie keeps it). One
    more map layer a step, the max over the class channels, read in the same window.
+10. **Goal votes** (``goal_votes``, 2 by default since 2026-12-21; 0 turns them off, the rule
+    of the baselines recorded before). The map's max-fusion remembers the strongest label a
+    cell ever had, not how often it had it: a chair seen in ten frames, one of which took it
+    for a couch, is a couch cell for the episode. With ``goal_votes = n`` the
+    agent keeps its own count on the pooled grid: each frame votes once on every cell its
+    object pixels project into (as the 2-D map takes them), +1 where some of them are
+    labelled the goal class, -1 where none is, and a goal cell needs at least ``n`` net
+    votes. The noisy segmenter draws its errors afresh every frame, so a
+    real goal collects votes while a confusion seldom repeats. One scatter-add of the frame's
+    pixels into the window a step.
 
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
@@ -101,6 +112,7 @@ from flax import struct
 
 from ecl_jax.agents.registry import Agent, register_agent
 from ecl_jax.mapping import map2d as map2d_lib
+from ecl_jax.mapping.projection import as_depth, hit_mask, map_points
 from ecl_jax.perception.segmenter import BACKGROUND
 from ecl_jax.planning.frontiers import box_sum, disc_any, frontier_cells
 from ecl_jax.planning.geodesic import geodesic_distance
@@ -132,6 +144,7 @@ class ModularConfig:
     squeeze_tight: bool = True
     redraw_unreachable: bool = True
     goal_must_lead: bool = True
+    goal_votes: int = 2
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
@@ -179,6 +192,8 @@ class ModularConfig:
                                                        "1 takes the share over the whole near view)")):
             if not number(field, 0.0, 1.0, low_open=False):
                 fail(field, allowed)
+        if not count("goal_votes", 0) or self.goal_votes > 127:
+            fail("goal_votes", "must be an integer in [0, 127] (0: no vote; the votes are int8)")
         if not count("squeeze_steps", 0):
             fail("squeeze_steps", "must be a non-negative integer (0 turns squeezing off)")
 
@@ -193,6 +208,8 @@ class ModularState:
     ``tight`` () bool: that squeeze plans with no inflation at all (``squeeze_tight``);
     ``unreachable`` () bool: the last step's random goal had no path to the agent;
     ``confirmations`` () int32 frames in a row that confirmed the goal the agent stands at;
+    ``votes`` (Sp, Sp) int8 per pooled cell, the frames with a goal label there minus those
+    with only other object labels there (``goal_votes``; (0, 0) when it is off);
     ``last_xy`` (2,) pose of the previous step; ``last_action`` ()."""
 
     blocked: jax.Array
@@ -203,6 +220,7 @@ class ModularState:
     tight: jax.Array
     unreachable: jax.Array
     confirmations: jax.Array
+    votes: jax.Array
     last_xy: jax.Array
     last_action: jax.Array
 
@@ -225,6 +243,28 @@ def _window_channels(m2: map2d_lib.Map2D, corner: jax.Array, win: int, pool: int
     return picked.max(axis=(2, 4)).astype(jnp.float32) / 255.0
 
 
+def _count_votes(votes_win: jax.Array, obs, pose: jax.Array, corner: jax.Array, win: int, pool: int,
+                 camera, map_cfg) -> jax.Array:
+    """``votes_win`` (win, win) int8 plus the current frame's vote on each pooled cell of the
+    window at ``corner``: +1 where some of the frame's object pixels projected into the cell
+    are labelled the goal class, -1 where it has object pixels but none of the goal, 0 where
+    it has none (saturating at +-127). Any goal pixel, not most: a tv on its cabinet shares
+    every cell with it. Pixels as the 2-D map takes them: hits no higher than
+    ``semantic_max_height``, by ``obs['labels']``, the segmenter's most probable label."""
+    depth = as_depth(obs["depth"], camera)
+    points = map_points(depth, pose, camera)
+    cell = map2d_lib.to_cell(points[..., :2], map_cfg) // pool - corner
+    labels = obs["labels"].reshape(depth.shape)
+    counted = (hit_mask(depth, camera) & (points[..., 2] <= map_cfg.semantic_max_height) & (labels != BACKGROUND)
+               & jnp.all((cell >= 0) & (cell < win), axis=-1))
+    is_goal = labels == obs["goal"].astype(labels.dtype)
+    index = jnp.where(counted, cell[..., 0] * win + cell[..., 1], win * win).reshape(-1)  # out of bounds: dropped
+    goal_hits = jnp.zeros(win * win, jnp.int32).at[index].add(is_goal.reshape(-1).astype(jnp.int32), mode="drop")
+    object_hits = jnp.zeros(win * win, jnp.int32).at[index].add(1, mode="drop")
+    vote = jnp.where(goal_hits > 0, 1, jnp.where(object_hits > 0, -1, 0)).reshape(win, win)
+    return jnp.clip(votes_win.astype(jnp.int32) + vote, -127, 127).astype(jnp.int8)
+
+
 def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) -> Agent:
     """``mode`` 'fbe' (nearest frontier) or 'random' (Random Sample)."""
     if mode not in ("fbe", "random"):
@@ -241,17 +281,23 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     reach = int(math.ceil(local.forward_step / cell)) + 1  # cells the local policy reads around the agent
     stop_angle = jnp.deg2rad(cfg.stop_half_angle_deg)
     rejected_shape = (size, size) if cfg.verify_goal_pixels else (0, 0)
+    votes_shape = (size, size) if cfg.goal_votes else (0, 0)
+    camera = env.camera if cfg.goal_votes else None  # the votes project the frame's pixels
 
     def init(key):
         return ModularState(blocked=jnp.zeros((size, size), bool), rejected=jnp.zeros(rejected_shape, bool),
                             goal=jnp.full((2,), size // 2, jnp.int32), age=jnp.full((), cfg.resample_every, jnp.int32),
                             squeeze=jnp.zeros((), jnp.int32), tight=jnp.zeros((), bool),
                             unreachable=jnp.zeros((), bool), confirmations=jnp.zeros((), jnp.int32),
-                            last_xy=jnp.zeros((2,), jnp.float32), last_action=jnp.full((), -1, jnp.int32))
+                            votes=jnp.zeros(votes_shape, jnp.int8), last_xy=jnp.zeros((2,), jnp.float32),
+                            last_action=jnp.full((), -1, jnp.int32))
 
     def act(carry: ModularState, obs, key):
         if cfg.verify_goal_pixels and "labels" not in obs:
             raise ValueError(f"ModularConfig.verify_goal_pixels={cfg.verify_goal_pixels} needs obs['labels'] "
+                             "(the agent's segmentation of the current frame, from MappingWrapper)")
+        if cfg.goal_votes and "labels" not in obs:
+            raise ValueError(f"ModularConfig.goal_votes={cfg.goal_votes} needs obs['labels'] "
                              "(the agent's segmentation of the current frame, from MappingWrapper)")
         m2: map2d_lib.Map2D = obs["map2d"]
         pose = obs["pose"]
@@ -275,6 +321,11 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         obstacle, explored, target = layers[0] > 0, layers[1] > 0, layers[2] >= cfg.object_threshold
         if cfg.goal_must_lead:
             target = target & (layers[2] >= layers[3])
+        votes = carry.votes
+        if cfg.goal_votes:
+            votes_win = _count_votes(crop(carry.votes), obs, pose, corner, win, cfg.pool, camera, map_cfg)
+            votes = jax.lax.dynamic_update_slice(carry.votes, votes_win, (corner[0], corner[1]))
+            target = target & (votes_win >= cfg.goal_votes)
         if cfg.verify_goal_pixels:
             rejected_win = crop(carry.rejected)
             target = target & ~rejected_win
@@ -366,7 +417,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         action = jnp.where(at_object, final, action).astype(jnp.int32)
         new_carry = ModularState(blocked=blocked_full, rejected=rejected, goal=carry_goal, age=age,
                                  squeeze=squeeze, tight=tight, unreachable=unreachable,
-                                 confirmations=confirmations, last_xy=pose[:2], last_action=action)
+                                 confirmations=confirmations, votes=votes, last_xy=pose[:2], last_action=action)
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))
