@@ -256,6 +256,8 @@ def test_goal_votes_count_the_frames_that_label_a_cell_the_goal_against_those_th
     assert int(action) == motion.STOP
     assert ModularConfig().goal_votes == 2  # since 2026-12-21
     assert make_modular_agent(stand_in, "fbe", _hand_map_rules()).init(key).votes.shape == (0, 0)
+    with pytest.raises(ValueError, match=r"ModularConfig.goal_votes=2 needs env.camera"):
+        make_modular_agent(stand_in, "fbe")
     with pytest.raises(ValueError, match="ModularConfig.goal_votes=128: must be an integer in"):
         ModularConfig(goal_votes=128)
 

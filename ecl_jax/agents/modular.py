@@ -282,6 +282,9 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     stop_angle = jnp.deg2rad(cfg.stop_half_angle_deg)
     rejected_shape = (size, size) if cfg.verify_goal_pixels else (0, 0)
     votes_shape = (size, size) if cfg.goal_votes else (0, 0)
+    if cfg.goal_votes and not hasattr(env, "camera"):
+        raise ValueError(f"ModularConfig.goal_votes={cfg.goal_votes} needs env.camera (the MappingWrapper's) "
+                         "to project the frame's pixels onto the map")
     camera = env.camera if cfg.goal_votes else None  # the votes project the frame's pixels
 
     def init(key):
