@@ -259,9 +259,9 @@ def _count_votes(votes_win: jax.Array, obs, pose: jax.Array, corner: jax.Array, 
                & jnp.all((cell >= 0) & (cell < win), axis=-1))
     is_goal = labels == obs["goal"].astype(labels.dtype)
     index = jnp.where(counted, cell[..., 0] * win + cell[..., 1], win * win).reshape(-1)  # out of bounds: dropped
-    goal_hits = jnp.zeros(win * win, jnp.int32).at[index].add(is_goal.reshape(-1).astype(jnp.int32), mode="drop")
-    object_hits = jnp.zeros(win * win, jnp.int32).at[index].add(1, mode="drop")
-    vote = jnp.where(goal_hits > 0, 1, jnp.where(object_hits > 0, -1, 0)).reshape(win, win)
+    # One scatter-max: 2 where some pixel is the goal, 1 where only other objects, 0 where none.
+    seen = jnp.zeros(win * win, jnp.int32).at[index].max(jnp.where(is_goal, 2, 1).reshape(-1), mode="drop")
+    vote = jnp.asarray([0, -1, 1], jnp.int32)[seen].reshape(win, win)
     return jnp.clip(votes_win.astype(jnp.int32) + vote, -127, 127).astype(jnp.int8)
 
 
@@ -286,6 +286,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         raise ValueError(f"ModularConfig.goal_votes={cfg.goal_votes} needs env.camera (the MappingWrapper's) "
                          "to project the frame's pixels onto the map")
     camera = env.camera if cfg.goal_votes else None  # the votes project the frame's pixels
+    labels_needed = [f"{name}={getattr(cfg, name)}" for name in ("verify_goal_pixels", "goal_votes")
+                     if getattr(cfg, name)]  # the options that read the frame's labels
 
     def init(key):
         return ModularState(blocked=jnp.zeros((size, size), bool), rejected=jnp.zeros(rejected_shape, bool),
@@ -296,11 +298,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
                             last_action=jnp.full((), -1, jnp.int32))
 
     def act(carry: ModularState, obs, key):
-        if cfg.verify_goal_pixels and "labels" not in obs:
-            raise ValueError(f"ModularConfig.verify_goal_pixels={cfg.verify_goal_pixels} needs obs['labels'] "
-                             "(the agent's segmentation of the current frame, from MappingWrapper)")
-        if cfg.goal_votes and "labels" not in obs:
-            raise ValueError(f"ModularConfig.goal_votes={cfg.goal_votes} needs obs['labels'] "
+        if labels_needed and "labels" not in obs:
+            raise ValueError(f"ModularConfig.{' and '.join(labels_needed)} needs obs['labels'] "
                              "(the agent's segmentation of the current frame, from MappingWrapper)")
         m2: map2d_lib.Map2D = obs["map2d"]
         pose = obs["pose"]
