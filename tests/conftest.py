@@ -88,6 +88,31 @@ def pytest_unconfigure(config):
         shutil.rmtree(path, ignore_errors=True)
 
 
+# Files whose tests compile far longer than their programs run: their programs are compiled with
+# most XLA optimisations off (``jax_disable_most_optimizations``), 10-45% less test time each in a
+# whole-suite run with and without (2026-12-21). Not the files whose programs run long (the
+# learning tests, the env's full episodes, the notebooks), which the setting slows.
+QUICK_COMPILE_FILES = (
+    "test_models.py", "test_perception.py", "test_planning.py", "test_ppo.py", "test_pretrain.py",
+    "test_render.py", "test_render_camera.py", "test_rl_loop.py", "test_scenes.py", "test_tools.py",
+    "test_mapping_wrapper.py",
+)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def quick_compiles_for_compile_bound_files(request):
+    """:data:`QUICK_COMPILE_FILES` compile with most XLA optimisations off; put back after each."""
+    if request.path.name not in QUICK_COMPILE_FILES:
+        yield
+        return
+    import jax
+
+    old = jax.config.values["jax_disable_most_optimizations"]
+    jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", old)
+
+
 def pytest_collection_modifyitems(items):
     rank = {name: i for i, name in enumerate(SLOW_FILES_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files keep their order inside

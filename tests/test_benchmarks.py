@@ -103,13 +103,15 @@ def test_agent_suite_prints_the_agent_beside_env_alone_first(tmp_path, capsys):
 
 
 def test_ppo_suite(tmp_path):
-    # Rollouts as long as the env suite's steps: the env-alone program is that suite's.
+    # Rollouts as long as the env suite's steps: the env-alone program is that suite's. ResNet-10:
+    # half the layers of the default ResNet-18 to compile, twice (one per dtype).
     result = run_suite(tmp_path, "ppo", f"--ppo-envs={TOY['batch']}", f"--ppo-res={TOY['res']}",
-                       f"--ppo-rollout={TOY['steps']}", f"--ppo-scenes={TOY['scenes']}", "--ppo-width=8",
+                       f"--ppo-rollout={TOY['steps']}", f"--ppo-scenes={TOY['scenes']}", "--ppo-resnet=resnet10", "--ppo-width=8",
                        "--ppo-epochs=1", "--ppo-minibatches=1", "--ppo-updates=1", "--ppo-dtype=float32,bfloat16")
     rows = result["rows"]
     assert [row["dtype"] for row in rows] == ["float32", "bfloat16"]
     for row in rows:
+        assert row["resnet"] == "resnet10/w8"
         assert list(row) == ["envs", "res", "resnet", "dtype", "epochs", "train_frames_per_s", "env_frames_per_s",
                              "update_s", "loss"]
         assert_speeds(row, ["train_frames_per_s", "env_frames_per_s", "update_s"])
@@ -144,12 +146,14 @@ def test_scatter_suite(tmp_path):
 
 
 def test_scaling_suite_on_two_cpu_devices(run_on_two_cpu_devices):
-    """The scaling suite on 2 host devices at the tiny pretraining config: a row per device
-    count, replicas identical, efficiency against the same run's one-device row."""
+    """The scaling suite on 2 host devices at the tiny pretraining config: the replicas stay
+    identical. Only the 2-device row: a 1-device row (the efficiency's reference) would compile
+    the whole trainer a second time, and the one-device trainer is tested elsewhere; without
+    it the row says so."""
     # Compiled with most XLA optimisations off, as the other suites here (quick_compiles).
-    stdout = run_on_two_cpu_devices(["experiments/benchmark_scaling.py", "--tiny", "--devices=1,2", "--updates=1"],
+    stdout = run_on_two_cpu_devices(["experiments/benchmark_scaling.py", "--tiny", "--devices=2", "--updates=1"],
                                     timeout=600, JAX_DISABLE_MOST_OPTIMIZATIONS="1")
     rows = [line for line in stdout.splitlines() if line.startswith("scaling ")]
-    assert len(rows) == 2 and rows[0].startswith("scaling 1 device(s), 4 envs"), rows
-    assert rows[1].startswith("scaling 2 device(s), 8 envs") and "efficiency" in rows[1], rows
-    assert all(row.endswith("parameters identical on all devices: True") for row in rows), rows
+    assert len(rows) == 1 and rows[0].startswith("scaling 2 device(s), 8 envs"), rows
+    assert "efficiency n/a (no 1-device run)" in rows[0], rows
+    assert rows[0].endswith("parameters identical on all devices: True"), rows

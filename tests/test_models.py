@@ -14,10 +14,11 @@ def _count(params):
     return sum(x.size for x in jax.tree.leaves(params))
 
 
-@pytest.mark.parametrize("name, count", [("resnet18", 11_176_512), ("resnet50", 23_508_032)])
+@pytest.mark.parametrize("name, count", [("resnet10", 4_905_792), ("resnet18", 11_176_512), ("resnet50", 23_508_032)])
 def test_resnet_parameter_counts_match_reference(name, count):
     # torchvision's ResNet-18/50 without the classifier have the same counts (GroupNorm has
-    # the same affine parameters as BatchNorm).
+    # the same affine parameters as BatchNorm); ResNet-10's, one basic block a stage, by hand:
+    # 4,900,032 convolution weights and 5,760 norm scales and biases.
     net = models.make_resnet(name)
     params = jax.eval_shape(net.init, KEY, jnp.zeros((1, 224, 224, 3)))
     assert _count(params) == count

@@ -148,10 +148,11 @@ class ResNet(nn.Module):
         return x
 
 
+ResNet10 = functools.partial(ResNet, stage_sizes=(1, 1, 1, 1), block_cls=BasicBlock)  # a quick-to-compile stand-in (tests)
 ResNet18 = functools.partial(ResNet, stage_sizes=(2, 2, 2, 2), block_cls=BasicBlock)
 ResNet50 = functools.partial(ResNet, stage_sizes=(3, 4, 6, 3), block_cls=BottleneckBlock)
 
-RESNETS = {"resnet18": ResNet18, "resnet50": ResNet50}
+RESNETS = {"resnet10": ResNet10, "resnet18": ResNet18, "resnet50": ResNet50}
 
 
 DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
@@ -165,7 +166,7 @@ def compute_dtype(name: str) -> Any:
 
 
 def make_resnet(name: str, **kwargs) -> ResNet:
-    """ResNet by name (``"resnet18"`` or ``"resnet50"``); other kwargs go to ``ResNet``
+    """ResNet by name (``"resnet10"``, ``"resnet18"`` or ``"resnet50"``); other kwargs go to ``ResNet``
     (``dtype`` may be given by name, ``"bfloat16"``)."""
     if name not in RESNETS:
         raise ValueError(f"resnet name={name!r}: must be one of {tuple(RESNETS)}")
