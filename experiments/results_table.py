@@ -24,11 +24,13 @@ def approach_rule(run: dict) -> str:
     its options; FBE and Random Sample runs saved before either was recorded ran the square,
     the default until the disc replaced it. ``, goal leads`` when a goal cell must hold the
     goal class as its strongest (``goal_must_lead``; runs saved before it existed ran without), and
-    ``, votes >= N`` when a goal cell needs N net frames' votes (``goal_votes``)."""
+    ``, votes >= N`` when a goal cell needs N net frames' votes (``goal_votes``), ``, walls bound``
+    when no approach cell lies across a wall from its goal cell (``walls_bound_approach``)."""
     if "agent_settings" in run:
         settings = run["agent_settings"]
         return (settings.get("approach_shape", "-") + (", goal leads" if settings.get("goal_must_lead") else "")
-                + (f", votes >= {settings['goal_votes']}" if settings.get("goal_votes") else ""))
+                + (f", votes >= {settings['goal_votes']}" if settings.get("goal_votes") else "")
+                + (", walls bound" if settings.get("walls_bound_approach") else ""))
     if run.get("agent") in MODULAR_AGENTS:
         return run.get("agent_options", {}).get("approach_shape", "square")
     return "-"

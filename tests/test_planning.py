@@ -201,6 +201,57 @@ def test_goal_must_lead_skips_goal_cells_another_class_holds_more_strongly():
         ModularConfig(goal_must_lead=1)
 
 
+def test_walls_bound_the_approach_to_a_goal_but_furniture_does_not():
+    """A goal 0.55 m ahead behind a wall (an obstacle no object class claims): with
+    ``walls_bound_approach=False`` (the rule before 2026-12-21) the agent's own cell is within
+    the approach radius, so it STOPs facing the wall; with the option (the default) the
+    approach cells are the ones on the goal's side, and the agent sets off around the wall. The
+    same obstacle claimed by an object class (a cabinet under a tv) does not bound it."""
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+    from ecl_jax.mapping import map2d as map2d_lib
+
+    goal, wall = (0.5, 0.6, -0.1, 0.1), (0.3, 0.4, -1.5, 1.5)
+    env, m2 = _agent_world([goal], obstacles=[wall])
+    cells = np.asarray(m2.cells).copy()
+    claimed = cells.copy()
+    claimed[..., map2d_lib.FIRST_CLASS + 1] = np.where(cells[..., map2d_lib.OBSTACLE] > 0, 255, 0)  # a cabinet
+    key = jax.random.PRNGKey(0)
+    for world, bounded_action in ((cells, "go"), (claimed, "stop")):
+        obs = _agent_obs(m2.replace(cells=jnp.asarray(world)))
+        for bound in (False, True):
+            agent = make_modular_agent(env, "fbe", _hand_map_rules(verify_goal_pixels=0, walls_bound_approach=bound))
+            _, action = agent.act(agent.init(key), obs, key)
+            want = bounded_action if bound else "stop"
+            assert (int(action) == motion.STOP) == (want == "stop"), (bounded_action, bound, int(action))
+    assert ModularConfig().walls_bound_approach is True  # since 2026-12-21
+    with pytest.raises(ValueError, match="ModularConfig.walls_bound_approach=0: must be True or False"):
+        ModularConfig(walls_bound_approach=0)
+
+
+def test_reach_through_open_cells_equals_a_breadth_first_search():
+    from collections import deque
+
+    from ecl_jax.agents.modular import _reach_through_open
+
+    rng = np.random.default_rng(0)
+    for trial in range(4):
+        target = rng.random((24, 24)) < 0.01
+        open_cells = rng.random((24, 24)) < 0.7
+        steps = 3 + trial
+        got = np.asarray(jax.jit(_reach_through_open, static_argnums=2)(target, open_cells, steps))
+        hops = np.full(target.shape, np.inf)
+        queue = deque(zip(*np.nonzero(target)))
+        hops[target] = 0
+        while queue:
+            i, j = queue.popleft()
+            for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+                a, b = i + di, j + dj
+                if 0 <= a < 24 and 0 <= b < 24 and open_cells[a, b] and hops[a, b] > hops[i, j] + 1:
+                    hops[a, b] = hops[i, j] + 1
+                    queue.append((a, b))
+        np.testing.assert_array_equal(got, hops <= steps)
+
+
 def test_goal_votes_count_the_frames_that_label_a_cell_the_goal_against_those_that_label_it_another_class():
     """With ``goal_votes=2`` (the default) a mapped goal cell is a goal only once two more frames
     have labelled it the goal class than only other object classes. A frame votes once per

@@ -94,8 +94,17 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
     object pixels project into (as the 2-D map takes them), +1 where some of them are
     labelled the goal class, -1 where none is, and a goal cell needs at least ``n`` net
     votes. The noisy segmenter draws its errors afresh every frame, so a
-    real goal collects votes while a confusion seldom repeats. One scatter-add of the frame's
+    real goal collects votes while a confusion seldom repeats. One scatter-max of the frame's
     pixels into the window a step.
+11. **Walls bound the approach** (``walls_bound_approach``, on by default since 2026-12-21;
+    ``False`` gives the rule of the baselines recorded before). The approach disc is Euclidean,
+    so it reaches through a wall: an agent that finds the goal's own side closed (a tv above a
+    cabinet, whose inflation fills the disc on that side) walks round to the next room, faces
+    the goal through the wall, and the check before STOP refutes it. With the option an approach
+    cell must also be joined to a goal cell by a 4-connected walk of at most sqrt(2) x
+    ``approach_radius`` through cells that are not walls (obstacle cells that no object class
+    holds with at least ``object_threshold``; furniture, e.g. the cabinet, does not bound).
+    About ten shifts of the window a step.
 
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
@@ -145,6 +154,7 @@ class ModularConfig:
     redraw_unreachable: bool = True
     goal_must_lead: bool = True
     goal_votes: int = 2
+    walls_bound_approach: bool = True
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
@@ -178,7 +188,8 @@ class ModularConfig:
             fail("resample_every", "must be a positive integer")
         if not count("max_iters", 1):
             fail("max_iters", "must be a positive integer (sweeps of the geodesic solve)")
-        for field in ("collision_memory", "spin_at_frontier", "squeeze_tight", "redraw_unreachable", "goal_must_lead"):
+        for field in ("collision_memory", "spin_at_frontier", "squeeze_tight", "redraw_unreachable", "goal_must_lead",
+                      "walls_bound_approach"):
             if not isinstance(getattr(self, field), bool):
                 fail(field, "must be True or False")
         if not count("verify_goal_pixels", 0):
@@ -265,6 +276,17 @@ def _count_votes(votes_win: jax.Array, obs, pose: jax.Array, corner: jax.Array, 
     return jnp.clip(votes_win.astype(jnp.int32) + vote, -127, 127).astype(jnp.int8)
 
 
+def _reach_through_open(target: jax.Array, open_cells: jax.Array, steps: int) -> jax.Array:
+    """(win, win) bool: the cells joined to a ``target`` cell by a 4-connected walk of at most
+    ``steps`` cells, every cell of it after the first in ``open_cells``."""
+    def grow(_, reach):
+        spread = (reach | jnp.pad(reach[1:], ((0, 1), (0, 0))) | jnp.pad(reach[:-1], ((1, 0), (0, 0)))
+                  | jnp.pad(reach[:, 1:], ((0, 0), (0, 1))) | jnp.pad(reach[:, :-1], ((0, 0), (1, 0))))
+        return target | (spread & open_cells)
+
+    return jax.lax.fori_loop(0, steps, grow, target)
+
+
 def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) -> Agent:
     """``mode`` 'fbe' (nearest frontier) or 'random' (Random Sample)."""
     if mode not in ("fbe", "random"):
@@ -282,6 +304,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     stop_angle = jnp.deg2rad(cfg.stop_half_angle_deg)
     rejected_shape = (size, size) if cfg.verify_goal_pixels else (0, 0)
     votes_shape = (size, size) if cfg.goal_votes else (0, 0)
+    # A 4-connected walk to any cell of the approach disc is at most sqrt(2) x its radius long.
+    approach_steps = int(math.ceil(approach * math.sqrt(2.0)))
     if cfg.goal_votes and not hasattr(env, "camera"):
         raise ValueError(f"ModularConfig.goal_votes={cfg.goal_votes} needs env.camera (the MappingWrapper's) "
                          "to project the frame's pixels onto the map")
@@ -319,7 +343,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
 
         channels = jnp.stack([jnp.int32(map2d_lib.OBSTACLE), jnp.int32(map2d_lib.EXPLORED),
                               map2d_lib.FIRST_CLASS + obs["goal"].astype(jnp.int32)])
-        layers = _window_channels(m2, corner, win, cfg.pool, channels, class_max=cfg.goal_must_lead)
+        class_max = cfg.goal_must_lead or cfg.walls_bound_approach  # layers[3]: the strongest object class
+        layers = _window_channels(m2, corner, win, cfg.pool, channels, class_max=class_max)
         obstacle, explored, target = layers[0] > 0, layers[1] > 0, layers[2] >= cfg.object_threshold
         if cfg.goal_must_lead:
             target = target & (layers[2] >= layers[3])
@@ -345,6 +370,10 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         traversable = traversable | near_agent
         seen_object = jnp.any(target)
         near_object = disc_any(target, approach) if cfg.approach_shape == "disc" else box_sum(target, approach) > 0
+        if cfg.walls_bound_approach:
+            # Walls: obstacle cells that no object class claims (furniture, e.g. a tv's cabinet, does not bound).
+            wall = obstacle & (layers[3] < cfg.object_threshold)
+            near_object = near_object & _reach_through_open(target, ~wall, approach_steps)
         object_goal = near_object & traversable
 
         if mode == "fbe":
