@@ -90,11 +90,12 @@ def pytest_unconfigure(config):
 
 # Files whose tests compile far longer than their programs run: their programs are compiled with
 # most XLA optimisations off (``jax_disable_most_optimizations``), 10-45% less test time each in a
-# whole-suite run with and without (2026-12-21). Not the files whose programs run long (the
-# learning tests, the env's full episodes, the notebooks), which the setting slows.
+# whole-suite run with and without (2026-12-21; test_benchmarks.py compiled so since 2026-12-17).
+# Not the files whose programs run long (the learning tests, the env's full episodes, the
+# notebooks), which the setting slows.
 QUICK_COMPILE_FILES = (
-    "test_models.py", "test_perception.py", "test_planning.py", "test_ppo.py", "test_pretrain.py",
-    "test_render.py", "test_render_camera.py", "test_rl_loop.py", "test_scenes.py", "test_tools.py",
+    "test_benchmarks.py", "test_models.py", "test_perception.py", "test_planning.py", "test_ppo.py",
+    "test_pretrain.py", "test_render.py", "test_render_camera.py", "test_rl_loop.py", "test_scenes.py", "test_tools.py",
     "test_mapping_wrapper.py",
 )
 

@@ -20,15 +20,15 @@ TOY = {"batch": "4", "res": "16x16", "steps": "1", "scenes": "1"}
 
 
 @pytest.fixture(scope="module", autouse=True)
-def quick_compiles(tmp_path_factory):
-    """These programs run a few steps, so compiling is nearly all of their time: compile with
-    most XLA optimisations off, and let suites share the programs they have in common (the same
-    env's reset and rollout) through a persistent compilation cache in a temporary folder. Both
+def shared_compile_cache(tmp_path_factory):
+    """These programs run a few steps, so compiling is nearly all of their time: this file is one
+    of conftest.py's QUICK_COMPILE_FILES (most XLA optimisations off), and the suites share the
+    programs they have in common (the same env's reset and rollout) through a persistent
+    compilation cache in a temporary folder, of every program however quick to compile. The
     settings are put back after this module."""
     from jax.experimental.compilation_cache import compilation_cache
 
-    settings = {"jax_disable_most_optimizations": True,
-                "jax_compilation_cache_dir": str(tmp_path_factory.mktemp("jax_cache")),
+    settings = {"jax_compilation_cache_dir": str(tmp_path_factory.mktemp("jax_cache")),
                 "jax_persistent_cache_min_compile_time_secs": 0.0,
                 "jax_persistent_cache_min_entry_size_bytes": 0}
     old = {name: jax.config.values[name] for name in settings}
@@ -150,7 +150,7 @@ def test_scaling_suite_on_two_cpu_devices(run_on_two_cpu_devices):
     identical. Only the 2-device row: a 1-device row (the efficiency's reference) would compile
     the whole trainer a second time, and the one-device trainer is tested elsewhere; without
     it the row says so."""
-    # Compiled with most XLA optimisations off, as the other suites here (quick_compiles).
+    # Compiled with most XLA optimisations off, as the other suites here (QUICK_COMPILE_FILES).
     stdout = run_on_two_cpu_devices(["experiments/benchmark_scaling.py", "--tiny", "--devices=2", "--updates=1"],
                                     timeout=600, JAX_DISABLE_MOST_OPTIMIZATIONS="1")
     rows = [line for line in stdout.splitlines() if line.startswith("scaling ")]

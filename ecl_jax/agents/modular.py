@@ -123,7 +123,7 @@ from ecl_jax.agents.registry import Agent, register_agent
 from ecl_jax.mapping import map2d as map2d_lib
 from ecl_jax.mapping.projection import as_depth, hit_mask, map_points
 from ecl_jax.perception.segmenter import BACKGROUND
-from ecl_jax.planning.frontiers import box_sum, disc_any, frontier_cells
+from ecl_jax.planning.frontiers import any_4_neighbour, box_sum, disc_any, frontier_cells
 from ecl_jax.planning.geodesic import geodesic_distance
 from ecl_jax.planning.local_policy import LocalPolicyConfig, grid_value, mark_collision, steer
 from ecl_jax.sim import motion
@@ -280,9 +280,7 @@ def _reach_through_open(target: jax.Array, open_cells: jax.Array, steps: int) ->
     """(win, win) bool: the cells joined to a ``target`` cell by a 4-connected walk of at most
     ``steps`` cells, every cell of it after the first in ``open_cells``."""
     def grow(_, reach):
-        spread = (reach | jnp.pad(reach[1:], ((0, 1), (0, 0))) | jnp.pad(reach[:-1], ((1, 0), (0, 0)))
-                  | jnp.pad(reach[:, 1:], ((0, 0), (0, 1))) | jnp.pad(reach[:, :-1], ((0, 0), (1, 0))))
-        return target | (spread & open_cells)
+        return reach | (any_4_neighbour(reach) & open_cells)
 
     return jax.lax.fori_loop(0, steps, grow, target)
 

@@ -29,12 +29,15 @@ import jax.numpy as jnp
 from flax import struct
 
 
+def any_4_neighbour(mask: jax.Array) -> jax.Array:
+    """(H, W) bool: cells with at least one 4-neighbour in ``mask`` (nothing beyond the edge)."""
+    pad = jnp.pad(mask, 1, constant_values=False)
+    return pad[:-2, 1:-1] | pad[2:, 1:-1] | pad[1:-1, :-2] | pad[1:-1, 2:]
+
+
 def frontier_cells(free: jax.Array, explored: jax.Array) -> jax.Array:
     """(H, W) bool: free cells with at least one unexplored 4-neighbour."""
-    unexplored = ~explored
-    pad = jnp.pad(unexplored, 1, constant_values=False)
-    near = pad[:-2, 1:-1] | pad[2:, 1:-1] | pad[1:-1, :-2] | pad[1:-1, 2:]
-    return free & near
+    return free & any_4_neighbour(~explored)
 
 
 def box_sum(mask: jax.Array, radius: int) -> jax.Array:
