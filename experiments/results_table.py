@@ -57,9 +57,9 @@ def stop_check(run: dict) -> str:
 
 def unstuck(run: dict) -> str:
     """A modular agent's rules for getting unstuck: ``spin`` (``spin_at_frontier``, FBE only),
-    ``squeeze N`` (``squeeze_steps``; ``squeeze N tight`` with ``squeeze_tight``) and
-    ``redraw`` (``redraw_unreachable``, Random Sample only), or ``off``; runs saved before
-    they existed ran without."""
+    ``squeeze N`` (``squeeze_steps``; ``squeeze N tight`` with ``squeeze_tight``),
+    ``redraw`` (``redraw_unreachable``, Random Sample only) and ``stall marks``
+    (``remember_stalls``), or ``off``; runs saved before they existed ran without."""
     settings = run.get("agent_settings", {})
     if run.get("agent") not in MODULAR_AGENTS and "squeeze_steps" not in settings:
         return "-"
@@ -67,6 +67,7 @@ def unstuck(run: dict) -> str:
     tight = " tight" if settings.get("squeeze_tight") else ""
     rules += [f"squeeze {settings['squeeze_steps']}{tight}"] if settings.get("squeeze_steps") else []
     rules += ["redraw"] if settings.get("redraw_unreachable") and run["agent"] == "random_sample" else []
+    rules += ["stall marks"] if settings.get("remember_stalls") else []
     return ", ".join(rules) or "off"
 
 

@@ -287,7 +287,8 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
             ("lead", {"agent": "fbe", "agent_settings": {**tight, "goal_must_lead": True}}),
             ("votes", {"agent": "fbe", "agent_settings": {**tight, "goal_must_lead": True, "goal_votes": 2}}),
             ("walls", {"agent": "fbe", "agent_settings": {**tight, "goal_must_lead": True, "goal_votes": 2,
-                                                          "walls_bound_approach": True}}))
+                                                          "walls_bound_approach": True}}),
+            ("stalls", {"agent": "random_sample", "agent_settings": {**tight, "remember_stalls": True}}))
     for name, extra in runs:
         (tmp_path / name).mkdir()
         row = {**results, "agent": name, "segmenter": "oracle", "resolution": [16, 16], "seconds": 1.0, **extra}
@@ -303,7 +304,8 @@ def test_failure_breakdown_on_hand_made_episodes(tmp_path, capsys):
                   "| fbe | oracle | disc | 16 px <= 2.0 m, 2 frames, share 0.5 around 0.0625 | spin, squeeze 20 tight | 7 |",
                   "| fbe | oracle | disc, goal leads | 16 px <= 2.0 m | spin, squeeze 20 tight | 7 |",
                   "| fbe | oracle | disc, goal leads, votes >= 2 | 16 px <= 2.0 m | spin, squeeze 20 tight | 7 |",
-                  "| fbe | oracle | disc, goal leads, votes >= 2, walls bound | 16 px <= 2.0 m | spin, squeeze 20 tight | 7 |"):
+                  "| fbe | oracle | disc, goal leads, votes >= 2, walls bound | 16 px <= 2.0 m | spin, squeeze 20 tight | 7 |",
+                  "| random_sample | oracle | disc | 16 px <= 2.0 m | squeeze 20 tight, redraw, stall marks | 7 |"):
         assert any(line.startswith(start) for line in lines), (start, lines)
     assert "| new | oracle | disc | 16 px <= 2.0 m | squeeze 20 | 14.3 | 14.3 | 28.6 | 42.9 |" in lines, lines
     assert "| old | oracle | - | - | - | 14.3 | - | - | - |" in lines, lines

@@ -584,6 +584,52 @@ def test_squeeze_tight_plans_without_inflation_after_a_second_stall():
         ModularConfig(squeeze_tight=1)
 
 
+def test_a_stall_closes_its_cells_to_the_full_inflation_plan_but_not_to_a_squeeze():
+    """The tight squeeze test's room (a 0.2 m gap that any inflation shuts): the first step
+    stalls with the full inflation and, with ``remember_stalls``, closes the cells within
+    ``agent_radius`` of the agent's cell (a 5 x 5 box of 10 cm cells) to that plan for the
+    episode; the stall of the squeeze that follows closes nothing more. In an open room with the
+    goal 1.5 m ahead, such a box across the way (more of it to the right) makes the
+    full-inflation plan turn left to go round it, while a squeeze, and an agent without the
+    option, walk straight on."""
+    import chex
+
+    from ecl_jax.agents.modular import ModularConfig, make_modular_agent
+
+    walls = [(-1.0, 1.0, 0.8, 1.0), (-1.0, 1.0, -1.0, -0.8), (-1.0, -0.8, -1.0, 1.0),
+             (0.8, 1.0, 0.1, 1.0), (0.8, 1.0, -1.0, -0.1)]
+    env, m2 = _agent_world([], unexplored=[(1.0, 4.0, -4.0, 4.0)], obstacles=walls)
+    key = jax.random.PRNGKey(0)
+    assert ModularConfig().remember_stalls is True  # the default since 2026-12-21
+    agent = make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=3))
+    act = jax.jit(chex.assert_max_traces(agent.act, n=1))
+    half = env.map_cfg.size // 4  # the agent's pooled cell (10 cm cells)
+    box = np.zeros(agent.init(key).stalls.shape, bool)
+    box[half - 2:half + 3, half - 2:half + 3] = True
+    carry, action = act(agent.init(key), _agent_obs(m2), key)
+    assert int(carry.squeeze) == 3 and not bool(carry.tight) and int(action) == motion.TURN_LEFT
+    np.testing.assert_array_equal(np.asarray(carry.stalls), box)
+    carry, action = act(carry, _agent_obs(m2), key)  # the squeeze stalls too: it tightens, marks nothing
+    assert int(carry.squeeze) == 3 and bool(carry.tight)
+    np.testing.assert_array_equal(np.asarray(carry.stalls), box)
+    off = make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=3, remember_stalls=False))
+    assert jax.jit(off.act)(off.init(key), _agent_obs(m2), key)[0].stalls.shape == (0, 0)
+
+    env, m2 = _agent_world([(1.4, 1.6, -0.2, 0.2)])  # the goal 1.5 m ahead, the room open
+    agent = make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=3))
+    closed = np.zeros(box.shape, bool)
+    closed[half - 10:half + 4, half + 4:half + 7] = True  # x in [0.4, 0.7] m, y in [-1, 0.4] m
+    fresh = agent.init(key).replace(stalls=jnp.asarray(closed))
+    act = jax.jit(agent.act)
+    assert int(act(fresh, _agent_obs(m2), key)[1]) == motion.TURN_LEFT
+    squeezing = fresh.replace(squeeze=jnp.asarray(2, jnp.int32))
+    assert int(act(squeezing, _agent_obs(m2), key)[1]) == motion.MOVE_FORWARD
+    off = make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=3, remember_stalls=False))
+    assert int(jax.jit(off.act)(off.init(key), _agent_obs(m2), key)[1]) == motion.MOVE_FORWARD
+    with pytest.raises(ValueError, match="ModularConfig.remember_stalls=0: must be True or False"):
+        ModularConfig(remember_stalls=0)
+
+
 def test_random_sample_redraws_a_goal_it_cannot_reach():
     """Random Sample in a closed 2 m room, its goal drawn 3 m away outside: with
     ``redraw_unreachable`` the goal is redrawn at the next step and no squeeze starts; a second

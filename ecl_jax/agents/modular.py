@@ -105,6 +105,16 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
     ``approach_radius`` through cells that are not walls (obstacle cells that no object class
     holds with at least ``object_threshold``; furniture, e.g. the cabinet, does not bound).
     About ten shifts of the window a step.
+12. **Remember where the plan stalled** (``remember_stalls``, on by default since 2026-12-21;
+    ``False`` gives the rule of the baselines recorded before). A squeeze lasts
+    ``squeeze_steps`` steps; when the way it found is longer than that, the full inflation
+    takes over again, plans the way that stalled, and leads the agent back to the stall, which
+    starts the next squeeze: the agent shuttles between the two for the rest of the episode
+    (Random Sample, oracle, val episode 56: a tv whose own side is reached past its cabinet).
+    With the option, a stall of the plan with the full inflation marks the cells within
+    ``agent_radius`` of the agent's cell as closed to that plan for the rest of the episode
+    (squeezes ignore the marks). The full-inflation plan then takes another way or has none,
+    and a plan with none stalls and squeezes again.
 
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
@@ -155,6 +165,7 @@ class ModularConfig:
     goal_must_lead: bool = True
     goal_votes: int = 2
     walls_bound_approach: bool = True
+    remember_stalls: bool = True
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
@@ -189,7 +200,7 @@ class ModularConfig:
         if not count("max_iters", 1):
             fail("max_iters", "must be a positive integer (sweeps of the geodesic solve)")
         for field in ("collision_memory", "spin_at_frontier", "squeeze_tight", "redraw_unreachable", "goal_must_lead",
-                      "walls_bound_approach"):
+                      "walls_bound_approach", "remember_stalls"):
             if not isinstance(getattr(self, field), bool):
                 fail(field, "must be True or False")
         if not count("verify_goal_pixels", 0):
@@ -221,6 +232,8 @@ class ModularState:
     ``confirmations`` () int32 frames in a row that confirmed the goal the agent stands at;
     ``votes`` (Sp, Sp) int8 per pooled cell, the frames with a goal label there minus those
     with only other object labels there (``goal_votes``; (0, 0) when it is off);
+    ``stalls`` (Sp, Sp) bool cells closed to the full-inflation plan, where it stalled
+    (``remember_stalls``; (0, 0) when it is off);
     ``last_xy`` (2,) pose of the previous step; ``last_action`` ()."""
 
     blocked: jax.Array
@@ -232,6 +245,7 @@ class ModularState:
     unreachable: jax.Array
     confirmations: jax.Array
     votes: jax.Array
+    stalls: jax.Array
     last_xy: jax.Array
     last_action: jax.Array
 
@@ -302,6 +316,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     stop_angle = jnp.deg2rad(cfg.stop_half_angle_deg)
     rejected_shape = (size, size) if cfg.verify_goal_pixels else (0, 0)
     votes_shape = (size, size) if cfg.goal_votes else (0, 0)
+    stalls_shape = (size, size) if cfg.remember_stalls else (0, 0)
     # A 4-connected walk to any cell of the approach disc is at most sqrt(2) x its radius long.
     approach_steps = int(math.ceil(approach * math.sqrt(2.0)))
     if cfg.goal_votes and not hasattr(env, "camera"):
@@ -316,8 +331,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
                             goal=jnp.full((2,), size // 2, jnp.int32), age=jnp.full((), cfg.resample_every, jnp.int32),
                             squeeze=jnp.zeros((), jnp.int32), tight=jnp.zeros((), bool),
                             unreachable=jnp.zeros((), bool), confirmations=jnp.zeros((), jnp.int32),
-                            votes=jnp.zeros(votes_shape, jnp.int8), last_xy=jnp.zeros((2,), jnp.float32),
-                            last_action=jnp.full((), -1, jnp.int32))
+                            votes=jnp.zeros(votes_shape, jnp.int8), stalls=jnp.zeros(stalls_shape, bool),
+                            last_xy=jnp.zeros((2,), jnp.float32), last_action=jnp.full((), -1, jnp.int32))
 
     def act(carry: ModularState, obs, key):
         if labels_needed and "labels" not in obs:
@@ -355,6 +370,9 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             rejected_win = crop(carry.rejected)
             target = target & ~rejected_win
         traversable = box_sum(obstacle | blocked_win, inflate) == 0
+        if cfg.remember_stalls:
+            stalls_win = crop(carry.stalls)
+            traversable = traversable & ~stalls_win
         if cfg.squeeze_steps:
             # Collision marks, already a 30 cm box where the agent hit something, not inflated again.
             narrow = (box_sum(obstacle, inflate - 1) == 0) & ~blocked_win
@@ -400,6 +418,12 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             unreachable = ~seen_object & ~jnp.isfinite(grid_value(field, window_rc))
             age = jnp.where(unreachable, cfg.resample_every, age)  # redraw at the next step
             stalled = stalled & ~(unreachable & ~carry.unreachable)  # a first unreachable goal: redraw only
+        stalls = carry.stalls
+        if cfg.remember_stalls:
+            around_agent = (jnp.abs(rows - ai) <= inflate) & (jnp.abs(cols - aj) <= inflate)
+            full_inflation_stall = stalled & (carry.squeeze == 0)
+            stalls_win = stalls_win | (full_inflation_stall & around_agent)
+            stalls = jax.lax.dynamic_update_slice(carry.stalls, stalls_win, (corner[0], corner[1]))
         squeeze, tight = carry.squeeze, carry.tight
         if cfg.squeeze_steps:
             tighten = stalled & (carry.squeeze > 0) & ~carry.tight if cfg.squeeze_tight else jnp.zeros((), bool)
@@ -446,7 +470,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         action = jnp.where(at_object, final, action).astype(jnp.int32)
         new_carry = ModularState(blocked=blocked_full, rejected=rejected, goal=carry_goal, age=age,
                                  squeeze=squeeze, tight=tight, unreachable=unreachable,
-                                 confirmations=confirmations, votes=votes, last_xy=pose[:2], last_action=action)
+                                 confirmations=confirmations, votes=votes, stalls=stalls, last_xy=pose[:2], last_action=action)
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))
