@@ -67,7 +67,7 @@ def unstuck(run: dict) -> str:
     tight = " tight" if settings.get("squeeze_tight") else ""
     rules += [f"squeeze {settings['squeeze_steps']}{tight}"] if settings.get("squeeze_steps") else []
     rules += ["redraw"] if settings.get("redraw_unreachable") and run["agent"] == "random_sample" else []
-    rules += ["stall marks"] if settings.get("remember_stalls") else []
+    rules += ["stall marks"] if settings.get("remember_stalls") and settings.get("squeeze_steps") else []
     return ", ".join(rules) or "off"
 
 

@@ -612,8 +612,9 @@ def test_a_stall_closes_its_cells_to_the_full_inflation_plan_but_not_to_a_squeez
     carry, action = act(carry, _agent_obs(m2), key)  # the squeeze stalls too: it tightens, marks nothing
     assert int(carry.squeeze) == 3 and bool(carry.tight)
     np.testing.assert_array_equal(np.asarray(carry.stalls), box)
-    off = make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=3, remember_stalls=False))
-    assert jax.jit(off.act)(off.init(key), _agent_obs(m2), key)[0].stalls.shape == (0, 0)
+    for off in (make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=3, remember_stalls=False)),
+                make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=0))):  # no squeeze to plan past a mark
+        assert jax.jit(off.act)(off.init(key), _agent_obs(m2), key)[0].stalls.shape == (0, 0)
 
     env, m2 = _agent_world([(1.4, 1.6, -0.2, 0.2)])  # the goal 1.5 m ahead, the room open
     agent = make_modular_agent(env, "fbe", _hand_map_rules(squeeze_steps=3))

@@ -114,7 +114,8 @@ Both read the agent's own 2-D map (:class:`~ecl_jax.mapping.map2d.Map2D`, from
     With the option, a stall of the plan with the full inflation marks the cells within
     ``agent_radius`` of the agent's cell as closed to that plan for the rest of the episode
     (squeezes ignore the marks). The full-inflation plan then takes another way or has none,
-    and a plan with none stalls and squeezes again.
+    and a plan with none stalls and squeezes again. Marks need squeezes (``squeeze_steps`` > 0):
+    without them nothing would plan through the closed cells, so the option does nothing then.
 
 Collisions are detected from the pose (a MOVE_FORWARD that did not move) and the
 cells ahead are marked blocked for the rest of the episode.
@@ -233,7 +234,7 @@ class ModularState:
     ``votes`` (Sp, Sp) int8 per pooled cell, the frames with a goal label there minus those
     with only other object labels there (``goal_votes``; (0, 0) when it is off);
     ``stalls`` (Sp, Sp) bool cells closed to the full-inflation plan, where it stalled
-    (``remember_stalls``; (0, 0) when it is off);
+    (``remember_stalls``; (0, 0) when it or ``squeeze_steps`` is off);
     ``last_xy`` (2,) pose of the previous step; ``last_action`` ()."""
 
     blocked: jax.Array
@@ -316,7 +317,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     stop_angle = jnp.deg2rad(cfg.stop_half_angle_deg)
     rejected_shape = (size, size) if cfg.verify_goal_pixels else (0, 0)
     votes_shape = (size, size) if cfg.goal_votes else (0, 0)
-    stalls_shape = (size, size) if cfg.remember_stalls else (0, 0)
+    remember_stalls = cfg.remember_stalls and cfg.squeeze_steps > 0  # only squeezes plan past the marks
+    stalls_shape = (size, size) if remember_stalls else (0, 0)
     # A 4-connected walk to any cell of the approach disc is at most sqrt(2) x its radius long.
     approach_steps = int(math.ceil(approach * math.sqrt(2.0)))
     if cfg.goal_votes and not hasattr(env, "camera"):
@@ -370,7 +372,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             rejected_win = crop(carry.rejected)
             target = target & ~rejected_win
         traversable = box_sum(obstacle | blocked_win, inflate) == 0
-        if cfg.remember_stalls:
+        if remember_stalls:
             stalls_win = crop(carry.stalls)
             traversable = traversable & ~stalls_win
         if cfg.squeeze_steps:
@@ -419,7 +421,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             age = jnp.where(unreachable, cfg.resample_every, age)  # redraw at the next step
             stalled = stalled & ~(unreachable & ~carry.unreachable)  # a first unreachable goal: redraw only
         stalls = carry.stalls
-        if cfg.remember_stalls:
+        if remember_stalls:
             around_agent = (jnp.abs(rows - ai) <= inflate) & (jnp.abs(cols - aj) <= inflate)
             full_inflation_stall = stalled & (carry.squeeze == 0)
             stalls_win = stalls_win | (full_inflation_stall & around_agent)
@@ -470,7 +472,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         action = jnp.where(at_object, final, action).astype(jnp.int32)
         new_carry = ModularState(blocked=blocked_full, rejected=rejected, goal=carry_goal, age=age,
                                  squeeze=squeeze, tight=tight, unreachable=unreachable,
-                                 confirmations=confirmations, votes=votes, stalls=stalls, last_xy=pose[:2], last_action=action)
+                                 confirmations=confirmations, votes=votes, stalls=stalls, last_xy=pose[:2],
+                                 last_action=action)
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))
