@@ -384,7 +384,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         # The agent's own cell is always traversable (the map may mark it after a scrape).
         ai, aj = jnp.floor(window_rc[0]).astype(jnp.int32), jnp.floor(window_rc[1]).astype(jnp.int32)
         rows, cols = jnp.arange(win)[:, None], jnp.arange(win)[None, :]
-        near_agent = (jnp.abs(rows - ai) <= 1) & (jnp.abs(cols - aj) <= 1)
+        within = lambda r: (jnp.abs(rows - ai) <= r) & (jnp.abs(cols - aj) <= r)  # the square of half-side r cells
+        near_agent = within(1)
         traversable = traversable | near_agent
         seen_object = jnp.any(target)
         near_object = disc_any(target, approach) if cfg.approach_shape == "disc" else box_sum(target, approach) > 0
@@ -412,7 +413,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         sources = jnp.where(seen_object, object_goal, explore_goal)
         sources = jnp.where(jnp.any(sources), sources, near_agent)  # nothing to do: stay put (turn)
         # Only the cells the local policy looks at (one step around the agent) must be exact.
-        watch = (jnp.abs(rows - ai) <= reach) & (jnp.abs(cols - aj) <= reach) & traversable
+        watch = within(reach) & traversable
         field = geodesic_distance(traversable, sources, cell_size=cell, max_iters=cfg.max_iters, watch=watch)
         action, reached, stalled = steer(field, window_rc, pose[2], local)
         unreachable = jnp.zeros((), bool)
@@ -422,9 +423,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             stalled = stalled & ~(unreachable & ~carry.unreachable)  # a first unreachable goal: redraw only
         stalls = carry.stalls
         if remember_stalls:
-            around_agent = (jnp.abs(rows - ai) <= inflate) & (jnp.abs(cols - aj) <= inflate)
             full_inflation_stall = stalled & (carry.squeeze == 0)
-            stalls_win = stalls_win | (full_inflation_stall & around_agent)
+            stalls_win = stalls_win | (full_inflation_stall & within(inflate))
             stalls = jax.lax.dynamic_update_slice(carry.stalls, stalls_win, (corner[0], corner[1]))
         squeeze, tight = carry.squeeze, carry.tight
         if cfg.squeeze_steps:
