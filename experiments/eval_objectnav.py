@@ -132,11 +132,12 @@ def main(argv=None) -> int:
         agent = get_agent(args.agent, env, **agent_options)
     except TypeError as err:                      # an option the agent does not take
         parser.error(f"--agent-option for --agent={args.agent}: {err}")
-    start = time.perf_counter()
+    start, timings = time.perf_counter(), {}
     per_episode, frames = evaluate(env, agent, indices, jax.random.PRNGKey(args.seed),
                                    batch_size=min(args.batch, indices.size),
                                    record_first=not args.no_video or args.plots > 0,
-                                   progress=lambda chunks: tqdm(chunks, desc=f"{args.agent} on {args.split}", unit="batch"))
+                                   progress=lambda chunks: tqdm(chunks, desc=f"{args.agent} on {args.split}", unit="batch"),
+                                   timings=timings)
     seconds = time.perf_counter() - start
     goals = np.asarray(episodes.goal)[indices]
     results = aggregate(per_episode, goals)
@@ -147,7 +148,8 @@ def main(argv=None) -> int:
     to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, segmenter=args.segmenter, split=args.split,
             episodes=int(indices.size), episode_ids=args.episode_ids, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint,
             texture_cell=args.texture_cell, texture_contrast=args.texture_contrast, max_steps=args.max_steps,
-            agent_options=agent_options, agent_settings=dict(agent.settings), failures=failures)
+            agent_options=agent_options, agent_settings=dict(agent.settings), failures=failures, timings=timings,
+            device=jax.devices()[0].device_kind)
     np.savez(os.path.join(args.out, "episodes.npz"), episode=indices, goal=goals, **per_episode)
     if frames is not None and not args.no_video:
         done0 = frames["done"][:, 0]
@@ -158,7 +160,9 @@ def main(argv=None) -> int:
     if frames is not None and args.plots > 0:
         plot_trajectories(os.path.join(args.out, "trajectories.png"), houses, cfg, pool, episodes, frames,
                           per_episode, min(args.plots, frames["xy"].shape[1]), indices=indices)
-    print(f"wrote {args.out}/results.json ({seconds:.1f} s)")
+    print(f"wrote {args.out}/results.json ({seconds:.1f} s on {jax.devices()[0].device_kind}: compile "
+          f"{timings['compile_s']:.1f} s, play {timings['play_s']:.1f} s, {timings['episodes_per_s']:.1f} episodes/s, "
+          f"{timings['agent_steps_per_s']:.0f} agent steps/s)")
     return 0
 
 

@@ -227,10 +227,17 @@ def test_full_episodes_in_every_val_scene_have_no_nans():
     assert set(np.asarray(episodes.scene).tolist()) == set(range(len(houses)))
     env = ObjectNavEnv(pool, episodes, EnvConfig(height=12, width=12, max_steps=30))
     agent = get_agent("random", env, stop_prob=0.0)
-    per_episode, frames = evaluate(env, agent, np.arange(10), jax.random.PRNGKey(0), batch_size=10, record_first=True)
+    timings = {}
+    per_episode, frames = evaluate(env, agent, np.arange(10), jax.random.PRNGKey(0), batch_size=10, record_first=True,
+                                   timings=timings)
     for key, values in per_episode.items():
         assert np.all(np.isfinite(values)), key
     assert np.all(per_episode["steps"] == 30)  # no STOP: every episode runs to the limit
+    # Compiling is timed apart from playing; the rates are the episodes' own (10 x 30 steps).
+    assert set(timings) == {"compile_s", "play_s", "episodes_per_s", "agent_steps_per_s"}
+    assert timings["compile_s"] > 0 and timings["play_s"] > 0, timings
+    np.testing.assert_allclose(timings["episodes_per_s"] * timings["play_s"], 10, rtol=1e-6)
+    np.testing.assert_allclose(timings["agent_steps_per_s"] * timings["play_s"], 300, rtol=1e-6)
     assert np.all(per_episode["dts"] >= 0)
     assert frames["rgb"].shape == (30, 12, 12, 3) and np.isfinite(frames["depth"]).all()
     results = aggregate(per_episode, np.asarray(episodes.goal))

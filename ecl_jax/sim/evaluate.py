@@ -7,6 +7,8 @@ metrics of the step where each one finished are kept.
 
 from __future__ import annotations
 
+import time
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -87,8 +89,15 @@ def make_rollout(env, agent, num_steps: int, record: bool = False):
     return jax.jit(rollout)
 
 
-def evaluate(env, agent, episode_indices, key, batch_size: int = 64, record_first: bool = False, progress=None):
+def evaluate(env, agent, episode_indices, key, batch_size: int = 64, record_first: bool = False, progress=None,
+             timings: "dict | None" = None):
     """Plays the given episodes in batches; returns (per-episode metrics as numpy, frames of episode 0).
+
+    ``timings``, a dict if given, receives ``compile_s`` (seconds compiling the programs
+    that play a batch, before any episode is played),
+    ``play_s`` (seconds playing every batch, after compiling), ``episodes_per_s`` and
+    ``agent_steps_per_s`` (the episodes' own steps, not those of the frozen environments
+    that wait for a batch's longest episode).
 
     Raises ``ValueError`` if the agent chose an action outside the action set.
     """
@@ -96,9 +105,13 @@ def evaluate(env, agent, episode_indices, key, batch_size: int = 64, record_firs
     if episode_indices.size == 0:
         raise ValueError("evaluate needs at least one episode")
     num_steps = env.config.max_steps
-    rollout = make_rollout(env, agent, num_steps, record=False)
-    recorder = make_rollout(env, agent, num_steps, record=True) if record_first else None
     chunks = [episode_indices[i:i + batch_size] for i in range(0, episode_indices.size, batch_size)]
+    example = (jnp.zeros((batch_size,), jnp.int32), key)
+    start = time.perf_counter()
+    compiled = lambda record: make_rollout(env, agent, num_steps, record=record).lower(*example).compile()
+    recorder = compiled(True) if record_first else None
+    rollout = compiled(False) if recorder is None or len(chunks) > 1 else None  # only the programs it will run
+    compile_s, start = time.perf_counter() - start, time.perf_counter()
     results = {k: [] for k in PER_EPISODE_KEYS}
     frames = None
     iterator = chunks if progress is None else progress(chunks)
@@ -114,4 +127,9 @@ def evaluate(env, agent, episode_indices, key, batch_size: int = 64, record_firs
                              f"{chunk[np.asarray(invalid)[: chunk.size]].tolist()}")
         for k in results:
             results[k].append(np.asarray(final[k])[: chunk.size])
+    play_s = time.perf_counter() - start
+    if timings is not None:
+        steps = float(np.sum(np.concatenate(results["steps"])))
+        timings.update(compile_s=compile_s, play_s=play_s, episodes_per_s=episode_indices.size / play_s,
+                       agent_steps_per_s=steps / play_s)
     return {k: np.concatenate(v) for k, v in results.items()}, frames
