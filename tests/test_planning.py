@@ -754,6 +754,43 @@ def test_steer_reports_a_stall():
     assert bool(reached) and not bool(stalled)
 
 
+def test_steer_scores_a_heading_the_same_from_any_yaw_that_reaches_it():
+    """Turns leave the yaw a multiple of 30 degrees only up to float rounding. From a cell
+    corner (every episode's start), an axis-aligned heading's look-ahead points lie on a cell
+    boundary, so rounding (about 1e-6 rad after a full circle of turns) must not move them to
+    the next cell: here the cells left of the agent's column are walls, and 90 degrees with and
+    without that drift must steer alike. Across the yaws that
+    turning reaches, a turn is never answered by the opposite turn (the dither that kept an
+    FBE agent turning on its start cell for 500 steps)."""
+    cfg = LocalPolicyConfig(cell_size=0.1)
+    rows, cols = np.mgrid[0:40, 0:40]
+    field = jnp.asarray(np.where(cols >= 20, 100.0 - rows * 0.1, np.inf), jnp.float32)
+    corner = jnp.asarray([20.0, 20.0], jnp.float32)
+    step = jax.jit(jax.vmap(lambda yaw: steer(field, corner, yaw, cfg)[0]))
+    spellings = (np.pi / 2 + np.array([-1e-6, 0.0, 1e-6])).astype(np.float32)  # the drift of 12 turns
+    actions = np.asarray(step(jnp.asarray(spellings)))
+    assert len(set(actions.tolist())) == 1, actions
+    # The yaws an agent reaches by turning left from 0 and right from 0, in float32 as the env turns.
+    turn, yaws = np.float32(np.pi / 6), []
+    for sign in (1, -1):
+        yaw = np.float32(0.0)
+        for _ in range(24):
+            yaws.append(yaw)
+            yaw = np.float32(motion.wrap_angle(jnp.float32(yaw + sign * turn)))
+    actions = np.asarray(step(jnp.asarray(yaws)))
+    index = np.round(np.asarray(yaws) / turn).astype(int) % 12
+    by_heading = {}
+    for i, a in zip(index, actions):
+        by_heading.setdefault(i, set()).add(int(a))
+    assert all(len(a) == 1 for a in by_heading.values()), by_heading
+    act = {i: a.pop() for i, a in by_heading.items()}
+    for i, a in act.items():
+        if a == motion.TURN_LEFT:
+            assert act[(i + 1) % 12] != motion.TURN_RIGHT, act
+        if a == motion.TURN_RIGHT:
+            assert act[(i - 1) % 12] != motion.TURN_LEFT, act
+
+
 def test_collision_marks_cells_ahead():
     blocked = jnp.zeros((40, 40), bool)
     out = np.asarray(mark_collision(blocked, jnp.asarray([20.0, 20.0]), jnp.float32(0.0), LocalPolicyConfig(cell_size=CELL)))

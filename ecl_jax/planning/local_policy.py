@@ -48,8 +48,17 @@ def steer(distance_to_goal: jax.Array, agent_rc: jax.Array, yaw: jax.Array, cfg:
     """
     turn = jnp.deg2rad(cfg.turn_angle_deg)
     n = int(round(360.0 / cfg.turn_angle_deg))
-    offsets = (jnp.arange(n) - n // 2) * turn  # relative headings, 0 = straight on
-    headings = yaw + offsets
+    steps = jnp.arange(n) - n // 2
+    offsets = steps * turn  # relative headings, 0 = straight on
+    # Each absolute heading is computed the same way whatever the yaw it is reached from: turns
+    # leave the yaw a multiple of the turn angle up to float rounding (1e-7 rad), and that
+    # rounding would move the points looked up on a cell boundary (an axis-aligned heading from
+    # a cell corner, e.g. the start) from one cell to the next, so the same heading could score
+    # differently from two yaws and the agent turn back and forth for ever.
+    index = jnp.round(yaw / turn)
+    residual = yaw - index * turn
+    residual = jnp.where(jnp.abs(residual) < 1e-4, 0.0, residual)  # an off-grid yaw is kept as it is
+    headings = jnp.mod(index.astype(jnp.int32) + steps, n) * turn + residual
     step_cells = cfg.forward_step / cfg.cell_size
     here = grid_value(distance_to_goal, agent_rc)
 
