@@ -50,11 +50,11 @@ def steer(distance_to_goal: jax.Array, agent_rc: jax.Array, yaw: jax.Array, cfg:
     n = int(round(360.0 / cfg.turn_angle_deg))
     steps = jnp.arange(n) - n // 2
     offsets = steps * turn  # relative headings, 0 = straight on
-    # Each absolute heading is computed the same way whatever the yaw it is reached from: turns
-    # leave the yaw a multiple of the turn angle up to float rounding (1e-7 rad), and that
-    # rounding would move the points looked up on a cell boundary (an axis-aligned heading from
-    # a cell corner, e.g. the start) from one cell to the next, so the same heading could score
-    # differently from two yaws and the agent turn back and forth for ever.
+    # Each absolute heading is computed the same way whatever the yaw it is reached from. Turns
+    # leave the yaw a multiple of the turn angle only up to float rounding (about 1e-6 rad after
+    # a full circle), and that rounding would move the points looked up on a cell boundary (an
+    # axis-aligned heading from a cell corner, e.g. the start) from one cell to the next: the
+    # same heading could score differently from two yaws, and the agent turn back and forth.
     index = jnp.round(yaw / turn)
     residual = yaw - index * turn
     residual = jnp.where(jnp.abs(residual) < 1e-4, 0.0, residual)  # an off-grid yaw is kept as it is
