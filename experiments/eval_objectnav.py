@@ -138,7 +138,7 @@ def main(argv=None) -> int:
                                    record_first=not args.no_video or args.plots > 0,
                                    progress=lambda chunks: tqdm(chunks, desc=f"{args.agent} on {args.split}", unit="batch"),
                                    timings=timings)
-    seconds = time.perf_counter() - start
+    seconds, device = time.perf_counter() - start, jax.devices()[0].device_kind
     goals = np.asarray(episodes.goal)[indices]
     results = aggregate(per_episode, goals)
     failures = failure_breakdown(per_episode, goals, args.max_steps, env.unwrapped.region_tolerance)
@@ -149,7 +149,7 @@ def main(argv=None) -> int:
             episodes=int(indices.size), episode_ids=args.episode_ids, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint,
             texture_cell=args.texture_cell, texture_contrast=args.texture_contrast, max_steps=args.max_steps,
             agent_options=agent_options, agent_settings=dict(agent.settings), failures=failures, timings=timings,
-            device=jax.devices()[0].device_kind)
+            device=device)
     np.savez(os.path.join(args.out, "episodes.npz"), episode=indices, goal=goals, **per_episode)
     if frames is not None and not args.no_video:
         done0 = frames["done"][:, 0]
@@ -160,7 +160,7 @@ def main(argv=None) -> int:
     if frames is not None and args.plots > 0:
         plot_trajectories(os.path.join(args.out, "trajectories.png"), houses, cfg, pool, episodes, frames,
                           per_episode, min(args.plots, frames["xy"].shape[1]), indices=indices)
-    print(f"wrote {args.out}/results.json ({seconds:.1f} s on {jax.devices()[0].device_kind}: compile "
+    print(f"wrote {args.out}/results.json ({seconds:.1f} s on {device}: compile "
           f"{timings['compile_s']:.1f} s, play {timings['play_s']:.1f} s, {timings['episodes_per_s']:.1f} episodes/s, "
           f"{timings['agent_steps_per_s']:.0f} agent steps/s)")
     return 0
