@@ -114,7 +114,7 @@ def test_config_validation_names_the_field():
                          ("env.area_cell", 0.12), ("model.resnet", "vgg"), ("model.dtype", "float16"),
                          ("ecl.rv_frame", "previous"), ("ecl.coverage_reward", -1.0),
                          ("env.texture_cell", -0.5), ("env.texture_contrast", 2.0), ("aug.hue", 0.7),
-                         ("model.conv", "cudnn"), ("env.render_mode", "fast")]:
+                         ("model.conv", "cudnn"), ("env.render_mode", "fast"), ("env.room_floors", "yes")]:
         with pytest.raises(ValueError, match=field.replace(".", r"\.")):
             validate(override_config(tiny_config(), {field: value}))
     with pytest.raises(ValueError, match=r"ecl\.tau_v=-1\.0"):     # before any scene is built

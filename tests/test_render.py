@@ -16,7 +16,7 @@ from ecl_jax.render.reference import geom_distance, make_mjx_ray_renderer, mj_ra
 from ecl_jax.scenes import navigation
 from ecl_jax.scenes.classes import class_id
 from ecl_jax.scenes.config import HouseConfig
-from ecl_jax.scenes.generator import generate_house
+from ecl_jax.scenes.generator import generate_house, with_room_floors
 from ecl_jax.scenes.house import GeomBuilder, House, quat_mul, yaw_quat
 from ecl_jax.scenes.mjcf import compile_house, labels_from_model, layout_of
 from ecl_jax.scenes.pool import geometry_from_models
@@ -145,6 +145,23 @@ def test_matches_mj_ray_in_generated_houses(houses, house_frames):
     assert stats["max_err"] < 1e-3
     assert stats["bad"] <= 1e-3 * stats["pixels"], stats
     assert {PLANE, BOX, CYLINDER} <= stats["types"], stats["types"]
+
+
+def test_room_floors_match_mj_ray():
+    """A house whose rooms have floors of their own (bounded planes side by side): the same
+    pixels as mj_ray, and the frames see more than one room's floor."""
+    cfg = HouseConfig()
+    house = with_room_floors(generate_house(SEEDS[1], cfg))
+    scene = Scene(house, layout_of(house), _poses(house, cfg, 8, SEEDS[1]))
+    render = jax.jit(jax.vmap(make_renderer(COMPARE, scene.geometry.geom_type), in_axes=(None, 0)))
+    frames = jax.tree.map(np.asarray, render(scene.geometry, jnp.asarray(scene.poses)))
+    stats = {"bad": 0, "pixels": 0, "max_err": 0.0, "types": set()}
+    for b in range(len(scene.poses)):
+        _compare_to_mj_ray(scene, COMPARE, scene.poses[b], frames.depth[b], frames.geom[b], stats)
+    assert stats["max_err"] < 1e-3
+    assert stats["bad"] <= 1e-3 * stats["pixels"], stats
+    floors = np.nonzero((house.geom_type == PLANE) & (house.geom_class == class_id("floor")))[0]
+    assert len(np.intersect1d(np.unique(frames.geom), floors)) >= 2
 
 
 @pytest.fixture(scope="module")

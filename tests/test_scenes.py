@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
 
@@ -17,11 +18,11 @@ from ecl_jax.scenes import classes
 from ecl_jax.scenes.classes import GOAL_CATEGORIES, class_id
 from ecl_jax.scenes.config import HouseConfig
 from ecl_jax.scenes.furniture import TEMPLATES
-from ecl_jax.scenes.generator import generate_house
+from ecl_jax.scenes.generator import generate_house, with_room_floors
 from ecl_jax.scenes.house import GEOM_TYPES, quat_to_mat
 from ecl_jax.scenes.io import load_pool, load_scenes, save_scenes
 from ecl_jax.scenes.mjcf import compile_house, house_to_mjcf, labels_from_model, layout_of
-from ecl_jax.scenes.navigation import local_half_extents, navigation_ground_truth, room_masks
+from ecl_jax.scenes.navigation import free_cells, local_half_extents, navigation_ground_truth, room_masks
 from ecl_jax.scenes.pool import make_pool
 from ecl_jax.scenes.splits import scene_seeds
 
@@ -126,6 +127,36 @@ def _obb_overlap(a, b, tol=1e-4):
         if abs(d @ axis) > reach - tol:
             return False
     return True
+
+
+def test_room_floors_give_each_room_its_own_floor(houses):
+    """with_room_floors: one plane per room, in its own colour, tiling the old floor; nothing
+    else changes, not even where the agent can stand."""
+    house = houses[3]
+    rooms = with_room_floors(house)
+    is_floor = lambda h: (h.geom_type == GEOM_TYPES["plane"]) & (h.geom_class == class_id("floor"))
+    planes = np.nonzero(is_floor(rooms))[0]
+    assert planes.size == len(house.rooms) >= 2
+    for name in ("geom_type", "geom_size", "geom_pos", "geom_quat", "geom_rgba", "geom_class", "geom_instance"):
+        np.testing.assert_array_equal(getattr(rooms, name)[~is_floor(rooms)], getattr(house, name)[~is_floor(house)])
+    colours = rooms.geom_rgba[planes]
+    assert len({tuple(c) for c in colours}) == planes.size
+    # Every point of the old floor (a grid of 2 cm, off the wall lines) lies on exactly one room's
+    # plane, and each room's centre on its own.
+    (old,) = np.nonzero(is_floor(house))[0]
+    lo, hi = house.geom_pos[old, :2] - house.geom_size[old, :2], house.geom_pos[old, :2] + house.geom_size[old, :2]
+    x, y = np.meshgrid(np.arange(lo[0] + 0.013, hi[0], 0.02), np.arange(lo[1] + 0.013, hi[1], 0.02))
+    inside = lambda g, px, py: ((np.abs(px - rooms.geom_pos[g, 0]) <= rooms.geom_size[g, 0])
+                                & (np.abs(py - rooms.geom_pos[g, 1]) <= rooms.geom_size[g, 1]))
+    np.testing.assert_array_equal(sum(inside(g, x, y).astype(int) for g in planes), 1)
+    for room, g in zip(house.rooms, planes):
+        assert inside(g, 0.5 * (room.xmin + room.xmax), 0.5 * (room.ymin + room.ymax))
+    np.testing.assert_array_equal(free_cells(rooms, CFG), free_cells(house, CFG))
+    assert with_room_floors(house) == rooms                          # a pure function of the house
+    with pytest.raises(ValueError, match="0 rooms and 1 floor planes"):
+        with_room_floors(dataclasses.replace(house, rooms=[]))
+    with pytest.raises(ValueError, match=f"{len(house.rooms)} rooms and {planes.size} floor planes"):
+        with_room_floors(rooms)                                       # not twice
 
 
 def test_no_object_intersects_a_wall_or_another_object(houses):

@@ -199,6 +199,7 @@ def build_env(cfg, progress: bool = False) -> ExplorationEnv:
     from ecl_jax.render import RenderConfig
     from ecl_jax.scenes.build import generate_split
     from ecl_jax.scenes.config import HouseConfig
+    from ecl_jax.scenes.generator import with_room_floors
     from ecl_jax.scenes.pool import make_pool
     from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
     from ecl_jax.sim.episodes import generate_episodes
@@ -210,6 +211,8 @@ def build_env(cfg, progress: bool = False) -> ExplorationEnv:
     house_cfg = HouseConfig(min_rooms=min(2, e.max_rooms), max_rooms=e.max_rooms)
     houses, nav, _ = generate_split(e.split, e.num_scenes, base_seed=e.scene_seed, cfg=house_cfg,
                                     progress=progress)
+    if e.room_floors:
+        houses = [with_room_floors(house) for house in houses]      # planes: the navigation is the same
     pool = make_pool(houses, house_cfg, navigation=nav)
     episodes = generate_episodes(pool.navigation, e.num_episodes, seed=e.episode_seed,
                                  pool_fingerprint=pool.fingerprint)

@@ -19,7 +19,7 @@ import numpy as np
 from ecl_jax.scenes import furniture
 from ecl_jax.scenes.classes import class_id
 from ecl_jax.scenes.config import HouseConfig
-from ecl_jax.scenes.house import Door, GeomBuilder, House, ObjectInstance, Room
+from ecl_jax.scenes.house import GEOM_TYPES, Door, GeomBuilder, House, ObjectInstance, Room
 
 _MAX_PLAN_TRIES = 200
 _DOOR_END_CLEARANCE = 0.25  # metres between a door and the perpendicular wall
@@ -417,3 +417,35 @@ def generate_house(seed: int, config: "HouseConfig | None" = None) -> House:
         placed.pop()
         house = assemble(placed)
     return house
+
+
+def with_room_floors(house: House) -> House:
+    """``house`` with its one floor plane replaced by one bounded plane per room, each in its
+    own colour (as rooms of real houses differ in flooring); not used by the default scenes.
+
+    Each room's plane covers its rectangle between wall centre lines, and reaches out to the
+    old plane's edge on the sides that lie on the outer walls. The colours come from their own
+    stream of ``house.seed``, so the rest of the house is unchanged; the navigation ground
+    truth too (planes never block). Raises ``ValueError`` for a house without rooms or without
+    exactly one floor plane (imported scenes).
+    """
+    floor = np.nonzero((house.geom_type == GEOM_TYPES["plane"]) & (house.geom_class == class_id("floor")))[0]
+    if not house.rooms or floor.size != 1:
+        raise ValueError(f"with_room_floors needs a generated house (rooms and one floor plane); this one has "
+                         f"{len(house.rooms)} rooms and {floor.size} floor planes")
+    (index,) = floor
+    (cx, cy, _), (hx, hy, _) = house.geom_pos[index], house.geom_size[index]
+    xmin, ymin, xmax, ymax = house.bounds
+    rng = np.random.default_rng([int(house.seed), 0xEC1, 1])
+    builder = GeomBuilder()
+    for room in house.rooms:
+        x0 = cx - hx if abs(room.xmin - xmin) < 1e-6 else room.xmin
+        x1 = cx + hx if abs(room.xmax - xmax) < 1e-6 else room.xmax
+        y0 = cy - hy if abs(room.ymin - ymin) < 1e-6 else room.ymin
+        y1 = cy + hy if abs(room.ymax - ymax) < 1e-6 else room.ymax
+        builder.add("plane", (0.5 * (x1 - x0), 0.5 * (y1 - y0), house.geom_size[index, 2]),
+                    (0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.0), class_id("floor"), 0, furniture.instance_color(rng))
+    planes = builder.build()
+    arrays = {name: np.concatenate([values[:index], planes[name], values[index + 1:]])
+              for name in planes for values in (getattr(house, name),)}
+    return dataclasses.replace(house, **arrays)
