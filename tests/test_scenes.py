@@ -141,8 +141,8 @@ def test_room_floors_give_each_room_its_own_floor(houses):
         np.testing.assert_array_equal(getattr(rooms, name)[~is_floor(rooms)], getattr(house, name)[~is_floor(house)])
     colours = rooms.geom_rgba[planes]
     assert len({tuple(c) for c in colours}) == planes.size
-    # Every point of the old floor (a grid of 2 cm, off the wall lines) lies on exactly one room's
-    # plane, and each room's centre on its own.
+    # Every point of the old floor (on a 2 cm grid) lies on exactly one room's plane, and each
+    # room's centre on its own.
     (old,) = np.nonzero(is_floor(house))[0]
     lo, hi = house.geom_pos[old, :2] - house.geom_size[old, :2], house.geom_pos[old, :2] + house.geom_size[old, :2]
     x, y = np.meshgrid(np.arange(lo[0] + 0.013, hi[0], 0.02), np.arange(lo[1] + 0.013, hi[1], 0.02))

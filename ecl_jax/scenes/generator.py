@@ -445,7 +445,6 @@ def with_room_floors(house: House) -> House:
         y1 = cy + hy if abs(room.ymax - ymax) < 1e-6 else room.ymax
         builder.add("plane", (0.5 * (x1 - x0), 0.5 * (y1 - y0), house.geom_size[index, 2]),
                     (0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.0), class_id("floor"), 0, furniture.instance_color(rng))
-    planes = builder.build()
-    arrays = {name: np.concatenate([values[:index], planes[name], values[index + 1:]])
-              for name in planes for values in (getattr(house, name),)}
+    arrays = {name: np.concatenate([getattr(house, name)[:index], planes, getattr(house, name)[index + 1:]])
+              for name, planes in builder.build().items()}
     return dataclasses.replace(house, **arrays)
