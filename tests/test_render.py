@@ -137,14 +137,22 @@ def _compare_to_mj_ray(scene: Scene, camera: Camera, pose, depth, geom, stats):
     stats["types"] |= {int(scene.model.geom_type[g]) for g in np.unique(ref_g[ref_g >= 0])}
 
 
-def test_matches_mj_ray_in_generated_houses(houses, house_frames):
-    _, _, idx, poses, frames = house_frames
+def _assert_matches_mj_ray(scenes, camera: Camera, poses, depth, geom) -> set:
+    """Frame b (z-depth ``depth[b]``, geom ids ``geom[b]``) of ``scenes[b]`` at ``poses[b]`` against
+    mj_ray: depth within 1 mm where both hit the same geom, at most 0.1% of pixels on another geom
+    (ties apart). Returns the geom types mj_ray saw."""
     stats = {"bad": 0, "pixels": 0, "max_err": 0.0, "types": set()}
-    for b in range(len(poses)):
-        _compare_to_mj_ray(houses[idx[b]], COMPARE, poses[b], frames.depth[b], frames.geom[b], stats)
+    for b, scene in enumerate(scenes):
+        _compare_to_mj_ray(scene, camera, poses[b], depth[b], geom[b], stats)
     assert stats["max_err"] < 1e-3
     assert stats["bad"] <= 1e-3 * stats["pixels"], stats
-    assert {PLANE, BOX, CYLINDER} <= stats["types"], stats["types"]
+    return stats["types"]
+
+
+def test_matches_mj_ray_in_generated_houses(houses, house_frames):
+    _, _, idx, poses, frames = house_frames
+    types = _assert_matches_mj_ray([houses[i] for i in idx], COMPARE, poses, frames.depth, frames.geom)
+    assert {PLANE, BOX, CYLINDER} <= types, types
 
 
 def test_room_floors_match_mj_ray():
@@ -155,11 +163,7 @@ def test_room_floors_match_mj_ray():
     scene = Scene(house, layout_of(house), _poses(house, cfg, 8, SEEDS[1]))
     render = jax.jit(jax.vmap(make_renderer(COMPARE, scene.geometry.geom_type), in_axes=(None, 0)))
     frames = jax.tree.map(np.asarray, render(scene.geometry, jnp.asarray(scene.poses)))
-    stats = {"bad": 0, "pixels": 0, "max_err": 0.0, "types": set()}
-    for b in range(len(scene.poses)):
-        _compare_to_mj_ray(scene, COMPARE, scene.poses[b], frames.depth[b], frames.geom[b], stats)
-    assert stats["max_err"] < 1e-3
-    assert stats["bad"] <= 1e-3 * stats["pixels"], stats
+    _assert_matches_mj_ray([scene] * len(scene.poses), COMPARE, scene.poses, frames.depth, frames.geom)
     floors = np.nonzero((house.geom_type == PLANE) & (house.geom_class == class_id("floor")))[0]
     assert len(np.intersect1d(np.unique(frames.geom), floors)) >= 2
 
@@ -173,13 +177,9 @@ def zoo_frames(zoo):
 
 def test_matches_mj_ray_for_every_geom_type(zoo, zoo_frames):
     camera, frames = zoo_frames
-    stats = {"bad": 0, "pixels": 0, "max_err": 0.0, "types": set()}
     z_depth = frames.depth / camera.ray_lengths()  # raw_distance camera: back to z-depth
-    for b in range(len(zoo.poses)):
-        _compare_to_mj_ray(zoo, camera, zoo.poses[b], z_depth[b], frames.geom[b], stats)
-    assert stats["max_err"] < 1e-3
-    assert stats["bad"] <= 1e-3 * stats["pixels"], stats
-    assert stats["types"] == {PLANE, BOX, CYLINDER, CAPSULE, ELLIPSOID, SPHERE}
+    types = _assert_matches_mj_ray([zoo] * len(zoo.poses), camera, zoo.poses, z_depth, frames.geom)
+    assert types == {PLANE, BOX, CYLINDER, CAPSULE, ELLIPSOID, SPHERE}
 
 
 def test_matches_mjx_ray_without_cylinders(houses, house_frames):
