@@ -10,6 +10,10 @@
 # EVAL_POLICIES (default walk,bounce; empty: the learned policy only) picks the scripted ones,
 # EVAL_PARALLEL=1 scores the variants side by side, and EVAL_ONLY=1 skips the training and
 # scores the checkpoints an earlier call left in /tmp/sweep (a warm machine keeps them).
+# Each score saves its per-episode areas ($work/NAME.areas.json, in sweep.tar.gz); with
+# WALK_AREAS=<an --areas file of the walk from the same starts> the learned policy is paired
+# with that walk episode by episode without running it (the paper config's 64 starts:
+# docs/results/pretrain_paper_sweep/walk_areas_64.json).
 # PARAMS_BACK=1 also brings each variant's params and config back (rl.checkpoint.export_params,
 # about 21 MB at the paper config, split into $OUT/NAME_params.tar.gz.part-aa, -ab, ... of at
 # most 15 MiB, under the device tool's 16 MiB a file; two variants fit its 8 files and 64 MiB,
@@ -49,7 +53,8 @@ score() {  # the final policy of variant $1 against the scripted ones
   # The walk and the bouncer by default (spin and forward-0.8 never lead), a small by-move
   # table: 64 episodes of 500 steps of both take about 200 s on an H100.
   timeout "${EVAL_TIMEOUT:-240}" "${PY:-python3}" experiments/rv_by_action.py --checkpoint="$(run_dir "$1")" \
-    --rollouts=32 --frames=256 --episodes="$EVAL_EPISODES" --policies="${EVAL_POLICIES-walk,bounce}" 2>&1 \
+    --rollouts=32 --frames=256 --episodes="$EVAL_EPISODES" --policies="${EVAL_POLICIES-walk,bounce}" \
+    --areas="$work/$1.areas.json" ${WALK_AREAS:+--walk-areas="$WALK_AREAS"} 2>&1 \
     | grep -v -e 'Failed to import' > "$work/$1.eval.log"
 }
 if [ -n "${EVAL_EPISODES:-}" ]; then

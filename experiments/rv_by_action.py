@@ -24,15 +24,20 @@ If the learned policy out-scores the best explorer while seeing less floor, R_Ex
 is not coverage; if it scores lower, PPO has not found the better behaviour. With ``walk``
 among the policies (scored first), the last column is each policy's area minus the walk's,
 episode by episode from the same starts, with its standard error: whether a lead is more than
-noise.
+noise. ``--areas=FILE`` saves every scored policy's per-episode areas (JSON, with what fixes the
+starts), and ``--walk-areas=FILE`` pairs the policies against a walk saved so, instead of
+running it again: score the walk once (on the CPU, say), then only the learned policy on the GPU.
 
     python experiments/rv_by_action.py --checkpoint=runs/ecl/e2cl --rollouts=32 --episodes=64
+    python experiments/rv_by_action.py --checkpoint=runs/ecl/e2cl --rollouts= --episodes=64 \
+        --policies= --walk-areas=walk_areas.json     # the walk of an earlier --areas=walk_areas.json
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import json
 import os
 import sys
 
@@ -190,6 +195,11 @@ def main(argv=None) -> int:
     parser.add_argument("--checkpoint", default=None,
                         help="a run directory (<workdir>/<run>): its latest checkpoint's pi_theta is scored "
                              "as policy 'learned' and its F_theta computes R_V (instead of --encoders)")
+    parser.add_argument("--areas", default=None,
+                        help="JSON file to write: each scored policy's area per episode (m^2) and the starts")
+    parser.add_argument("--walk-areas", default=None,
+                        help="a JSON file of --areas holding the walk from the same starts: the paired "
+                             "column uses it (when walk is not among --policies)")
     args, rest = parser.parse_known_args(argv)
     lengths = [x.strip() for x in args.rollouts.split(",") if x.strip()]
     if not all(x.isdigit() and int(x) >= 1 for x in lengths):
@@ -213,6 +223,8 @@ def main(argv=None) -> int:
         base = override_config(base, {"env.height": 64, "env.width": 64, "env.num_scenes": 5,
                                       "env.num_episodes": 256})
     base = override_config(base, rest)
+    starts = _starts(base, args)
+    saved_walk = _read_walk_areas(args.walk_areas, starts) if args.walk_areas else None
     env = build_env(base)
     network = make_network(base, (base.env.height, base.env.width))
     print(f"# {base.env.height}x{base.env.width}, {base.env.num_scenes} scenes, F_theta "
@@ -242,7 +254,8 @@ def main(argv=None) -> int:
         print("| policy | area per episode (m^2) | R_V | alpha R_A | R_Exp | forward share "
               "| collisions per episode | area s.e. | area - walk's, same starts (m^2) |")
         print("|---|---|---|---|---|---|---|---|---|")
-        walk_area = None
+        walk_area = None if "walk" in policies else saved_walk
+        areas = {}
         g = base.ecl.rv_group_envs
         act_fn = _act_fn(network) if args.checkpoint else None
         reward_fn = policy_reward_fn(base, network)
@@ -252,13 +265,52 @@ def main(argv=None) -> int:
                                        args.seed, *((act_fn, params) if policy == "learned" else ()))
             r = score_policy(base, reward_fn, params, episode)
             area = r["area_per_episode"]
+            areas[policy] = [float(a) for a in area]
             if policy == "walk":
                 walk_area = area
             paired = "" if walk_area is None or policy == "walk" else _mean_and_se(area - walk_area)
             print(f"| {policy} | {r['area']:.2f} | {r['rv']:.3f} | {r['ra']:.3f} | "
                   f"{np.nansum([r['rv'], r['ra']]):.3f} | {r['forward']:.2f} | "
                   f"{r['collisions']:.1f} | {_se(area):.2f} | {paired} |", flush=True)
+        if args.areas:
+            with open(args.areas, "w", encoding="utf-8") as f:
+                json.dump({"starts": starts, "area_per_episode": areas}, f, indent=1)
     return 0
+
+
+# Env fields that change only how the frames look: a walk's path and area do not depend on them.
+APPEARANCE_ONLY = ("render_mode", "room_floors", "texture_cell", "texture_contrast")
+
+
+def _starts(cfg, args) -> dict:
+    """What fixes the episodes' starts and the scripted policies' paths: the env config (less
+    :data:`APPEARANCE_ONLY`), the seed and the number of episodes, as :func:`scripted_episode`
+    runs them."""
+    g = cfg.ecl.rv_group_envs
+    env = {k: v for k, v in cfg.env.to_dict().items() if k not in APPEARANCE_ONLY}
+    return json.loads(json.dumps({"seed": args.seed, "episodes": -(-args.episodes // g) * g, "env": env}))
+
+
+def _read_walk_areas(path: str, starts: dict) -> np.ndarray:
+    """The walk's per-episode areas ``[episodes]`` saved by ``--areas`` in ``path``; a
+    ValueError unless they come from the same ``starts``."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            saved = json.load(f)
+        walk = saved["area_per_episode"]["walk"]
+        saved_starts = saved["starts"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"--walk-areas={path!r}: not an --areas file holding the walk ({e!r})") from None
+    theirs = {"seed": saved_starts.get("seed"), "episodes": saved_starts.get("episodes"),
+              **{f"env.{k}": v for k, v in saved_starts.get("env", {}).items()}}
+    ours = {"seed": starts["seed"], "episodes": starts["episodes"],
+            **{f"env.{k}": v for k, v in starts["env"].items()}}
+    differ = [f"{k}={theirs.get(k)!r} there, {ours.get(k)!r} here" for k in sorted(set(theirs) | set(ours))
+              if theirs.get(k) != ours.get(k)]
+    if differ:
+        raise ValueError(f"--walk-areas={path!r}: its walk ran from other starts ({'; '.join(differ)}); "
+                         "the pairs need the same starts")
+    return np.asarray(walk, np.float64)
 
 
 def _se(x: np.ndarray) -> float:

@@ -117,7 +117,8 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     # The by-move table's walk (2 envs x 64 steps) is the scripted policies' episode (2 x the
     # 64-step episode): one compiled rollout serves both.
     for name, extra in (("initial", ["--policies="]),
-                        ("trained", [f"--encoders={encoders}", "--policies=walk,spin,bounce", "--episodes=2"])):
+                        ("trained", [f"--encoders={encoders}", "--policies=walk,spin,bounce", "--episodes=2",
+                                     f"--areas={tmp_path / 'walk_areas.json'}"])):
         assert rv_by_action.main(["--preset=tiny", "--frames=128", "--rollouts=64", *extra]) == 0
         out = capsys.readouterr().out.splitlines()
         row = [line for line in out if line.startswith("| 64 |")]
@@ -139,15 +140,28 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     assert forward == 0.0 and collisions == 0.0 and area > 0 and np.isfinite(r_exp), policy
     assert policy["bounce"][4] > 0.2 and policy["bounce"][0] > 0, policy
     assert abs(r_exp - (rv + ra)) < 2e-3, policy
+    saved = json.loads((tmp_path / "walk_areas.json").read_text())
+    assert sorted(saved["area_per_episode"]) == ["bounce", "spin", "walk"]
+    assert abs(np.mean(saved["area_per_episode"]["walk"]) - policy["walk"][0]) < 0.01, saved
     # The run's own pi_theta (latest checkpoint) is scored, also with no scripted policy.
-    # Without a by-move table (--rollouts=) only the policies' table is printed.
-    assert rv_by_action.main(["--preset=tiny", "--rollouts=", "--episodes=2",
-                              "--policies=", f"--checkpoint={tmp_path / 'e2cl'}"]) == 0
+    # Without a by-move table (--rollouts=) only the policies' table is printed. Paired against
+    # the walk saved above (the checkpoint's config is this one: the same starts).
+    walk_areas = f"--walk-areas={tmp_path / 'walk_areas.json'}"
+    assert rv_by_action.main(["--preset=tiny", "--rollouts=", "--episodes=2", "--policies=", walk_areas,
+                              f"--checkpoint={tmp_path / 'e2cl'}", f"--areas={tmp_path / 'learned.json'}"]) == 0
     out = capsys.readouterr().out.splitlines()
     learned = [line for line in out if line.startswith("| learned |")]
     assert not [line for line in out if line.startswith(("| walk |", "| T |", "| 64 |"))], out
     area, rv, ra, r_exp, forward, collisions = (float(v) for v in learned[0].split("|")[2:8])
     assert area > 0 and np.isfinite(r_exp) and 0 <= forward <= 1 and collisions >= 0, learned
+    diff, se = (float(v) for v in learned[0].split("|")[-2].split("±"))
+    assert abs(diff - (area - policy["walk"][0])) < 0.02 and se >= 0, learned
+    assert list(json.loads((tmp_path / "learned.json").read_text())["area_per_episode"]) == ["learned"]
+    # A saved walk pairs only with the same starts, and only a file that holds a walk.
+    with pytest.raises(ValueError, match="seed=0 there, 1 here"):
+        rv_by_action.main(["--preset=tiny", "--seed=1", "--rollouts=", "--policies=", walk_areas])
+    with pytest.raises(ValueError, match="holding the walk"):
+        rv_by_action.main(["--preset=tiny", "--rollouts=", f"--walk-areas={tmp_path / 'learned.json'}"])
     # A run trained on neither R_V nor R_A (coverage only, or the random walk) is still
     # scored on the paper's R_Exp under its F_theta.
     from ecl_jax.pretrain import make_network
