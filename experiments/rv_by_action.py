@@ -294,17 +294,17 @@ def _starts(cfg, args) -> dict:
 def _read_walk_areas(path: str, starts: dict) -> np.ndarray:
     """The walk's per-episode areas ``[episodes]`` saved by ``--areas`` in ``path``; a
     ValueError unless they come from the same ``starts``."""
+    def fields(s: dict) -> dict:    # {"seed": .., "episodes": .., "env.height": .., ...}
+        return {"seed": s["seed"], "episodes": s["episodes"], **{f"env.{k}": v for k, v in s["env"].items()}}
+
     try:
         with open(path, encoding="utf-8") as f:
             saved = json.load(f)
         walk = saved["area_per_episode"]["walk"]
-        saved_starts = saved["starts"]
-    except (OSError, ValueError, KeyError, TypeError) as e:
+        theirs = fields(saved["starts"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise ValueError(f"--walk-areas={path!r}: not an --areas file holding the walk ({e!r})") from None
-    theirs = {"seed": saved_starts.get("seed"), "episodes": saved_starts.get("episodes"),
-              **{f"env.{k}": v for k, v in saved_starts.get("env", {}).items()}}
-    ours = {"seed": starts["seed"], "episodes": starts["episodes"],
-            **{f"env.{k}": v for k, v in starts["env"].items()}}
+    ours = fields(starts)
     differ = [f"{k}={theirs.get(k)!r} there, {ours.get(k)!r} here" for k in sorted(set(theirs) | set(ours))
               if theirs.get(k) != ours.get(k)]
     if differ:
