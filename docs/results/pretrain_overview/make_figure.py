@@ -60,6 +60,7 @@ PAPER = (
     ("T = 128 own groups, tau_v 0.02", "pretrain_paper_sweep/t128tau02", 20.96, PAPER_REWARD),
     ("whole episodes, tau_v 0.02", "pretrain_paper_sweep/wep02", 21.41, PAPER_REWARD),
     ("whole episodes, tau_v 0.02, 16 envs", "pretrain_paper_sweep/wep16", "log", PAPER_REWARD),
+    ("the same, seed 1", "pretrain_paper_sweep/wep16_s1", "log", PAPER_REWARD),
     ("E2-CL + coverage (c = 10), seed 0", "pretrain_coverage_paper/cov10", "log", COVERAGE),
     ("E2-CL + coverage (c = 10), seed 1", "pretrain_coverage_paper/cov10_s1", "log", COVERAGE),
     ("E2-CL + coverage (c = 10), seed 2", "pretrain_coverage_paper/cov10_s2", "log", COVERAGE),
