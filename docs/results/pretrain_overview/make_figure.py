@@ -41,6 +41,8 @@ SMALL = (
      [f"pretrain_room_floors/flat_s{s}" for s in range(8)], PAPER_REWARD),
     ("the best variant,\na floor colour per room", [f"pretrain_room_floors/rf_s{s}" for s in range(8)],
      PAPER_REWARD),
+    ("the best variant,\nEq. 1's denominator as printed", [f"pretrain_rv_literal/best_s{s}" for s in range(4)],
+     PAPER_REWARD),
     ("E2-CL + coverage (c = 20),\n160 updates", ["pretrain_coverage/cov20_160", "pretrain_coverage/cov20_160_s1"],
      COVERAGE),
     ("coverage only, 40 updates", ["pretrain_coverage/covonly", "pretrain_coverage/covonly_s1"], COVERAGE),
