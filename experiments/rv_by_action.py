@@ -256,12 +256,11 @@ def main(argv=None) -> int:
         print("|---|---|---|---|---|---|---|---|---|")
         walk_area = None if "walk" in policies else saved_walk
         areas = {}
-        g = base.ecl.rv_group_envs
         act_fn = _act_fn(network) if args.checkpoint else None
         reward_fn = policy_reward_fn(base, network)
         walk_first = sorted(policies, key=lambda name: name != "walk")     # the pairs' reference
         for policy in walk_first + (["learned"] if args.checkpoint else []):
-            episode = scripted_episode(env, policy, -(-args.episodes // g) * g, base.env.max_steps,
+            episode = scripted_episode(env, policy, starts["episodes"], base.env.max_steps,
                                        args.seed, *((act_fn, params) if policy == "learned" else ()))
             r = score_policy(base, reward_fn, params, episode)
             area = r["area_per_episode"]
@@ -286,8 +285,9 @@ def _starts(cfg, args) -> dict:
     """What fixes the episodes' starts and the scripted policies' paths: the env config (less
     :data:`APPEARANCE_ONLY`), the seed and the number of episodes, as :func:`scripted_episode`
     runs them."""
-    g = cfg.ecl.rv_group_envs
+    g = cfg.ecl.rv_group_envs      # whole R_V groups: the episode count rounds up to a multiple
     env = {k: v for k, v in cfg.env.to_dict().items() if k not in APPEARANCE_ONLY}
+    # Through JSON once, so that tuples compare equal to the lists a saved file gives back.
     return json.loads(json.dumps({"seed": args.seed, "episodes": -(-args.episodes // g) * g, "env": env}))
 
 

@@ -12,7 +12,6 @@ the walk run's (22.00 m^2) from each run's metrics.jsonl, and the final policy f
 from __future__ import annotations
 
 import os
-import sys
 
 import matplotlib
 
@@ -20,10 +19,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ecl_jax.pretrain.report import episode_area, load_metrics  # noqa: E402
+
 ROOT = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.dirname(ROOT)
-sys.path.insert(0, os.path.dirname(os.path.dirname(RESULTS)))
-from ecl_jax.pretrain.report import episode_area, load_metrics  # noqa: E402
 
 WALK_SMALL, BOUNCE_SMALL = 16.03, 17.62  # m^2, the small preset's 32 starts
 WALK_PAPER_TRAIN, WALK_PAPER_FINAL, BOUNCE_PAPER_FINAL = 22.00, 21.23, 26.37  # m^2
