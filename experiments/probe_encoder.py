@@ -85,6 +85,9 @@ def main(argv=None) -> int:
     sizes = {name: (c.env.height, c.env.width) for (name, _), c in zip(encoders, configs)}
     if len(set(sizes.values())) > 1:
         parser.error(f"--encoders: trained on different frame sizes {sizes}; probe one size at a time")
+    inputs = {name: "RGB-D" if c.env.rgbd else "RGB" for (name, _), c in zip(encoders, configs)}
+    if len(set(inputs.values())) > 1:
+        parser.error(f"--encoders: trained on different inputs {inputs}; probe one input at a time")
     cfg = configs[0]
     test_cfg = ml_collections.ConfigDict(cfg.to_dict())
     test_cfg.env.split, test_cfg.env.num_scenes = "test", args.eval_scenes

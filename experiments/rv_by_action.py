@@ -45,15 +45,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ecl_jax.pretrain.network import encoder_input, split_encoder_input
 from ecl_jax.pretrain.scripted import POLICIES
 
 
 def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act_fn=None, params=None):
     """One full episode (``steps = env.max_steps`` steps, from a fresh reset) of a scripted policy
     (:mod:`ecl_jax.pretrain.scripted`: ``walk``, ``spin``, ``forward``, ``bounce``). Returns
-    ``[T, B]`` rgb, aug_seed, action, pose (the frame *after* each action: ``obs[t]`` is
-    produced by ``action[t]``), explored-area gain (m^2), a collided flag and done.
-    ``policy="learned"`` samples from ``act_fn(params, rgb [B, H, W, 3], key) -> action [B]``
+    ``[T, B]`` frames (F_theta's input: RGB, or RGB-D with ``env.rgbd``), aug_seed, action,
+    pose (the frame *after* each action: ``obs[t]`` is produced by ``action[t]``),
+    explored-area gain (m^2), a collided flag and done.
+    ``policy="learned"`` samples from ``act_fn(params, frames [B, H, W, C], key) -> action [B]``
     (:func:`_act_fn`). The scripted policies of one ``(env, num_envs, steps)`` share one
     compiled rollout, and the learned policy one per ``act_fn``, whatever its ``params``."""
     from ecl_jax.pretrain.scripted import POLICIES, check_policy
@@ -83,7 +85,7 @@ def _episode_fn(env, num_envs: int, steps: int, act_fn=None):
         def step(carry, k):
             state, turns, action, collided = scripted_step(env, policy, *carry, k, act)
             obs = state.obs
-            return (state, turns), (obs["rgb"], obs["aug_seed"], action, obs["pose"],
+            return (state, turns), (encoder_input(obs), obs["aug_seed"], action, obs["pose"],
                                     state.metrics["explored_area"], collided, state.done)
 
         _, out = jax.lax.scan(step, (state, turns), jax.random.split(k_act, steps))
@@ -113,7 +115,7 @@ def score_policy(cfg, reward_fn, params, episode) -> dict:
     from ecl_jax.rl.ppo import Transition
     from ecl_jax.sim.motion import MOVE_FORWARD
 
-    rgb, seeds, action, _, gain, collided, _ = episode
+    frames, seeds, action, _, gain, collided, _ = episode
     t = int(cfg.ppo.rollout_length)
     chunks = action.shape[0] // t
     if chunks < 1:
@@ -123,7 +125,7 @@ def score_policy(cfg, reward_fn, params, episode) -> dict:
         x = x[:chunks * t].reshape((chunks, t) + x.shape[1:])
         return jnp.swapaxes(x, 0, 1).reshape((t, chunks * x.shape[2]) + x.shape[3:])
 
-    rollout = Transition(obs={"rgb": rollouts(rgb), "aug_seed": rollouts(seeds)},
+    rollout = Transition(obs=split_encoder_input(rollouts(frames)) | {"aug_seed": rollouts(seeds)},
                          action=rollouts(action), log_prob=None, value=None, reward=None, done=None,
                          truncation=None, action_mask=None,
                          reset=jnp.zeros((t, chunks * action.shape[1]), bool), aux=None)
@@ -146,13 +148,13 @@ def per_frame_rv_fn(cfg, network):
                             use_ra=False)
 
 
-def rv_by_move(rv_fn, params, rgb, seeds, action, pose, done) -> dict:
+def rv_by_move(rv_fn, params, frames, seeds, action, pose, done) -> dict:
     """Mean R_V (``rv_fn`` from :func:`per_frame_rv_fn`) of the frames each kind of move
     produced, and how many there were."""
     from ecl_jax.rl.ppo import Transition
     from ecl_jax.sim.motion import MOVE_FORWARD
 
-    rollout = Transition(obs={"rgb": rgb, "aug_seed": seeds}, action=action, log_prob=None, value=None,
+    rollout = Transition(obs=split_encoder_input(frames) | {"aug_seed": seeds}, action=action, log_prob=None, value=None,
                          reward=None, done=None, truncation=None, action_mask=None,
                          reset=jnp.zeros(action.shape, bool), aux=None)
     rv = np.asarray(rv_fn(params, rollout)["rv"])                     # [T, B]
@@ -166,14 +168,14 @@ def rv_by_move(rv_fn, params, rgb, seeds, action, pose, done) -> dict:
             for name, m in kinds.items()}
 
 
-def confusable_share(cfg, network, params, rgb, seeds) -> float:
+def confusable_share(cfg, network, params, frames, seeds) -> float:
     """How weak R_V's signal is: the share of the other frames of an R_V group whose second
     view lies closer to a frame's first view than that frame's own second view (0: every frame
     recognises itself through the augmentations; near 0.5: R_V is mostly augmentation noise)."""
     from ecl_jax.pretrain.augment import AugmentConfig
     from ecl_jax.pretrain.objectives import group_frames, make_views_fn
 
-    z1, z2 = jax.jit(make_views_fn(network, AugmentConfig.from_config(cfg.aug)))(params, rgb, seeds)
+    z1, z2 = jax.jit(make_views_fn(network, AugmentConfig.from_config(cfg.aug)))(params, frames, seeds)
     z1, z2 = (np.asarray(group_frames(z, cfg.ecl.rv_group_envs)) for z in (z1, z2))
     s = np.einsum("gnd,gmd->gnm", z1, z2)                                  # [groups, N, N]
     own = np.diagonal(s, axis1=1, axis2=2)[..., None]
@@ -242,10 +244,10 @@ def main(argv=None) -> int:
     rv_fn = per_frame_rv_fn(base, network)
     for t in lengths:
         num_envs = max(base.ecl.rv_group_envs, args.frames // t)
-        rgb, seeds, action, pose, _, _, done = scripted_episode(env, "walk", num_envs, t, args.seed)
-        res = rv_by_move(rv_fn, params, rgb, seeds, action, pose, done)
+        frames, seeds, action, pose, _, _, done = scripted_episode(env, "walk", num_envs, t, args.seed)
+        res = rv_by_move(rv_fn, params, frames, seeds, action, pose, done)
         vals = list(res.values())
-        confusable = confusable_share(base, network, params, rgb, seeds)
+        confusable = confusable_share(base, network, params, frames, seeds)
         print(f"| {t} | {base.ecl.rv_group_envs * t} | " + " | ".join(f"{v:.3f}" for v, _ in vals)
               + " | " + " / ".join(str(n) for _, n in vals) + f" | {confusable:.3f} |", flush=True)
     if policies or args.checkpoint:
@@ -278,7 +280,7 @@ def main(argv=None) -> int:
 
 
 # Env fields that change only how the frames look: a walk's path and area do not depend on them.
-APPEARANCE_ONLY = ("render_mode", "room_floors", "texture_cell", "texture_contrast")
+APPEARANCE_ONLY = ("render_mode", "rgbd", "room_floors", "texture_cell", "texture_contrast")
 
 
 def _starts(cfg, args) -> dict:
@@ -367,14 +369,15 @@ def _checkpoint_params(params, saved_state, run_dir: str):
 
 @functools.lru_cache(maxsize=None)
 def _act_fn(network):
-    """``act(params, rgb [B, H, W, 3], key) -> action [B]``: samples pi_theta, STOP masked, as
+    """``act(params, frames [B, H, W, C], key) -> action [B]``: samples pi_theta, STOP masked, as
     the trainer's rollouts do (one function per network, so its rollout compiles once)."""
     from ecl_jax.pretrain.env import ACTION_MASK
 
     mask = jnp.asarray(ACTION_MASK)
 
-    def act(params, rgb, key):
-        _, (logits, _, _) = network.apply(params, (), {"rgb": rgb}, jnp.zeros(rgb.shape[0], bool))
+    def act(params, frames, key):
+        _, (logits, _, _) = network.apply(params, (), split_encoder_input(frames),
+                                          jnp.zeros(frames.shape[0], bool))
         return jax.random.categorical(key, jnp.where(mask, logits, -jnp.inf)).astype(jnp.int32)
 
     return act

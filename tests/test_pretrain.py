@@ -114,7 +114,8 @@ def test_config_validation_names_the_field():
                          ("env.area_cell", 0.12), ("model.resnet", "vgg"), ("model.dtype", "float16"),
                          ("ecl.rv_frame", "previous"), ("ecl.coverage_reward", -1.0),
                          ("env.texture_cell", -0.5), ("env.texture_contrast", 2.0), ("aug.hue", 0.7),
-                         ("model.conv", "cudnn"), ("env.render_mode", "fast"), ("env.room_floors", "yes")]:
+                         ("model.conv", "cudnn"), ("env.render_mode", "fast"), ("env.room_floors", "yes"),
+                         ("env.rgbd", 1)]:
         with pytest.raises(ValueError, match=field.replace(".", r"\.")):
             validate(override_config(tiny_config(), {field: value}))
     with pytest.raises(ValueError, match=r"ecl\.tau_v=-1\.0"):     # before any scene is built
@@ -153,6 +154,62 @@ def test_augment_identity_shapes_and_determinism():
     assert float(out.min()) >= 0.0 and float(out.max()) <= 1.0
     np.testing.assert_array_equal(out, jax.jit(augment_batch)(batch, keys))
     assert float(jnp.abs(out[0] - out[1]).mean()) > 1e-3     # different keys, different views
+
+
+def test_augment_crops_depth_with_the_image_and_colours_rgb_only():
+    """An RGB-D image (``env.rgbd``): its RGB gets exactly the RGB image's view, and its depth
+    the same crop with no colour step (the crop-only view of the depth copied to 3 channels)."""
+    k_img, k_depth, k_aug = jax.random.split(jax.random.key(3), 3)
+    rgb = jax.random.uniform(k_img, (12, 10, 3))
+    depth = jax.random.uniform(k_depth, (12, 10, 1))
+    cfg = AugmentConfig(jitter_prob=1.0, gray_prob=1.0)          # every colour step taken
+    crop_only = AugmentConfig(jitter_prob=0.0, gray_prob=0.0)
+    for key in jax.random.split(k_aug, 3):
+        view = augment(jnp.concatenate([rgb, depth], -1), key, cfg)
+        assert view.shape == (12, 10, 4)
+        np.testing.assert_allclose(view[..., :3], augment(rgb, key, cfg), atol=1e-6)
+        cropped = augment(jnp.repeat(depth, 3, -1), key, crop_only)
+        np.testing.assert_allclose(view[..., 3:], cropped[..., :1], atol=1e-6)
+        assert float(jnp.abs(view[..., 3:] - depth).mean()) > 1e-3     # it was cropped
+
+
+def test_rgbd_frames_reach_f_theta_the_policy_and_r_v():
+    """With a depth image in the observation F_theta's first convolution reads 4 channels,
+    and changing only the depth changes the policy's logits and R_V; one epoch of the full
+    step runs on RGB-D frames."""
+    from ecl_jax.pretrain.network import encoder_input, split_encoder_input
+
+    cfg = toy_config(**{"ecl.rv_frame": "current"})
+    net = make_network(cfg, (SIZE, SIZE))
+    ro = toy_rollout()
+    depth = jax.random.randint(jax.random.key(5), ro.obs["rgb"].shape[:-1] + (1,), 0, 256)
+    obs = ro.obs | {"depth": depth.astype(jnp.uint8)}
+    frames = encoder_input(obs)
+    assert frames.shape[-1] == 4
+    for name, x in split_encoder_input(frames).items():
+        np.testing.assert_array_equal(x, obs[name])
+    params = init_params(net, obs)
+    kernels = [x for path, x in jax.tree_util.tree_flatten_with_path(params["params"]["f_theta"])[0]
+               if x.ndim == 4]
+    assert kernels[0].shape[2] == 4                              # the stem sees RGB-D
+    other = obs | {"depth": (255 - obs["depth"]).astype(jnp.uint8)}
+    logits = lambda o: net.apply(params, (), jax.tree.map(lambda x: x[0], o), jnp.zeros(4, bool))[1][0]
+    assert float(jnp.abs(logits(obs) - logits(other)).max()) > 1e-4
+    reward_fn = make_intrinsic_reward_fn(cfg, net, axis_name=None)
+    rv = reward_fn(params, ro.replace(obs=obs))["rv"]
+    assert float(jnp.abs(rv - reward_fn(params, ro.replace(obs=other))["rv"]).max()) > 1e-4
+
+    class DepthStepEnv(StepEnv):
+        def _state(self, ps, action, done, reward_key):
+            state = super()._state(ps, action, done, reward_key)
+            depth = jnp.full((SIZE, SIZE, 1), 10 * ps["t"], jnp.uint8)
+            return state.replace(obs=state.obs | {"depth": depth})
+
+    trainer = Trainer(cfg, DepthStepEnv(), net, aux_loss_fn=make_aux_loss_fn(cfg, net),
+                      intrinsic_reward_fn=make_intrinsic_reward_fn(cfg, net))
+    _, metrics = jax.jit(trainer.epoch_fn())(trainer.init(jax.random.key(0)))
+    for key in ("reward/rv", "aux/ce", "aux/ecl", "loss/policy"):
+        assert np.isfinite(float(metrics[key])), key
 
 
 def test_augment_draws_one_scalar_per_key_of_its_documented_key_tree():

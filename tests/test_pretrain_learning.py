@@ -48,6 +48,31 @@ def test_coverage_reward_pays_the_newly_seen_floor():
         ExplorationEnv(env.env, env.segmenter, coverage_reward=-0.1)
 
 
+def test_rgbd_env_keeps_each_frames_depth_for_f_theta():
+    """``env.rgbd`` (not in the paper): every frame also carries its z-depth as uint8 over
+    [0, max_depth], the rendered depth's own rounding; F_theta's input is RGB then depth."""
+    from ecl_jax.pretrain.network import encoder_input
+    from ecl_jax.rl.configs import override_config
+    from ecl_jax.sim import motion
+
+    env = build_env(override_config(tiny_config(), {"env.rgbd": True}))
+    assert env.observation_size["depth"] == env.observation_size["rgb"][:2] + (1,)
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.key(1), 2))
+    for a in (motion.MOVE_FORWARD, motion.TURN_LEFT, motion.MOVE_FORWARD):
+        state = step(state, np.full(2, a, np.int32))
+        metres = np.asarray(state.pipeline_state.obs["depth"], np.float64)      # [B, H, W, 1]
+        expected = np.round(np.clip(metres / env.camera.max_depth, 0, 1) * 255).astype(np.uint8)
+        depth = np.asarray(state.obs["depth"])
+        assert depth.dtype == np.uint8
+        assert np.abs(depth.astype(int) - expected).max() <= 1       # float32 rounding at .5
+        assert np.mean(depth == expected) > 0.99 and depth.std() > 5
+        frames = np.asarray(encoder_input(state.obs))
+        np.testing.assert_array_equal(frames[..., :3], state.obs["rgb"])
+        np.testing.assert_array_equal(frames[..., 3:], depth)
+    assert tiny_config().env.rgbd is False                                # RGB only by default
+
+
 def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     cfg = tiny_config()                       # 16x16, 8 envs x 16 steps, 40 updates
     env = build_env(cfg)

@@ -1,7 +1,8 @@
 """On-device image augmentations for the curiosity reward R_V (Eq. 1), SimCLR-style.
 
 One image ``[H, W, 3]`` float in ``[0, 1]`` and a key in, one augmented image of the same shape
-out (``vmap`` over a batch; :func:`augment_batch` does it):
+out (``vmap`` over a batch; :func:`augment_batch` does it). An RGB-D image ``[H, W, 4]``
+(``env.rgbd``) is cropped as one, and the colour steps touch its RGB only:
 
 1. **Random resized crop**: a box of area fraction ``U(crop_scale)`` of the image and aspect
    ratio log-uniform in ``crop_ratio`` (clipped to the image), placed uniformly, resampled to
@@ -117,7 +118,8 @@ def color_jitter(img: jax.Array, brightness, contrast, saturation, hue_turns) ->
 
 
 def augment(img: jax.Array, key: jax.Array, cfg: AugmentConfig = AugmentConfig()) -> jax.Array:
-    """One augmented view of ``img`` ``[H, W, 3]`` float in ``[0, 1]`` (module docstring).
+    """One augmented view of ``img`` ``[H, W, 3]`` (or RGB-D ``[H, W, 4]``) float in ``[0, 1]``
+    (module docstring).
 
     The key tree: ``key`` splits into crop, jitter and the two coin keys; the crop key splits
     into the area, ratio, y and x keys, the jitter key into the brightness, contrast,
@@ -133,14 +135,16 @@ def augment(img: jax.Array, key: jax.Array, cfg: AugmentConfig = AugmentConfig()
     u = uniform_each(jnp.concatenate([crop_keys, jitter_keys, jnp.stack([k_pj, k_pg])]), low, high)
     x = img.astype(jnp.float32)
     x = resized_crop(x, *crop_box(*u[0:4], x.shape[0], x.shape[1]))
+    x, depth = x[..., :3], x[..., 3:]
     x = jnp.where(u[8] < cfg.jitter_prob, color_jitter(x, *u[4:8]), x)
     gray = jnp.broadcast_to(grayscale(x), x.shape)
-    return jnp.where(u[9] < cfg.gray_prob, gray, x)
+    x = jnp.where(u[9] < cfg.gray_prob, gray, x)
+    return jnp.concatenate([x, depth], axis=-1) if depth.shape[-1] else x
 
 
 def augment_batch(images: jax.Array, keys: jax.Array, cfg: AugmentConfig = AugmentConfig()):
-    """``[N, H, W, 3]`` (uint8 0-255 or float in [0, 1]) and ``[N]`` keys -> ``[N, H, W, 3]``
-    float32 augmented views."""
+    """``[N, H, W, C]`` (C = 3 or 4; uint8 0-255 or float in [0, 1]) and ``[N]`` keys ->
+    ``[N, H, W, C]`` float32 augmented views."""
     if images.dtype == jnp.uint8:
         images = images.astype(jnp.float32) / 255.0
     return jax.vmap(lambda im, k: augment(im, k, cfg))(images, keys)

@@ -69,6 +69,7 @@ def default_config() -> ml_collections.ConfigDict:
     e.texture_cell = 0.0                # m, world-fixed albedo noise (RenderConfig); 0 = flat shading
     e.texture_contrast = 0.4            # its strength: colours scaled by factors in [1 - this, 1]
     e.room_floors = False               # each room's floor its own colour (scenes.with_room_floors)
+    e.rgbd = False                      # F_theta sees RGB-D: depth as a 4th channel (ExplorationEnv)
     e.render_mode = "auto"              # RenderConfig.mode; "auto": "reduce" on the CPU (faster compiles)
 
     cfg.model = ml_collections.ConfigDict()
@@ -205,6 +206,7 @@ def validate(cfg: ml_collections.ConfigDict, num_devices: int = 1) -> None:
     _check(_num(e.texture_contrast) and 0 <= e.texture_contrast <= 1, "env.texture_contrast",
            e.texture_contrast, "in [0, 1]")
     _check(isinstance(e.room_floors, bool), "env.room_floors", e.room_floors, "True or False")
+    _check(isinstance(e.rgbd, bool), "env.rgbd", e.rgbd, "True or False")
     _check(e.render_mode in RENDER_MODES, "env.render_mode", e.render_mode, f"one of {RENDER_MODES}")
     _check(m.resnet in RESNETS, "model.resnet", m.resnet, f"one of {RESNETS}")
     for name in ("width", "num_groups", "proj_hidden", "embed_dim", "grid"):

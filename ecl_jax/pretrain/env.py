@@ -20,7 +20,11 @@ explores:
   :func:`~ecl_jax.mapping.cloud.frame_points` (xyz in the episode-start frame, then the C
   object-class probabilities of the segmenter; floor, wall and ceiling removed; invalid rows
   zero); ``points_valid`` (P,) bool; ``aug_seed`` () uint32, a per-frame seed for R_V's
-  augmentations (the trainer's reward hook gets no key).
+  augmentations (the trainer's reward hook gets no key). With ``rgbd=True`` also ``depth``
+  (H, W, 1) uint8, the z-depth over ``[0, camera.max_depth]`` scaled to 0-255 (2 cm steps at
+  5 m), which F_theta then sees as a fourth channel
+  (:func:`~ecl_jax.pretrain.network.encoder_input`; not in the paper, whose F_theta sees
+  RGB and whose RGB-D observations feed the maps, as here).
 * **Area explored** (``metrics["explored_area"]``, m^2, summed over an episode by the trainer
   into ``episode/explored_area``): the navigable floor area seen during the episode, counted
   on a coarse world grid of ``area_cell`` cells (0.25 m by default, blocks of the pool's 5 cm
@@ -80,12 +84,14 @@ class ExplorationEnv(Env):
       area_cell: cell of the explored-area grid, m (a multiple of the navigation cell).
       explored_range: m, range of the seen-cell rule.
       coverage_reward: reward per m^2 of newly seen floor (0: reward-free, the paper's).
+      rgbd: keep each frame's depth (uint8) for F_theta as well as its RGB.
     """
 
     def __init__(self, env, segmenter: Segmenter, points_per_frame: int = 512,
                  area_cell: float = 0.25, explored_range: float = 5.0,
-                 coverage_reward: float = 0.0):
+                 coverage_reward: float = 0.0, rgbd: bool = False):
         self.env = env
+        self.rgbd = bool(rgbd)
         self.base = _base_env(env)
         self.camera = self.base.camera
         self.segmenter = segmenter
@@ -113,8 +119,9 @@ class ExplorationEnv(Env):
     def observation_size(self):
         h, w = self.camera.shape
         p = self.cloud_cfg.points_per_frame
-        return {"rgb": (h, w, 3), "pose": (3,), "points": (p, POINT_FEATURES),
-                "points_valid": (p,), "aug_seed": ()}
+        sizes = {"rgb": (h, w, 3), "pose": (3,), "points": (p, POINT_FEATURES),
+                 "points_valid": (p,), "aug_seed": ()}
+        return sizes | ({"depth": (h, w, 1)} if self.rgbd else {})
 
     @property
     def action_size(self) -> int:
@@ -163,6 +170,12 @@ class ExplorationEnv(Env):
         reach = jnp.minimum(jnp.max(d, axis=0), self.explored_range)
         return in_view & (fwd <= reach[col])
 
+    def depth_uint8(self, depth: jax.Array) -> jax.Array:
+        """z-depth (H, W[, 1]) in metres -> (H, W, 1) uint8, ``[0, camera.max_depth]`` as 0-255."""
+        d = depth if depth.ndim == 3 else depth[..., None]
+        scaled = jnp.clip(d / self.camera.max_depth, 0.0, 1.0) * 255.0
+        return jnp.round(scaled).astype(jnp.uint8)
+
     def _finish(self, inner: State, key: jax.Array, seen: jax.Array, counted: jax.Array,
                 seen_before: jax.Array | float = 0.0) -> State:
         key, k_seg, k_pts, k_aug = jax.random.split(key, 4)
@@ -178,6 +191,8 @@ class ExplorationEnv(Env):
                    "points": jnp.concatenate([pts.xyz, pts.probs], axis=-1),
                    "points_valid": pts.valid,
                    "aug_seed": jax.random.bits(k_aug, (), jnp.uint32)}
+        if self.rgbd:
+            new_obs["depth"] = self.depth_uint8(obs["depth"])
         metrics = {"explored_area": gain.astype(jnp.float32),
                    "collisions": inner.info["collision"].astype(jnp.float32)}
         info = {"action_mask": self._mask, "truncation": inner.info["truncation"],
@@ -222,6 +237,6 @@ def build_env(cfg, progress: bool = False) -> ExplorationEnv:
                               mode=e.render_mode)
     base = AutoResetWrapper(ObjectNavEnv(pool, episodes, env_cfg, render_cfg))
     return ExplorationEnv(base, make_segmenter(e.segmenter), e.points_per_frame, e.area_cell,
-                          e.explored_range, coverage_reward=cfg.ecl.coverage_reward)
+                          e.explored_range, coverage_reward=cfg.ecl.coverage_reward, rgbd=e.rgbd)
 
 

@@ -1,8 +1,9 @@
 """Flax modules of ECL pretraining: F_theta, F_phi and the E2-CL network with its heads.
 
-* :class:`VisualEncoder` (F_theta): a GroupNorm ResNet over RGB only (the paper's F_theta
-  sees RGB; later stages use it as a backbone). ``[B, H, W, 3]`` float in ``[0, 1]`` ->
-  ``[B, D]`` with ``D = grid^2 * 8 width`` (ResNet-18; its last map pooled to grid x grid).
+* :class:`VisualEncoder` (F_theta): a GroupNorm ResNet over RGB (the paper's F_theta sees
+  RGB; later stages use it as a backbone; ``env.rgbd``, not in the paper, adds depth as a
+  fourth channel). ``[B, H, W, C]`` float in ``[0, 1]`` -> ``[B, D]`` with ``D = grid^2 * 8
+  width`` (ResNet-18; its last map pooled to grid x grid).
 * :class:`PointEncoder` (F_phi): PointNet over ``[B, Q, 3 + C]`` points (xyz, then class
   probabilities) with a validity mask -> ``[B, D_g]``.
 * :class:`E2CLNetwork`: pi_theta = F_theta + MLP (a feed-forward actor-critic following the
@@ -46,7 +47,8 @@ def adaptive_pool_matrix(n_in: int, n_out: int) -> np.ndarray:
 
 
 class VisualEncoder(nn.Module):
-    """F_theta: ``[B, H, W, 3]`` float RGB in ``[0, 1]`` -> ``[B, grid^2 C]``.
+    """F_theta: ``[B, H, W, 3]`` float RGB (or ``[B, H, W, 4]`` RGB-D) in ``[0, 1]`` ->
+    ``[B, grid^2 C]``.
 
     The ResNet's last feature map ``[B, h, w, C]`` is average-pooled to a ``grid x grid``
     layout and flattened (``grid = 1``: the usual global average pool). A 2 x 2 layout keeps
@@ -69,18 +71,18 @@ class VisualEncoder(nn.Module):
                                  small_stem=self.small_stem, pool=False, dtype=self.dtype, conv=self.conv,
                                  **extra)
 
-    def __call__(self, rgb: jnp.ndarray) -> jnp.ndarray:
-        fmap = self.feature_map(rgb)
+    def __call__(self, image: jnp.ndarray) -> jnp.ndarray:
+        fmap = self.feature_map(image)
         _, h, w, _ = fmap.shape
         ph = jnp.asarray(adaptive_pool_matrix(h, self.grid))
         pw = jnp.asarray(adaptive_pool_matrix(w, self.grid))
         pooled = jnp.einsum("ih,bhwc,jw->bijc", ph, fmap, pw)
         return pooled.reshape(pooled.shape[0], -1)
 
-    def feature_map(self, rgb: jnp.ndarray) -> jnp.ndarray:
+    def feature_map(self, image: jnp.ndarray) -> jnp.ndarray:
         """The ResNet's last feature map ``[B, h, w, C]`` (``h = H / 32`` for the standard
         stem)."""
-        return self.trunk((rgb.astype(jnp.float32) - 0.5) / 0.25)
+        return self.trunk((image.astype(jnp.float32) - 0.5) / 0.25)
 
 
 class PointEncoder(nn.Module):
@@ -104,6 +106,22 @@ def rgb_to_float(rgb: jnp.ndarray) -> jnp.ndarray:
     if rgb.dtype == jnp.uint8:
         return rgb.astype(jnp.float32) / 255.0
     return rgb.astype(jnp.float32)
+
+
+def encoder_input(obs: Any) -> jnp.ndarray:
+    """F_theta's input frames of an observation dict: ``obs["rgb"]`` ``[..., H, W, 3]`` uint8,
+    with ``obs["depth"]`` ``[..., H, W, 1]`` uint8 appended as a fourth channel where the env
+    keeps it (``env.rgbd``)."""
+    if "depth" in obs:
+        return jnp.concatenate([obs["rgb"], obs["depth"]], axis=-1)
+    return obs["rgb"]
+
+
+def split_encoder_input(frames: jnp.ndarray) -> dict:
+    """The inverse of :func:`encoder_input`: ``[..., H, W, 3 or 4]`` -> ``{"rgb"[, "depth"]}``."""
+    if frames.shape[-1] == 4:
+        return {"rgb": frames[..., :3], "depth": frames[..., 3:]}
+    return {"rgb": frames}
 
 
 class E2CLNetwork(nn.Module):
@@ -145,8 +163,9 @@ class E2CLNetwork(nn.Module):
 
     def __call__(self, carry, obs: Any, reset: jnp.ndarray):
         """One step (protocol of :mod:`ecl_jax.models.recurrent`): ``obs["rgb"] [B, H, W, 3]``
+        (and ``obs["depth"] [B, H, W, 1]`` when the env keeps it: :func:`encoder_input`)
         -> ``(carry, (logits [B, A], value [B], {"features": [B, D]}))``."""
-        f = self.f_theta(rgb_to_float(obs["rgb"]))
+        f = self.f_theta(rgb_to_float(encoder_input(obs)))
         if self.random_policy:
             logits = jnp.zeros(f.shape[:-1] + (self.num_actions,), f.dtype)
             value = self.value(jax.lax.stop_gradient(f))
@@ -162,7 +181,8 @@ class E2CLNetwork(nn.Module):
         return carry, (logits, value, {"features": f})
 
     def encode(self, rgb: jnp.ndarray) -> jnp.ndarray:
-        """F_theta on ``[N, H, W, 3]`` (uint8 or float in [0, 1]) -> ``[N, D]``."""
+        """F_theta on ``[N, H, W, C]`` (C = 3, or 4 with depth; uint8 or float in [0, 1])
+        -> ``[N, D]``."""
         return self.f_theta(rgb_to_float(rgb))
 
     def action_prototypes(self) -> jnp.ndarray:

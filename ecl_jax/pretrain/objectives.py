@@ -71,7 +71,7 @@ from ecl_jax.mapping.cloud import FramePoints, fuse
 from ecl_jax.models.heads import l2_normalize
 from ecl_jax.pretrain.augment import AugmentConfig, augment_batch
 from ecl_jax.pretrain.config import gc_stride
-from ecl_jax.pretrain.network import E2CLNetwork
+from ecl_jax.pretrain.network import E2CLNetwork, encoder_input
 from ecl_jax.rl import losses
 from ecl_jax.rl.distributed import AXIS
 from ecl_jax.sim.motion import MOVE_FORWARD
@@ -190,19 +190,20 @@ def window_clouds(points: jnp.ndarray, points_valid: jnp.ndarray, last_pose: jnp
 
 
 def make_views_fn(network: E2CLNetwork, aug: AugmentConfig):
-    """``views(params, rgb [T, B, H, W, 3] uint8, seeds [T, B] uint32) -> (z1, z2)``, each
-    ``[T, B, D]``: normalised F_theta embeddings of two augmentations of every frame."""
+    """``views(params, frames [T, B, H, W, C] uint8, seeds [T, B] uint32) -> (z1, z2)``, each
+    ``[T, B, D]``: normalised F_theta embeddings of two augmentations of every frame (``C``:
+    3, or 4 with depth, :func:`~ecl_jax.pretrain.network.encoder_input`)."""
     base = jax.random.key(_AUG_SALT)
 
-    def one_step(params, rgb, seeds):
-        b = rgb.shape[0]
+    def one_step(params, frames, seeds):
+        b = frames.shape[0]
         keys = jax.vmap(lambda s: jax.random.split(jax.random.fold_in(base, s)))(seeds)
-        views = augment_batch(jnp.concatenate([rgb, rgb]), jnp.concatenate([keys[:, 0], keys[:, 1]]), aug)
+        views = augment_batch(jnp.concatenate([frames, frames]), jnp.concatenate([keys[:, 0], keys[:, 1]]), aug)
         z = l2_normalize(network.apply(params, views, method=E2CLNetwork.encode))
         return z[:b], z[b:]
 
-    def views(params, rgb, seeds):
-        return jax.lax.map(lambda x: one_step(params, *x), (rgb, seeds))
+    def views(params, frames, seeds):
+        return jax.lax.map(lambda x: one_step(params, *x), (frames, seeds))
 
     return views
 
@@ -248,7 +249,7 @@ def make_intrinsic_reward_fn(cfg, network: E2CLNetwork, axis_name: Optional[str]
         t, b = rollout.action.shape
         terms = {}
         if c.use_rv:
-            z1, z2 = views(params, rollout.obs["rgb"], rollout.obs["aug_seed"])
+            z1, z2 = views(params, encoder_input(rollout.obs), rollout.obs["aug_seed"])
             rv = jax.vmap(functools.partial(losses.visual_contrastive_reward, tau=c.tau_v,
                                             literal=c.rv_literal))(group(z1), group(z2))
             rv = ungroup(rv, b, t)                                   # R_V of obs[t]

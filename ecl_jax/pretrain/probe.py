@@ -32,7 +32,8 @@ def collect_probe_frames(env, num_envs: int, steps: int, stride: int, key: jax.A
     """Frames of a scripted policy in ``env`` (an :class:`~ecl_jax.pretrain.env.ExplorationEnv`;
     ``policy`` one of :data:`ecl_jax.pretrain.scripted.POLICIES`, default the uniform random
     walk): ``num_envs`` episodes of ``steps`` steps, every ``stride``-th frame kept (neighbouring
-    frames are near copies). Returns ``rgb [N, H, W, 3]`` uint8 and ``counts [N, C]`` int32, the
+    frames are near copies). Returns ``frames [N, H, W, C]`` uint8 (F_theta's input: RGB, or
+    RGB-D with ``env.rgbd``) and ``counts [N, C]`` int32, the
     pixels of each of the C object classes
     (:data:`~ecl_jax.perception.segmenter.NUM_OBJECT_CLASSES`) in each frame, with
     ``N = num_envs * (steps // stride)``."""
@@ -44,16 +45,17 @@ def collect_probe_frames(env, num_envs: int, steps: int, stride: int, key: jax.A
     if stride > steps:
         raise ValueError(f"stride={stride}: must be at most steps={steps}")
     check_policy(policy)
-    rgb, counts = _probe_rollout(env, num_envs, steps, stride, policy)(key)
-    return (np.asarray(rgb).reshape((-1,) + rgb.shape[2:]),
+    frames, counts = _probe_rollout(env, num_envs, steps, stride, policy)(key)
+    return (np.asarray(frames).reshape((-1,) + frames.shape[2:]),
             np.asarray(counts).reshape(-1, NUM_OBJECT_CLASSES))
 
 
 @functools.lru_cache(maxsize=None)
 def _probe_rollout(env, num_envs: int, steps: int, stride: int, policy: str):
-    """``run(key) -> (rgb [S, B, H, W, 3], counts [S, B, C])`` of :func:`collect_probe_frames`,
+    """``run(key) -> (frames [S, B, H, W, C], counts [S, B, C])`` of :func:`collect_probe_frames`,
     jitted once per env, shape and policy (a later call with another key reuses it)."""
     from ecl_jax.pretrain.env import EXPLORE_ACTIONS
+    from ecl_jax.pretrain.network import encoder_input
     from ecl_jax.pretrain.scripted import scripted_step
 
     moves = jnp.asarray(EXPLORE_ACTIONS)
@@ -62,7 +64,7 @@ def _probe_rollout(env, num_envs: int, steps: int, stride: int, policy: str):
         semantic = state.pipeline_state.obs["semantic"]                     # [B, H, W] class ids
         labels = labels_of(semantic)
         counts = jnp.sum(labels[..., None] == jnp.arange(NUM_OBJECT_CLASSES), axis=(1, 2))
-        return state.obs["rgb"], counts.astype(jnp.int32)
+        return encoder_input(state.obs), counts.astype(jnp.int32)
 
     def step(carry, k):
         state, turns = carry
@@ -82,15 +84,15 @@ def _probe_rollout(env, num_envs: int, steps: int, stride: int, policy: str):
             return carry, frame(carry[0])
 
         carry = (state, jnp.zeros(num_envs, jnp.int32))
-        _, (rgb, counts) = jax.lax.scan(block, carry, jax.random.split(k_walk, steps // stride))
-        return rgb, counts                                                # [S, B, ...]
+        _, (frames, counts) = jax.lax.scan(block, carry, jax.random.split(k_walk, steps // stride))
+        return frames, counts                                                # [S, B, ...]
 
     return run
 
 
 def encode_frames(module, variables, rgb: np.ndarray, batch: int = 256) -> np.ndarray:
     """The frozen F_theta (``module.apply(variables, x)``, x float in [0, 1]) on ``rgb
-    [N, H, W, 3]`` uint8, ``batch`` frames at a time (the last batch padded) -> ``[N, D]``
+    [N, H, W, C]`` uint8 (C = 3, or 4 with depth), ``batch`` frames at a time (the last batch padded) -> ``[N, D]``
     float32. One program per module, frame shape and batch serves every set of variables."""
     rgb = np.asarray(rgb)
     n = len(rgb)
