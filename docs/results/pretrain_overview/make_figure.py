@@ -42,13 +42,16 @@ SMALL = (
      PAPER_REWARD),
     ("the best variant,\nEq. 1's denominator as printed", [f"pretrain_rv_literal/best_s{s}" for s in range(4)],
      PAPER_REWARD),
+    ("defaults, RGB-D frames", [f"pretrain_rgbd/def_s{s}" for s in range(4)], PAPER_REWARD),
+    ("the best variant,\nRGB-D frames", [f"pretrain_rgbd/best_s{s}" for s in range(8)], PAPER_REWARD),
     ("E2-CL + coverage (c = 20),\n160 updates", ["pretrain_coverage/cov20_160", "pretrain_coverage/cov20_160_s1"],
      COVERAGE),
     ("coverage only, 40 updates", ["pretrain_coverage/covonly", "pretrain_coverage/covonly_s1"], COVERAGE),
     ("coverage only, 160 updates", ["pretrain_coverage/covonly160", "pretrain_coverage/covonly160_s1"], COVERAGE),
 )
 # (label, run directory, final policy's area from the same 64 starts or None, colour). Final
-# areas without a final_policy.log beside the run are RESULTS.md's tables (GPU-scored).
+# areas without a final_policy.log beside the run are RESULTS.md's tables (GPU-scored); a run
+# whose files were lost gives its second half's area (m^2) in place of its directory.
 PAPER = (
     ("defaults, rv_frame=current", "pretrain_paper/e2cl", None, PAPER_REWARD),
     ("defaults", "pretrain_paper_sweep/next", None, PAPER_REWARD),
@@ -62,6 +65,8 @@ PAPER = (
     ("whole episodes, tau_v 0.02", "pretrain_paper_sweep/wep02", 21.41, PAPER_REWARD),
     ("whole episodes, tau_v 0.02, 16 envs", "pretrain_paper_sweep/wep16", "log", PAPER_REWARD),
     ("the same, seed 1", "pretrain_paper_sweep/wep16_s1", "log", PAPER_REWARD),
+    ("defaults, RGB-D frames (files lost)", 19.86, 19.88, PAPER_REWARD),
+    ("T = 128 own groups, tau_v 0.02,\nRGB-D frames (files lost)", 22.38, 22.67, PAPER_REWARD),
     ("E2-CL + coverage (c = 10), seed 0", "pretrain_coverage_paper/cov10", "log", COVERAGE),
     ("E2-CL + coverage (c = 10), seed 1", "pretrain_coverage_paper/cov10_s1", "log", COVERAGE),
     ("E2-CL + coverage (c = 10), seed 2", "pretrain_coverage_paper/cov10_s2", "log", COVERAGE),
@@ -101,7 +106,8 @@ def main() -> None:
     left.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2)
 
     for i, (label, run, final, colour) in enumerate(PAPER):
-        right.scatter(second_half_area(run) / WALK_PAPER_TRAIN, i, color=colour, marker="o",
+        train = run if isinstance(run, float) else second_half_area(run)
+        right.scatter(train / WALK_PAPER_TRAIN, i, color=colour, marker="o",
                       label="training, second half" if i == 0 else None)
         if final is not None:
             area = final_area(run) if final == "log" else final
