@@ -40,8 +40,14 @@ if [ -z "${EVAL_ONLY:-}" ]; then
       --run=e2cl --config.run.progress_bar=False $overrides > "$work/$name.log" 2>&1 &
     pids+=($!)
   done
+  names=("${@%%=*}")
   for i in "${!pids[@]}"; do
-    wait "${pids[$i]}"; echo "=== ${1%%=*}... variant $i: rc $? ==="
+    wait "${pids[$i]}"; rc=$?
+    if [ "$rc" = 124 ]; then
+      echo "=== ${names[$i]}: cut off by TIMEOUT=${TIMEOUT:-420} before its last update (a score below is of its last checkpoint) ==="
+    else
+      echo "=== ${names[$i]}: rc $rc ==="
+    fi
   done
   for item in "$@"; do
     name=${item%%=*}

@@ -16,9 +16,12 @@ short, an earlier update, or the params-only copy of :func:`ecl_jax.rl.checkpoin
 are read with :func:`checkpoint_encoders` and written in this layout with :func:`export_encoders`.
 
     module, variables = load_encoder("<workdir>/encoders/f_theta")
-    features = module.apply(variables, rgb_float)          # [B, D]
+    features = module.apply(variables, rgb_float)          # [B, H, W, 3] in [0, 1] -> [B, D]
     update, cfg, encoders = checkpoint_encoders("<workdir>/e2cl")   # its latest checkpoint
     update, cfg, encoders = read_encoders(path)     # either kind of directory
+
+An F_theta trained with ``env.rgbd`` (see the run's ``config.json``) takes RGB-D
+``[B, H, W, 4]``, :func:`~ecl_jax.pretrain.network.encoder_input` of an observation.
 """
 
 from __future__ import annotations
