@@ -44,6 +44,8 @@ SMALL = (
      PAPER_REWARD),
     ("defaults, RGB-D frames", [f"pretrain_rgbd/def_s{s}" for s in range(4)], PAPER_REWARD),
     ("the best variant,\nRGB-D frames", [f"pretrain_rgbd/best_s{s}" for s in range(8)], PAPER_REWARD),
+    ("the best variant, RGB-D frames\nand a floor colour per room", [f"pretrain_rgbd/rf_best_s{s}" for s in range(8)],
+     PAPER_REWARD),
     ("E2-CL + coverage (c = 20),\n160 updates", ["pretrain_coverage/cov20_160", "pretrain_coverage/cov20_160_s1"],
      COVERAGE),
     ("coverage only, 40 updates", ["pretrain_coverage/covonly", "pretrain_coverage/covonly_s1"], COVERAGE),
