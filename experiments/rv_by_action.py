@@ -55,7 +55,7 @@ def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act
     ``[T, B]`` frames (F_theta's input: RGB, or RGB-D with ``env.rgbd``), aug_seed, action,
     pose (the frame *after* each action: ``obs[t]`` is produced by ``action[t]``),
     explored-area gain (m^2), a collided flag and done.
-    ``policy="learned"`` samples from ``act_fn(params, frames [B, H, W, C], key) -> action [B]``
+    ``policy="learned"`` samples from ``act_fn(params, obs, key) -> action [B]``
     (:func:`_act_fn`). The scripted policies of one ``(env, num_envs, steps)`` share one
     compiled rollout, and the learned policy one per ``act_fn``, whatever its ``params``."""
     from ecl_jax.pretrain.scripted import POLICIES, check_policy
@@ -369,15 +369,15 @@ def _checkpoint_params(params, saved_state, run_dir: str):
 
 @functools.lru_cache(maxsize=None)
 def _act_fn(network):
-    """``act(params, frames [B, H, W, C], key) -> action [B]``: samples pi_theta, STOP masked, as
+    """``act(params, obs, key) -> action [B]`` on an observation dict (``rgb [B, H, W, 3]``,
+    and ``depth`` with ``env.rgbd``): samples pi_theta, STOP masked, as
     the trainer's rollouts do (one function per network, so its rollout compiles once)."""
     from ecl_jax.pretrain.env import ACTION_MASK
 
     mask = jnp.asarray(ACTION_MASK)
 
-    def act(params, frames, key):
-        _, (logits, _, _) = network.apply(params, (), split_encoder_input(frames),
-                                          jnp.zeros(frames.shape[0], bool))
+    def act(params, obs, key):
+        _, (logits, _, _) = network.apply(params, (), obs, jnp.zeros(obs["rgb"].shape[0], bool))
         return jax.random.categorical(key, jnp.where(mask, logits, -jnp.inf)).astype(jnp.int32)
 
     return act

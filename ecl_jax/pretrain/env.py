@@ -171,9 +171,8 @@ class ExplorationEnv(Env):
         return in_view & (fwd <= reach[col])
 
     def depth_uint8(self, depth: jax.Array) -> jax.Array:
-        """z-depth (H, W[, 1]) in metres -> (H, W, 1) uint8, ``[0, camera.max_depth]`` as 0-255."""
-        d = depth if depth.ndim == 3 else depth[..., None]
-        scaled = jnp.clip(d / self.camera.max_depth, 0.0, 1.0) * 255.0
+        """z-depth (H, W, 1) in metres -> (H, W, 1) uint8, ``[0, camera.max_depth]`` as 0-255."""
+        scaled = jnp.clip(depth / self.camera.max_depth, 0.0, 1.0) * 255.0
         return jnp.round(scaled).astype(jnp.uint8)
 
     def _finish(self, inner: State, key: jax.Array, seen: jax.Array, counted: jax.Array,

@@ -42,14 +42,13 @@ def scripted_step(env, policy: str, state, turns: jax.Array, key: jax.Array, act
       turns: ``[B]`` int32, the bouncer's turns still to make (the sign is the direction);
         start from zeros. The other policies carry it without reading it.
       key: one PRNG key for this step.
-      act_fn: for ``policy="learned"``, ``act_fn(frames [B, H, W, C], key) -> action [B]``
-        (F_theta's input, :func:`~ecl_jax.pretrain.network.encoder_input`).
+      act_fn: for ``policy="learned"``, ``act_fn(obs, key) -> action [B]`` on the state's
+        observation dict (``rgb [B, H, W, 3]``, and ``depth`` with ``env.rgbd``).
     Returns:
       ``(state, turns, action [B], collided [B] bool)``: the state after the step, the updated
       turn counter, the action taken and whether it was a forward step that did not move.
     """
     from ecl_jax.pretrain.env import EXPLORE_ACTIONS
-    from ecl_jax.pretrain.network import encoder_input
     from ecl_jax.sim.motion import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 
     if isinstance(policy, str):
@@ -60,7 +59,7 @@ def scripted_step(env, policy: str, state, turns: jax.Array, key: jax.Array, act
     uniform = moves[jax.random.randint(k_walk, (num_envs,), 0, moves.size)]
     turn = jnp.where(jax.random.bernoulli(k_turn, 0.5, (num_envs,)), TURN_LEFT, TURN_RIGHT)
     if isinstance(policy, str) and policy == "learned":
-        action = act_fn(encoder_input(state.obs), k_walk)
+        action = act_fn(state.obs, k_walk)
     else:
         candidates = {
             "walk": uniform,
