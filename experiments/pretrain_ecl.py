@@ -8,6 +8,9 @@
         # one Table V row
     python experiments/pretrain_ecl.py --workdir=/tmp/ecl --preset=tiny       # CPU smoke run
     python experiments/pretrain_ecl.py --workdir=/tmp/ecl_small --preset=small   # CPU experiment, ~6 min on 2 cores
+    python experiments/pretrain_ecl.py --workdir=runs/explorer --preset=paper_explorer
+        # RGB-D frames, a floor colour per room and 128-step R_V groups (not the paper's
+        # settings): the variant whose E2-CL out-covers the random walk (RESULTS.md)
 
 ``--config.<field>=<value>`` overrides any field of the preset
 (:func:`ecl_jax.pretrain.config.default_config`). A run resumes from its latest checkpoint.
@@ -29,7 +32,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--workdir", required=True)
-    parser.add_argument("--preset", default="paper", help="paper, tiny (CPU smoke run) or small (CPU experiment)")
+    parser.add_argument("--preset", default="paper", help="paper, tiny (CPU smoke run), small (CPU experiment), or paper_explorer / "
+                             "small_explorer (paper / small with ecl_jax.pretrain.config.EXPLORER_OVERRIDES)")
     parser.add_argument("--run", default="experiment", choices=RUNS,
                         help="experiment: E2-CL, random walk, summary and curves; or one run")
     args, rest = parser.parse_known_args(argv)

@@ -4,6 +4,8 @@ the renderer; tests/test_pretrain_learning.py runs the real env."""
 
 from __future__ import annotations
 
+import json
+import pathlib
 import textwrap
 
 import chex
@@ -19,12 +21,12 @@ from ecl_jax.pretrain import (augment, augment_batch, load_encoders, make_aux_lo
                               masked_ecl_loss, save_encoders, tiny_config, validate,
                               window_actions, window_index, window_valid)
 from ecl_jax.pretrain.augment import AugmentConfig, color_jitter, crop_box, resized_crop, uniform_each
-from ecl_jax.pretrain.config import PRESETS, get_preset
+from ecl_jax.pretrain.config import PRESETS, explorer_config, get_preset
 from ecl_jax.pretrain.env import ACTION_MASK, POINT_FEATURES, build_env, coarse_navigable_area
 from ecl_jax.pretrain.network import E2CLNetwork
 from ecl_jax.pretrain.objectives import gather_windows
 from ecl_jax.rl import Trainer, losses
-from ecl_jax.rl.configs import override_config
+from ecl_jax.rl.configs import flatten, override_config
 from ecl_jax.rl.ppo import Transition
 from ecl_jax.sim import motion
 
@@ -103,6 +105,25 @@ def init_params(net, obs, key=0):
 
 
 # --------------------------------------------------------------------------------------------
+
+
+def test_explorer_presets_are_the_results_runs_at_the_base_presets_frames():
+    """``paper_explorer`` / ``small_explorer`` are the configs the RESULTS runs that out-cover
+    the random walk were trained with (their saved config.json, seed apart), at the base
+    preset's frames per update."""
+    results = pathlib.Path(__file__).parents[1] / "docs/results/pretrain_rgbd"
+    for base, saved in [("paper", "paper/rf_s1"), ("small", "rf_best_s1")]:
+        cfg, base_cfg = get_preset(f"{base}_explorer"), get_preset(base)
+        assert (cfg.ppo.num_envs * cfg.ppo.rollout_length
+                == base_cfg.ppo.num_envs * base_cfg.ppo.rollout_length)
+        assert cfg.env.rgbd and cfg.env.room_floors and cfg.ppo.num_updates == base_cfg.ppo.num_updates
+        run = json.loads((results / saved / "config.json").read_text())
+        mine = flatten(override_config(cfg, {"seed": 1}).to_dict())
+        diff = {k: (mine[k], v) for k, v in flatten(run).items()
+                if k != "run.progress_bar" and (list(mine[k]) if isinstance(mine[k], tuple) else mine[k]) != v}
+        assert not diff, diff
+    with pytest.raises(ValueError, match="ppo.num_envs"):
+        explorer_config(override_config(get_preset("tiny"), {"ppo.rollout_length": 24}))
 
 
 def test_config_validation_names_the_field():

@@ -7,6 +7,9 @@ sections: ``env`` (scenes, camera, segmenter, point sampling, the area metric), 
 (F_theta, F_phi and the heads), ``ecl`` (rewards, losses and their switches) and ``aug`` (the
 R_V augmentations). A fresh locked ``ConfigDict`` is returned each call; override with
 ``ecl_jax.rl.configs.override_config(cfg, ["ecl.l=3", ...])``.
+``get_preset("paper_explorer")`` / ``"small_explorer"`` are the paper and small presets with
+:data:`EXPLORER_OVERRIDES` (RGB-D frames, a floor colour per room, 128-step R_V groups; not
+the paper's settings), whose E2-CL covers more floor than the random walk.
 
 Numbers from the paper: Adam, discount 0.99 (Sec. IV-A), alpha = 0.2 (its default list, Sec.
 IV-A; the same symbol weights R_A in Sec. III-B), 512 points per frame, Q = 512 (l + 1),
@@ -32,7 +35,7 @@ RV_FRAMES = ("next", "current")        # ecl.rv_frame
 DTYPES = tuple(resnet.DTYPES)          # model.dtype (F_theta compute dtype)
 CONVS = conv_impls.CONV_IMPLS          # model.conv
 RENDER_MODES = raycast.RENDER_MODES    # env.render_mode (RenderConfig.mode)
-PRESETS = ("paper", "tiny", "small")
+PRESETS = ("paper", "tiny", "small", "paper_explorer", "small_explorer")
 
 
 def default_config() -> ml_collections.ConfigDict:
@@ -157,15 +160,46 @@ def small_config() -> ml_collections.ConfigDict:
     })
 
 
+# The variant of the paper's reward whose E2-CL covers more floor per episode than the random
+# walk, at the small preset and at the paper's budget (RESULTS.md, "Depth for F_theta?"). Not
+# the paper's settings: F_theta sees RGB-D and each room's floor has its own colour (both not
+# in the paper), R_V's groups are single 128-step trajectories with a lower temperature, and
+# the augmentations are milder. Same frames per run as the base preset.
+EXPLORER_OVERRIDES = {
+    "env.rgbd": True, "env.room_floors": True,
+    "ppo.rollout_length": 128, "ecl.rv_group_envs": 1, "ecl.tau_v": 0.02,
+    "aug.crop_scale": (0.8, 1.0), "aug.brightness": 0.1, "aug.contrast": 0.1,
+    "aug.saturation": 0.1, "aug.hue": 0.02, "aug.gray_prob": 0.0,
+}
+
+
+def explorer_config(base: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """``base`` with :data:`EXPLORER_OVERRIDES`, its envs cut so that ``num_envs *
+    rollout_length`` (the frames per update) stays the same: 256 x 32 -> 64 x 128 (paper),
+    16 x 32 -> 4 x 128 (small)."""
+    frames_per_update = base.ppo.num_envs * base.ppo.rollout_length
+    rollout = EXPLORER_OVERRIDES["ppo.rollout_length"]
+    if frames_per_update % rollout:
+        raise ValueError(f"ppo.num_envs * ppo.rollout_length={frames_per_update}: must be a multiple "
+                         f"of the explorer's rollout_length {rollout}")
+    return rl_configs.override_config(base, {**EXPLORER_OVERRIDES,
+                                             "ppo.num_envs": frames_per_update // rollout})
+
+
 def get_preset(name: str) -> ml_collections.ConfigDict:
-    """``"paper"`` (the default config), ``"tiny"`` or ``"small"``; unknown names list the
-    valid ones."""
+    """``"paper"`` (the default config), ``"tiny"``, ``"small"``, or ``"paper_explorer"`` /
+    ``"small_explorer"`` (:func:`explorer_config` of ``paper`` / ``small``); unknown names
+    list the valid ones."""
     if name == "paper":
         return default_config()
     if name == "tiny":
         return tiny_config()
     if name == "small":
         return small_config()
+    if name == "paper_explorer":
+        return explorer_config(default_config())
+    if name == "small_explorer":
+        return explorer_config(small_config())
     raise ValueError(f"unknown preset {name!r}; valid presets are {PRESETS}")
 
 
