@@ -44,14 +44,15 @@ SMALL = (
      PAPER_REWARD),
     ("defaults, RGB-D frames", [f"pretrain_rgbd/def_s{s}" for s in range(4)], PAPER_REWARD),
     ("the best variant,\nRGB-D frames", [f"pretrain_rgbd/best_s{s}" for s in range(8)], PAPER_REWARD),
-    ("the best variant, RGB-D frames\nand a floor colour per room", [f"pretrain_rgbd/rf_best_s{s}" for s in range(8)],
+    ("the best variant, RGB-D frames and a\nfloor colour per room (small_explorer)", [f"pretrain_rgbd/rf_best_s{s}" for s in range(8)],
      PAPER_REWARD),
     ("E2-CL + coverage (c = 20),\n160 updates", ["pretrain_coverage/cov20_160", "pretrain_coverage/cov20_160_s1"],
      COVERAGE),
     ("coverage only, 40 updates", ["pretrain_coverage/covonly", "pretrain_coverage/covonly_s1"], COVERAGE),
     ("coverage only, 160 updates", ["pretrain_coverage/covonly160", "pretrain_coverage/covonly160_s1"], COVERAGE),
 )
-# (label, run directory, final policy's area from the same 64 starts or None, colour). Final
+# (label, run directory or a tuple of them (seeds), final policy's area from the same 64 starts
+# or None, colour). Final
 # areas without a final_policy.log beside the run are RESULTS.md's tables (GPU-scored); a run
 # whose files were lost gives its second half's area (m^2) in place of its directory.
 PAPER = (
@@ -69,6 +70,11 @@ PAPER = (
     ("the same, seed 1", "pretrain_paper_sweep/wep16_s1", "log", PAPER_REWARD),
     ("defaults, RGB-D frames (files lost)", 19.86, 19.88, PAPER_REWARD),
     ("T = 128 own groups, tau_v 0.02,\nRGB-D frames (files lost)", 22.38, 22.67, PAPER_REWARD),
+    ("the same, seeds 1-2", ("pretrain_rgbd/paper/rgbd_s1", "pretrain_rgbd/paper/rgbd_s2"), "log", PAPER_REWARD),
+    ("T = 128 own groups, tau_v 0.02,\na floor colour per room, seeds 0-1",
+     ("pretrain_rgbd/paper/rgbrf_s0", "pretrain_rgbd/paper/rgbrf_s1"), "log", PAPER_REWARD),
+    ("the same, RGB-D frames and a floor colour\nper room (paper_explorer), seeds 0-3",
+     tuple(f"pretrain_rgbd/paper/rf_s{s}" for s in range(4)), "log", PAPER_REWARD),
     ("E2-CL + coverage (c = 10), seed 0", "pretrain_coverage_paper/cov10", "log", COVERAGE),
     ("E2-CL + coverage (c = 10), seed 1", "pretrain_coverage_paper/cov10_s1", "log", COVERAGE),
     ("E2-CL + coverage (c = 10), seed 2", "pretrain_coverage_paper/cov10_s2", "log", COVERAGE),
@@ -91,7 +97,7 @@ def second_half_area(run: str) -> float:
 
 
 def main() -> None:
-    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 7.5))
+    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 8.5))
     for i, (label, runs, colour) in enumerate(SMALL):
         ratios = np.array([final_area(r) for r in runs]) / WALK_SMALL
         left.scatter(ratios, np.full(len(ratios), i), color=colour, alpha=0.6, s=18)
@@ -107,15 +113,16 @@ def main() -> None:
     left.invert_yaxis()
     left.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2)
 
-    for i, (label, run, final, colour) in enumerate(PAPER):
-        train = run if isinstance(run, float) else second_half_area(run)
-        right.scatter(train / WALK_PAPER_TRAIN, i, color=colour, marker="o",
-                      label="training, second half" if i == 0 else None)
-        if final is not None:
-            area = final_area(run) if final == "log" else final
-            right.scatter(area / WALK_PAPER_FINAL, i, facecolors="none", edgecolors=colour, marker="s", s=50,
-                          label="final policy, same 64 starts" if final == "log" and label == "defaults, rerun"
-                          else None)
+    for i, (label, runs, final, colour) in enumerate(PAPER):
+        for run in runs if isinstance(runs, tuple) else (runs,):   # a tuple: one run per seed
+            train = run if isinstance(run, float) else second_half_area(run)
+            right.scatter(train / WALK_PAPER_TRAIN, i, color=colour, marker="o",
+                          label="training, second half" if i == 0 else None)
+            if final is not None:
+                area = final_area(run) if final == "log" else final
+                right.scatter(area / WALK_PAPER_FINAL, i, facecolors="none", edgecolors=colour, marker="s", s=50,
+                              label="final policy, same 64 starts" if final == "log" and label == "defaults, rerun"
+                              else None)
     right.set_yticks(range(len(PAPER)), [label for label, _, _, _ in PAPER], fontsize=8)
     right.axvline(1.0, color="gray", ls="--", label="random walk")
     right.axvline(BOUNCE_PAPER_FINAL / WALK_PAPER_FINAL, color="k", ls=":", label="wall-bouncer (final)")
