@@ -32,8 +32,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--workdir", required=True)
-    parser.add_argument("--preset", default="paper", help="paper, tiny (CPU smoke run), small (CPU experiment), or paper_explorer / "
-                             "small_explorer (paper / small with ecl_jax.pretrain.config.EXPLORER_OVERRIDES)")
+    parser.add_argument("--preset", default="paper",
+                        help="paper, tiny (CPU smoke run), small (CPU experiment), or paper_explorer / small_explorer "
+                             "(paper / small with ecl_jax.pretrain.config.EXPLORER_OVERRIDES)")
     parser.add_argument("--run", default="experiment", choices=RUNS,
                         help="experiment: E2-CL, random walk, summary and curves; or one run")
     args, rest = parser.parse_known_args(argv)

@@ -51,10 +51,10 @@ SMALL = (
     ("coverage only, 40 updates", ["pretrain_coverage/covonly", "pretrain_coverage/covonly_s1"], COVERAGE),
     ("coverage only, 160 updates", ["pretrain_coverage/covonly160", "pretrain_coverage/covonly160_s1"], COVERAGE),
 )
-# (label, run directory or a tuple of them (seeds), final policy's area from the same 64 starts
-# or None, colour). Final
-# areas without a final_policy.log beside the run are RESULTS.md's tables (GPU-scored); a run
-# whose files were lost gives its second half's area (m^2) in place of its directory.
+# (label, run directory or a tuple of them (one per seed), final policy's area from the same 64
+# starts or None, colour). Final areas without a final_policy.log beside the run are RESULTS.md's
+# tables (GPU-scored); a run whose files were lost gives its second half's area (m^2) in place
+# of its directory.
 PAPER = (
     ("defaults, rv_frame=current", "pretrain_paper/e2cl", None, PAPER_REWARD),
     ("defaults", "pretrain_paper_sweep/next", None, PAPER_REWARD),
