@@ -45,15 +45,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ecl_jax.pretrain.network import encoder_input, split_encoder_input
+from ecl_jax.pretrain.network import encoder_input
 from ecl_jax.pretrain.scripted import POLICIES
+
+
+VIEW_KEYS = ("rgb", "depth", "aug_seed")   # what R_V's views of a frame are made from
 
 
 def scripted_episode(env, policy: str, num_envs: int, steps: int, seed: int, act_fn=None, params=None):
     """One full episode (``steps = env.max_steps`` steps, from a fresh reset) of a scripted policy
     (:mod:`ecl_jax.pretrain.scripted`: ``walk``, ``spin``, ``forward``, ``bounce``). Returns
-    ``[T, B]`` frames (F_theta's input: RGB, or RGB-D with ``env.rgbd``), aug_seed, action,
-    pose (the frame *after* each action: ``obs[t]`` is produced by ``action[t]``),
+    ``[T, B]`` views (the observations R_V reads: ``rgb``, ``aug_seed`` and, with ``env.rgbd``,
+    ``depth``), action, pose (the frame *after* each action: ``obs[t]`` is produced by ``action[t]``),
     explored-area gain (m^2), a collided flag and done.
     ``policy="learned"`` samples from ``act_fn(params, obs, key) -> action [B]``
     (:func:`_act_fn`). The scripted policies of one ``(env, num_envs, steps)`` share one
@@ -85,8 +88,9 @@ def _episode_fn(env, num_envs: int, steps: int, act_fn=None):
         def step(carry, k):
             state, turns, action, collided = scripted_step(env, policy, *carry, k, act)
             obs = state.obs
-            return (state, turns), (encoder_input(obs), obs["aug_seed"], action, obs["pose"],
-                                    state.metrics["explored_area"], collided, state.done)
+            views = {k: v for k, v in obs.items() if k in VIEW_KEYS}
+            return (state, turns), (views, action, obs["pose"], state.metrics["explored_area"], collided,
+                                    state.done)
 
         _, out = jax.lax.scan(step, (state, turns), jax.random.split(k_act, steps))
         return out
@@ -115,7 +119,7 @@ def score_policy(cfg, reward_fn, params, episode) -> dict:
     from ecl_jax.rl.ppo import Transition
     from ecl_jax.sim.motion import MOVE_FORWARD
 
-    frames, seeds, action, _, gain, collided, _ = episode
+    views, action, _, gain, collided, _ = episode
     t = int(cfg.ppo.rollout_length)
     chunks = action.shape[0] // t
     if chunks < 1:
@@ -125,7 +129,7 @@ def score_policy(cfg, reward_fn, params, episode) -> dict:
         x = x[:chunks * t].reshape((chunks, t) + x.shape[1:])
         return jnp.swapaxes(x, 0, 1).reshape((t, chunks * x.shape[2]) + x.shape[3:])
 
-    rollout = Transition(obs=split_encoder_input(rollouts(frames)) | {"aug_seed": rollouts(seeds)},
+    rollout = Transition(obs=jax.tree.map(rollouts, views),
                          action=rollouts(action), log_prob=None, value=None, reward=None, done=None,
                          truncation=None, action_mask=None,
                          reset=jnp.zeros((t, chunks * action.shape[1]), bool), aux=None)
@@ -148,13 +152,13 @@ def per_frame_rv_fn(cfg, network):
                             use_ra=False)
 
 
-def rv_by_move(rv_fn, params, frames, seeds, action, pose, done) -> dict:
+def rv_by_move(rv_fn, params, views, action, pose, done) -> dict:
     """Mean R_V (``rv_fn`` from :func:`per_frame_rv_fn`) of the frames each kind of move
     produced, and how many there were."""
     from ecl_jax.rl.ppo import Transition
     from ecl_jax.sim.motion import MOVE_FORWARD
 
-    rollout = Transition(obs=split_encoder_input(frames) | {"aug_seed": seeds}, action=action, log_prob=None, value=None,
+    rollout = Transition(obs=views, action=action, log_prob=None, value=None,
                          reward=None, done=None, truncation=None, action_mask=None,
                          reset=jnp.zeros(action.shape, bool), aux=None)
     rv = np.asarray(rv_fn(params, rollout)["rv"])                     # [T, B]
@@ -244,10 +248,10 @@ def main(argv=None) -> int:
     rv_fn = per_frame_rv_fn(base, network)
     for t in lengths:
         num_envs = max(base.ecl.rv_group_envs, args.frames // t)
-        frames, seeds, action, pose, _, _, done = scripted_episode(env, "walk", num_envs, t, args.seed)
-        res = rv_by_move(rv_fn, params, frames, seeds, action, pose, done)
+        views, action, pose, _, _, done = scripted_episode(env, "walk", num_envs, t, args.seed)
+        res = rv_by_move(rv_fn, params, views, action, pose, done)
         vals = list(res.values())
-        confusable = confusable_share(base, network, params, frames, seeds)
+        confusable = confusable_share(base, network, params, encoder_input(views), views["aug_seed"])
         print(f"| {t} | {base.ecl.rv_group_envs * t} | " + " | ".join(f"{v:.3f}" for v, _ in vals)
               + " | " + " / ".join(str(n) for _, n in vals) + f" | {confusable:.3f} |", flush=True)
     if policies or args.checkpoint:

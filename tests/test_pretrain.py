@@ -198,7 +198,7 @@ def test_rgbd_frames_reach_f_theta_the_policy_and_r_v():
     """With a depth image in the observation F_theta's first convolution reads 4 channels,
     and changing only the depth changes the policy's logits and R_V; one epoch of the full
     step runs on RGB-D frames."""
-    from ecl_jax.pretrain.network import encoder_input, split_encoder_input
+    from ecl_jax.pretrain.network import encoder_input
 
     cfg = toy_config(**{"ecl.rv_frame": "current"})
     net = make_network(cfg, (SIZE, SIZE))
@@ -207,8 +207,8 @@ def test_rgbd_frames_reach_f_theta_the_policy_and_r_v():
     obs = ro.obs | {"depth": depth.astype(jnp.uint8)}
     frames = encoder_input(obs)
     assert frames.shape[-1] == 4
-    for name, x in split_encoder_input(frames).items():
-        np.testing.assert_array_equal(x, obs[name])
+    np.testing.assert_array_equal(frames[..., :3], obs["rgb"])
+    np.testing.assert_array_equal(frames[..., 3:], obs["depth"])
     params = init_params(net, obs)
     kernels = [x for path, x in jax.tree_util.tree_flatten_with_path(params["params"]["f_theta"])[0]
                if x.ndim == 4]

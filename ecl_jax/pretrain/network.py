@@ -117,13 +117,6 @@ def encoder_input(obs: Any) -> jnp.ndarray:
     return obs["rgb"]
 
 
-def split_encoder_input(frames: jnp.ndarray) -> dict:
-    """The inverse of :func:`encoder_input`: ``[..., H, W, 3 or 4]`` -> ``{"rgb"[, "depth"]}``."""
-    if frames.shape[-1] == 4:
-        return {"rgb": frames[..., :3], "depth": frames[..., 3:]}
-    return {"rgb": frames}
-
-
 class E2CLNetwork(nn.Module):
     """See the module docstring.
 
