@@ -831,3 +831,66 @@ def test_watched_cells_exact_on_random_maps():
         early = np.asarray(geodesic_distance(jnp.asarray(free), jnp.asarray(source), 0.1, watch=jnp.asarray(watch & free)))
         w = watch & free & np.isfinite(full)
         np.testing.assert_allclose(early[w], full[w], atol=1e-5)
+
+
+def _planning_grids(batch: int = 8, size: int = 48, seed: int = 5):
+    """(traversable, sources, watch) (batch, size, size) bool: random rooms of blobs, one source
+    cell each, a 7 x 7 watch box; grid 1's source is walled off from its watch box and grid 2's
+    lies at the far end of a corridor, so the grids stop after very different numbers of sweeps."""
+    rng = np.random.default_rng(seed)
+    free = ~ndimage.binary_dilation(rng.uniform(size=(batch, size, size)) < 0.01, iterations=2, structure=np.ones((1, 3, 3)))
+    source, watch = np.zeros_like(free), np.zeros_like(free)
+    for b in range(batch):
+        i, j = rng.integers(3, size - 3, 2)
+        source[b, i, j] = True
+        c = rng.integers(4, size - 4, 2)
+        watch[b, c[0] - 3:c[0] + 4, c[1] - 3:c[1] + 4] = True
+    free[1, :, size // 2] = False
+    source[1], watch[1] = False, False
+    source[1, 5, 5], watch[1, 20:27, 30:37] = True, True
+    free[2] = False
+    free[2, 2:4, :] = free[2, :, size - 4:size - 2] = free[2, size - 4:size - 2, :] = True  # a long U-shaped corridor
+    source[2], watch[2] = False, False
+    source[2, 2, 0], watch[2, size - 4:size - 2, 0:7] = True, True
+    free |= source
+    return jnp.asarray(free), jnp.asarray(source), jnp.asarray(watch & free)
+
+
+def test_compact_solve_equals_the_plain_one_bit_for_bit():
+    """Under vmap, grids leave the compact solve as they stop (stages of 8, then 2 grids here),
+    and each grid's field is the plain solve's, bit for bit: with a watch, without one, with
+    an argument shared by the batch, and called alone. It compiles once for new inputs."""
+    import chex
+
+    from ecl_jax.geodesic import _stage_sizes
+
+    free, source, watch = _planning_grids()
+    assert _stage_sizes(8) == [8, 2]
+    for check_every in (4, 16):
+        plain = jax.vmap(lambda f, s, w: geodesic_distance(f, s, 0.1, 512, check_every, watch=w))(free, source, watch)
+        def solve(f, s, w):
+            return jax.vmap(lambda *a: geodesic_distance(*a[:2], 0.1, 512, check_every, watch=a[2], compact=True))(f, s, w)
+
+        compact = jax.jit(chex.assert_max_traces(solve, n=1))
+        np.testing.assert_array_equal(np.asarray(compact(free, source, watch)), np.asarray(plain))
+        np.testing.assert_array_equal(np.asarray(compact(free[::-1], source[::-1], watch[::-1])), np.asarray(plain)[::-1])
+        chex.clear_trace_counter()
+    full = jax.vmap(lambda f, s: geodesic_distance(f, s, 0.1))(free, source)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(lambda f, s: geodesic_distance(f, s, 0.1, compact=True))(free, source)),
+                                  np.asarray(full))
+    shared = jax.vmap(lambda s: geodesic_distance(free[0], s, 0.1, compact=True))(source)
+    np.testing.assert_array_equal(np.asarray(shared), np.asarray(jax.vmap(lambda s: geodesic_distance(free[0], s, 0.1))(source)))
+    np.testing.assert_array_equal(np.asarray(geodesic_distance(free[2], source[2], 0.1, compact=True)), np.asarray(full[2]))
+    assert np.isinf(np.asarray(full[1])[watch[1]]).all() and np.isfinite(np.asarray(full[2])[watch[2]]).all()
+
+
+def test_watched_cells_are_exact_with_checks_every_eight_sweeps():
+    """The modular agents' solve (checks every 8 sweeps, compact) stops at twice the sweeps that
+    first reach every watched cell plus 16: the watched cells hold the full solve's values."""
+    free, source, watch = _planning_grids(seed=6)
+    full = np.asarray(jax.vmap(lambda f, s: geodesic_distance(f, s, 0.1))(free, source))
+    early = np.asarray(jax.vmap(lambda f, s, w: geodesic_distance(f, s, 0.1, 512, 8, watch=w, compact=True))(
+        free, source, watch))
+    w = np.asarray(watch)
+    np.testing.assert_array_equal(early[w], full[w])
+    assert np.all(early >= full)
