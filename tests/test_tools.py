@@ -47,10 +47,11 @@ def test_profile_reads_op_times_sources_and_large_copies(tmp_path):
     assert profile_mapping.large_copies(hlo, 64e6) == [hlo.splitlines()[0].strip()]
 
 
-@pytest.mark.parametrize("variant", ["split", "int32", "dedupe", "dedupe_split", "dedupe_int32"])
+@pytest.mark.parametrize("variant", ["split", "int32", "every_pixel", "every_pixel_split", "every_pixel_int32"])
 def test_pixel_write_variants_write_what_the_library_writes(variant):
     """A wall 1.2 m ahead and a floor: most pixels share their cell with the pixel above or to
-    the left (the writes the ``dedupe`` variants drop); peaked random class probabilities."""
+    the left (the writes the library drops, the ``every_pixel`` variants make); peaked random class
+    probabilities."""
     camera = Camera(height=24, width=32)
     cfg = MapConfig(size=256)
     rng = np.random.default_rng(0)

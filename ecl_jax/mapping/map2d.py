@@ -198,7 +198,10 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
         (r0, 0, 0))
     trail = jax.lax.dynamic_update_slice(
         m.trail, jnp.where(ok, jax.lax.dynamic_slice(m.trail, (r0, 0), (rows, s)), jnp.uint8(0)), (r0, 0))
-    stamp = jax.lax.dynamic_update_slice(m.stamp, jnp.full((rows, s), epoch), (r0, 0))
+    # Every cell of the band gets the epoch; written from the stamps just read (equal to the epoch
+    # where they already were), so the write follows the read and XLA updates the stamps in place
+    # (a constant band, independent of the read, made it copy the whole (S, S) stamp array first).
+    stamp = jax.lax.dynamic_update_slice(m.stamp, jnp.where(ok, st, epoch), (r0, 0))
     sweep = jnp.where(m.sweep + rows < s, m.sweep + rows, 0)
 
     # (a) The view window (ahead of the agent), refreshed, then written.
@@ -226,7 +229,7 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
 
     cells = jax.lax.dynamic_update_slice(cells, win, (start[0], start[1], 0))
     trail = jax.lax.dynamic_update_slice(trail, wtr, (start[0], start[1]))
-    stamp = jax.lax.dynamic_update_slice(stamp, jnp.full((n, n), epoch), (start[0], start[1]))
+    stamp = jax.lax.dynamic_update_slice(stamp, jnp.where(wok, wst, epoch), (start[0], start[1]))  # as the band's
     return Map2D(cells=cells, trail=trail, stamp=stamp, epoch=m.epoch, sweep=sweep, pose=pose, steps=m.steps + 1)
 
 
@@ -248,11 +251,40 @@ def _pixel_writes(n: int, start: jax.Array, depth: jax.Array, probs: jax.Array, 
     return local[..., 0] * n + local[..., 1], obstacle, semantic, top_k, top_q
 
 
+def _shift(x: jax.Array, axis: int, fill) -> jax.Array:
+    """``x`` (H, W, ...) moved one pixel down (axis 0) or right (axis 1): each pixel sees the
+    value of the pixel above it or to its left; ``fill`` on the first row or column."""
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (1, 0)
+    return jax.lax.slice_in_dim(jnp.pad(x, pad, constant_values=fill), 0, x.shape[axis], axis=axis)
+
+
+def _drop_covered(cell: jax.Array, obstacle: jax.Array, semantic: jax.Array, top_k: jax.Array, top_q: jax.Array):
+    """(obstacle, semantic) of :func:`_pixel_writes` less the writes that the pixel above or to
+    the left already makes: the same cell and, for a class, the same class with a value at
+    least as large. A dropped write is covered by a kept one along a chain of such pixels, so
+    the maximum per (cell, channel), and the map, are the same. Walls and floors put runs of
+    neighbouring pixels into one cell, so this drops most writes (90-98% of the obstacle ones
+    and 80-90% of the class ones in 128x128 frames): on a GPU a uint8 max-write is a
+    compare-and-swap loop on its 32-bit word, and writes to one cell wait for each other."""
+    for axis in (0, 1):
+        same_cell = _shift(cell, axis, -1) == cell
+        obstacle = obstacle & ~(same_cell & _shift(obstacle, axis, False))
+        k2, q2, s2 = _shift(top_k, axis, -1), _shift(top_q, axis, 0), _shift(semantic, axis, False)
+        covered = jnp.any(s2[..., None, :] & (k2[..., None, :] == top_k[..., :, None])
+                          & (q2[..., None, :] >= top_q[..., :, None]), axis=-1)
+        semantic = semantic & ~(covered & same_cell[..., None])
+    return obstacle, semantic
+
+
 def _write_pixels(win: jax.Array, start: jax.Array, depth: jax.Array, probs: jax.Array, pose: jax.Array,
                   camera: Camera, cfg: MapConfig) -> jax.Array:
     """The window ``win`` (n, n, K) uint8 at cell ``start`` with one frame's pixels max-written:
-    obstacle hits and each pixel's ``semantic_topk`` classes (see the module docstring)."""
-    return _max_write(win, *_pixel_writes(win.shape[0], start, depth, probs, pose, camera, cfg))
+    obstacle hits and each pixel's ``semantic_topk`` classes (see the module docstring), less
+    the writes another pixel's covers (:func:`_drop_covered`)."""
+    cell, obstacle, semantic, top_k, top_q = _pixel_writes(win.shape[0], start, depth, probs, pose, camera, cfg)
+    obstacle, semantic = _drop_covered(cell, obstacle, semantic, top_k, top_q)
+    return _max_write(win, cell, obstacle, semantic, top_k, top_q)
 
 
 def _max_write(win: jax.Array, cell: jax.Array, obstacle: jax.Array, semantic: jax.Array, top_k: jax.Array,

@@ -4,10 +4,11 @@
     python experiments/benchmarks/m2d_variants.py --batch=2 --res=32x32 --scenes=1     # CPU check
 
 Each variant replaces ``map2d._write_pixels`` (obstacle hits and the top-k classes of every
-pixel, max-written into the update window); the rest of ``update_map2d`` is the library's.
-``none`` writes nothing (what the pixel write costs at all; its grid must differ). The others
-must leave the same grid as the first variant (a per-env digest of the whole grid after the
-timed updates is compared); :func:`make_variant` lists them.
+pixel, max-written into the update window, less the writes another pixel's covers); the rest
+of ``update_map2d`` is the library's. ``none`` writes nothing (what the pixel write costs at
+all; its grid must differ). The others must leave the same grid as the first variant (a
+per-env digest of the whole grid after the timed updates is compared); :func:`make_variant`
+lists them.
 """
 
 from __future__ import annotations
@@ -20,36 +21,9 @@ import jax.numpy as jnp
 
 import bench_common  # sibling module (experiments/benchmarks/ is on sys.path)
 from ecl_jax.mapping import map2d as map2d_lib
-from ecl_jax.mapping.map2d import FIRST_CLASS, OBSTACLE, _max_write, _pixel_writes
+from ecl_jax.mapping.map2d import FIRST_CLASS, OBSTACLE, _drop_covered, _max_write, _pixel_writes
 
 LIB = map2d_lib._write_pixels
-
-
-def _shift(x: jax.Array, axis: int, fill) -> jax.Array:
-    """``x`` (H, W, ...) moved one pixel down (axis 0) or right (axis 1): each pixel sees the
-    value of the pixel above it or to its left; ``fill`` on the first row or column."""
-    pad = [(0, 0)] * x.ndim
-    pad[axis] = (1, 0)
-    return jax.lax.slice_in_dim(jnp.pad(x, pad, constant_values=fill), 0, x.shape[axis], axis=axis)
-
-
-def _drop_covered(cell, obstacle, semantic, top_k, top_q):
-    """The writes of :func:`_pixel_writes` less those that the pixel above or to the left
-    already makes: the same cell and, for a class, the same class with a value at least as
-    large. The maximum per (cell, channel) is always kept, so the map is the same. Walls and
-    floors put runs of neighbouring pixels into one cell, so this drops most writes (90-98% of
-    the obstacle ones and 80-90% of the class ones in 128x128 frames): on a GPU, XLA max-writes
-    a byte by a compare-and-swap loop on its 32-bit word, which serialises writes to one cell.
-    On the CPU it added about 1.5 s of compile time to each test program holding an M2D update,
-    so the library leaves it out until a GPU run shows what it gains."""
-    for axis in (0, 1):
-        same_cell = _shift(cell, axis, -1) == cell
-        obstacle = obstacle & ~(same_cell & _shift(obstacle, axis, False))
-        k2, q2, s2 = _shift(top_k, axis, -1), _shift(top_q, axis, 0), _shift(semantic, axis, False)
-        covered = jnp.any(s2[..., None, :] & (k2[..., None, :] == top_k[..., :, None])
-                          & (q2[..., None, :] >= top_q[..., :, None]), axis=-1)
-        semantic = semantic & ~(covered & same_cell[..., None])
-    return obstacle, semantic
 
 
 def _scatter(win, cell, obstacle, semantic, top_k, top_q, how: str):
@@ -72,24 +46,25 @@ def _scatter(win, cell, obstacle, semantic, top_k, top_q, how: str):
     return jnp.maximum(flat, acc.astype(jnp.uint8)).reshape(n, n, kc)
 
 
-VARIANTS = ("lib", "none", "split", "int32", "dedupe", "dedupe_split", "dedupe_int32")
+VARIANTS = ("lib", "none", "split", "int32", "every_pixel", "every_pixel_split", "every_pixel_int32")
 
 
 def make_variant(name):
-    """``lib``: the library's write (every pixel's writes, one uint8 max-scatter); ``none``: no
-    write; ``split``, ``int32``: the same writes scattered so (:func:`_scatter`); ``dedupe``,
-    ``dedupe_split``, ``dedupe_int32``: the same after :func:`_drop_covered`."""
+    """``lib``: the library's write (the writes no other pixel's covers, one uint8 max-scatter);
+    ``none``: no write; ``split``, ``int32``: the same writes scattered so (:func:`_scatter`);
+    ``every_pixel``, ``every_pixel_split``, ``every_pixel_int32``: every pixel's writes (no
+    :func:`~ecl_jax.mapping.map2d._drop_covered`), one max-scatter or as ``split``, ``int32``."""
     if name not in VARIANTS:
         raise ValueError(f"variant {name!r}: must be one of {', '.join(VARIANTS)}")
     if name == "lib":
         return LIB
     if name == "none":
         return lambda win, *a: win
-    how = name.removeprefix("dedupe").strip("_") or "max"
+    how = name.removeprefix("every_pixel").strip("_") or "max"
 
     def write(win, start, depth, probs, pose, camera, cfg):
         writes = _pixel_writes(win.shape[0], start, depth, probs, pose, camera, cfg)
-        if name.startswith("dedupe"):
+        if not name.startswith("every_pixel"):
             cell, obstacle, semantic, top_k, top_q = writes
             writes = (cell, *_drop_covered(cell, obstacle, semantic, top_k, top_q), top_k, top_q)
         return _scatter(win, *writes, how=how)
@@ -112,7 +87,7 @@ def main(argv=None) -> int:
     p.add_argument("--res", default="128x128")
     p.add_argument("--steps", type=int, default=8)
     p.add_argument("--scenes", type=int, default=5)
-    p.add_argument("--variants", default="lib,none,split,int32,dedupe,dedupe_split,dedupe_int32,lib")
+    p.add_argument("--variants", default="lib,none,split,int32,every_pixel,every_pixel_split,every_pixel_int32,lib")
     args = p.parse_args(argv)
     from ecl_jax.mapping.config import MapConfig
     from ecl_jax.perception.segmenter import make_segmenter
@@ -128,7 +103,7 @@ def main(argv=None) -> int:
     # A few random steps in, so the frames are not all start views.
     obs = bench_common.make_rollout(env_batched.step, batch, 5)(state, jax.random.PRNGKey(7)).obs
     del state
-    probs = jax.jit(jax.vmap(seg))(obs["semantic"], obs["depth"], jax.random.split(jax.random.PRNGKey(4), batch))
+    probs = jax.jit(jax.vmap(seg))(obs, jax.random.split(jax.random.PRNGKey(4), batch))
     print(f"# device {jax.devices()[0].device_kind}; batch {batch}, {h}x{w}, {steps} updates per call", flush=True)
     rows, ref = [], None
     try:
