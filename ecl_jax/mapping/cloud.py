@@ -8,7 +8,8 @@ Pieces (one environment; ``vmap`` batches them; all shapes fixed, with masks):
   removed using the segmenter's output, not the ground truth. Each point carries its
   map-frame xyz (m, z above the floor) and its C object-class probabilities.
 * :class:`CloudWindow` is a ring buffer of the last ``h = window`` frames:
-  :func:`push_frame` overwrites the oldest one. ``Q = P h`` points.
+  :func:`push_frame` overwrites the oldest one. ``Q = P h`` points. A slot whose ``stamp``
+  is -1 is empty, whatever its arrays hold (:func:`reset_window` only marks the slots).
 * :func:`fuse` max-fuses points that fall in the same ``voxel_size`` cube: one point
   per occupied voxel at the mean position of its members, with the element-wise
   maximum of their class probabilities renormalised to sum to 1. Output is sorted
@@ -104,9 +105,11 @@ def init_window(cfg: CloudConfig) -> CloudWindow:
 
 
 def reset_window(w: CloudWindow, reset: jax.Array, cfg: CloudConfig) -> CloudWindow:
-    """``w`` emptied where the boolean ``reset`` is set."""
-    empty = init_window(cfg)
-    return jax.tree.map(lambda e, x: jnp.where(reset, e, x), empty, w)
+    """``w`` emptied where the boolean ``reset`` is set: every slot marked empty (``stamp`` -1),
+    the points left as they are (:func:`last_frames` reads an empty slot's points as invalid
+    zeros), so a reset costs O(h) instead of a pass over the window's h P points."""
+    return w.replace(stamp=jnp.where(reset, -1, w.stamp), head=jnp.where(reset, 0, w.head),
+                     frames=jnp.where(reset, 0, w.frames))
 
 
 def push_frame(w: CloudWindow, f: FramePoints) -> CloudWindow:
@@ -123,9 +126,10 @@ def last_frames(w: CloudWindow, n: int) -> FramePoints:
     if not isinstance(n, int) or not 1 <= n <= h:
         raise ValueError(f"last_frames n={n!r}: must be an integer in [1, window={h}]")
     slots = (w.head - 1 - jnp.arange(n)) % h
-    ok = (w.stamp[slots] >= 0)[:, None] & w.valid[slots]
-    return FramePoints(xyz=w.xyz[slots].reshape(-1, 3), probs=w.probs[slots].reshape(n * w.xyz.shape[1], -1),
-                       valid=ok.reshape(-1))
+    ok = ((w.stamp[slots] >= 0)[:, None] & w.valid[slots]).reshape(-1)
+    xyz = w.xyz[slots].reshape(-1, 3)
+    probs = w.probs[slots].reshape(ok.shape[0], -1)
+    return FramePoints(xyz=jnp.where(ok[:, None], xyz, 0.0), probs=jnp.where(ok[:, None], probs, 0.0), valid=ok)
 
 
 def voxel_keys(xyz: jax.Array, valid: jax.Array, voxel_size: float) -> jax.Array:
