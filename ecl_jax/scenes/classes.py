@@ -2,8 +2,11 @@
 
 Class id 0 is ``void`` (a ray that hits nothing). Structural classes (floor, wall,
 ceiling) come next, then the six ObjectNav goal categories of the paper, then the
-distractor categories. Instance id 0 means "no object instance" (void and
-structure); furniture instances are numbered from 1 within a scene.
+distractor categories, then the *unlabelled* classes: objects the segmenters have no
+label for (small clutter: boxes, vases, books), which they count as background, as a
+detector trained on a fixed label set does with everything outside it. Instance id 0
+means "no object instance" (void and structure); furniture and clutter instances are
+numbered from 1 within a scene.
 """
 
 from __future__ import annotations
@@ -28,11 +31,14 @@ CLASS_NAMES: tuple[str, ...] = (
     "bathtub",
     "refrigerator",
     "lamp",
+    # Unlabelled: no segmenter label, no map channel (see the module docstring).
+    "clutter",
 )
 GOAL_CATEGORIES: tuple[str, ...] = ("chair", "couch", "bed", "toilet", "tv", "potted_plant")
 STRUCTURAL_CLASSES: tuple[str, ...] = ("floor", "wall", "ceiling")
+UNLABELLED_CLASSES: tuple[str, ...] = ("clutter",)
 DISTRACTOR_CATEGORIES: tuple[str, ...] = tuple(
-    name for name in CLASS_NAMES if name not in GOAL_CATEGORIES + STRUCTURAL_CLASSES + ("void",)
+    name for name in CLASS_NAMES if name not in GOAL_CATEGORIES + STRUCTURAL_CLASSES + UNLABELLED_CLASSES + ("void",)
 )
 # Object classes: everything a semantic map keeps a channel for (goals first).
 OBJECT_CATEGORIES: tuple[str, ...] = GOAL_CATEGORIES + DISTRACTOR_CATEGORIES
@@ -62,6 +68,7 @@ CLASS_COLORS: dict[str, tuple[int, int, int]] = {
     "bathtub": (0, 128, 128),
     "refrigerator": (170, 110, 40),
     "lamp": (128, 0, 0),
+    "clutter": (150, 120, 90),
 }
 
 

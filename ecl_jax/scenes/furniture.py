@@ -31,11 +31,25 @@ class Part:
     quat: np.ndarray = dataclasses.field(default_factory=lambda: IDENTITY.copy())
 
 
+@dataclasses.dataclass(frozen=True)
+class Surface:
+    """A level top that small objects can stand on, in the template's local frame: centred
+    on the footprint centre at height ``z``, half-extents ``(hx, hy)``, ``clearance`` metres
+    free above it (``inf`` for an open top)."""
+
+    z: float
+    hx: float
+    hy: float
+    clearance: float = float("inf")
+
+
 @dataclasses.dataclass
 class Template:
     parts: list[Part]
     half_extents: tuple[float, float]  # footprint (hx, hy), local frame
     height: float
+    surfaces: list[Surface] = dataclasses.field(default_factory=list)
+    base_z: float = 0.0  # height of its bottom: above 0 it stands on another piece's surface
 
 
 def instance_color(rng: np.random.Generator) -> np.ndarray:
@@ -156,7 +170,7 @@ def table(rng, low: bool = False) -> Template:
         for sx in (-1, 1):
             for sy in (-1, 1):
                 parts.append(Part("cylinder", (r, (h - t) / 2), (sx * (d / 2 - 0.06), sy * (w / 2 - 0.06), (h - t) / 2), _shade(c, rng)))
-    return Template(parts, (d / 2, w / 2), h)
+    return Template(parts, (d / 2, w / 2), h, [Surface(h, d / 2 - 0.04, w / 2 - 0.04)])
 
 
 def cabinet(rng, height: "float | None" = None) -> Template:
@@ -168,7 +182,7 @@ def cabinet(rng, height: "float | None" = None) -> Template:
         Part("box", (d / 2 + 0.01, w / 2 + 0.01, 0.015), (0, 0, h - 0.015), _shade(c, rng)),
         Part("capsule", (0.012, w / 4), (d / 2 + 0.015, 0, h * 0.75), _shade(c, rng), ALONG_Y.copy()),
     ]
-    return Template(parts, (d / 2 + 0.03, w / 2 + 0.01), h)
+    return Template(parts, (d / 2 + 0.03, w / 2 + 0.01), h, [Surface(h, d / 2 - 0.02, w / 2 - 0.02)])
 
 
 def shelf(rng) -> Template:
@@ -177,10 +191,13 @@ def shelf(rng) -> Template:
     t = 0.025
     parts = [Part("box", (d / 2, t / 2, h / 2), (0, s * (w / 2 - t / 2), h / 2), c) for s in (-1, 1)]
     n_boards = int(rng.integers(3, 5))
+    spacing = (h - 0.08) / (n_boards - 1)
     for k in range(n_boards):
-        z = 0.05 + k * (h - 0.08) / (n_boards - 1)
+        z = 0.05 + k * spacing
         parts.append(Part("box", (d / 2, w / 2 - t, t / 2), (0, 0, z), _shade(c, rng)))
-    return Template(parts, (d / 2, w / 2), h)
+    surfaces = [Surface(0.05 + k * spacing + t / 2, d / 2 - 0.02, w / 2 - t - 0.02,
+                        spacing - t if k < n_boards - 1 else float("inf")) for k in range(n_boards)]
+    return Template(parts, (d / 2, w / 2), h, surfaces)
 
 
 def sink(rng) -> Template:
@@ -225,6 +242,48 @@ def lamp(rng) -> Template:
         Part("cylinder", (shade_r, 0.12), (0, 0, h - 0.12), c),
     ]
     return Template(parts, (shade_r, shade_r), h)
+
+
+def clutter(rng, on_floor: bool, base_z: float = 0.0, max_height: float = float("inf"),
+            max_half: float = float("inf")) -> "Template | None":
+    """A small unlabelled object (class ``clutter``): on the floor a box, a stack of two, a
+    basket or a floor vase (0.2-0.9 m tall); on a surface at ``base_z`` a box, books, a
+    vase, a bottle or a bowl (0.05-0.4 m). ``None`` when the drawn one does not fit
+    ``max_height`` (m above ``base_z``) and ``max_half`` (footprint half-side, m)."""
+    c = instance_color(rng)
+    kinds = ("box", "stack", "basket", "floor_vase") if on_floor else ("box", "books", "vase", "bottle", "bowl")
+    kind = kinds[int(rng.integers(len(kinds)))]
+    z = base_z
+    if kind in ("box", "stack"):
+        scale = (0.12, 0.3, 0.2, 0.6) if on_floor else (0.05, 0.15, 0.08, 0.3)
+        hx, hy, h = rng.uniform(*scale[:2]), rng.uniform(*scale[:2]), rng.uniform(*scale[2:])
+        parts = [Part("box", (hx, hy, h / 2), (0, 0, z + h / 2), c)]
+        height, half = h, max(hx, hy)
+        if kind == "stack":
+            hx2, hy2, h2 = hx * rng.uniform(0.6, 0.95), hy * rng.uniform(0.6, 0.95), rng.uniform(0.15, 0.35)
+            parts.append(Part("box", (hx2, hy2, h2 / 2), (0, 0, z + h + h2 / 2), instance_color(rng)))
+            height = h + h2
+    elif kind == "books":
+        w, d, h = rng.uniform(0.12, 0.2), rng.uniform(0.08, 0.14), rng.uniform(0.04, 0.22)
+        parts = [Part("box", (d, w, h / 2), (0, 0, z + h / 2), c)]
+        height, half = h, max(d, w)
+    elif kind in ("basket", "floor_vase", "vase", "bottle"):
+        r, h = {"basket": ((0.14, 0.26), (0.22, 0.45)), "floor_vase": ((0.1, 0.18), (0.45, 0.9)),
+                "vase": ((0.05, 0.11), (0.15, 0.4)), "bottle": ((0.03, 0.05), (0.18, 0.35))}[kind]
+        r, h = rng.uniform(*r), rng.uniform(*h)
+        parts = [Part("cylinder", (r, h / 2), (0, 0, z + h / 2), c)]
+        height, half = h, r
+        if kind in ("floor_vase", "vase"):  # a bulge
+            parts.append(Part("ellipsoid", (r * 1.3, r * 1.3, h * 0.25), (0, 0, z + h * 0.4), _shade(c, rng)))
+            half = r * 1.3
+    else:  # bowl
+        r = rng.uniform(0.08, 0.16)
+        h = r * rng.uniform(0.4, 0.7)
+        parts = [Part("ellipsoid", (r, r, h), (0, 0, z), c)]
+        height, half = h, r
+    if height > max_height or half > max_half:
+        return None
+    return Template(parts, (half, half), z + height, base_z=base_z)
 
 
 TEMPLATES: dict[str, Callable[..., Template]] = {

@@ -1,13 +1,17 @@
-"""Procedural houses: a floor plan by binary space partition, walls with doors,
-and furniture placed by room-type co-occurrence priors.
+"""Procedural houses: a floor plan by binary space partition (or a hallway with the two
+sides partitioned), walls with doors, and furniture placed by room-type co-occurrence
+priors.
 
 Everything is drawn from one ``numpy.random.Generator`` seeded by ``seed``, so
 ``generate_house(seed, config)`` is a pure function of its arguments.
 
-Connectivity: the plan is a BSP tree; at every split at least one door is cut
-through the split wall between a room on each side, so by induction every room
-reaches every other. Furniture keeps out of a clearance zone at each door, and a
-final check on the navigation grid removes any piece that would cut a room off.
+Connectivity: with ``layout="bsp"`` the plan is a BSP tree; at every split at least one
+door is cut through the split wall between a room on each side, so by induction every
+room reaches every other. With ``layout="corridor"`` every room that borders the hallway
+gets a door onto it, and doors through the partitions' walls are added (in random order)
+wherever they join two parts not yet joined, until the plan is one part. Furniture keeps
+out of a clearance zone at each door, and a final check on the navigation grid removes
+any piece (newest first: clutter before furniture) that would cut a room off.
 """
 
 from __future__ import annotations
@@ -46,7 +50,11 @@ ROOM_PRIORS: dict[str, list[tuple[str, float, int, int, str]]] = {
     "corridor": [("potted_plant", 0.7, 1, 2, "corner"), ("cabinet", 0.3, 1, 1, "wall"), ("shelf", 0.2, 1, 1, "wall")],
 }
 _ROOM_TYPE_ORDER = ("living_room", "bedroom", "bathroom", "kitchen", "bedroom", "office", "bathroom",
-                    "bedroom", "office", "bedroom", "bathroom", "office")
+                    "bedroom", "office", "bedroom", "bathroom", "office", "bedroom", "bathroom", "office")
+_CORRIDOR_BRANCH_LEAVES = 9  # room rectangles from which a hallway may get a branch
+_BAND_TRIES = 20  # partitions of one side of the hallway tried before the plan is drawn again
+_SURFACE_CLUTTER_SHARE = 0.55  # clutter on tables, cabinets and shelves (the rest on the floor)
+_CLUTTER_CLEARANCE = 0.45  # metres of free floor kept between floor clutter and other pieces
 
 
 @dataclasses.dataclass
@@ -86,33 +94,35 @@ def _plan(rng: np.random.Generator, cfg: HouseConfig):
         width, depth = depth, width
     leaves: list[_Rect] = []
     splits: list[_Split] = []
-
-    def split(rect: _Rect, k: int) -> "list[int] | None":
-        if k == 1:
-            if min(rect.w, rect.d) < cfg.min_room_side:
-                return None
-            leaves.append(rect)
-            return [len(leaves) - 1]
-        axis = 1 if rect.w > rect.d * rng.uniform(0.8, 1.25) else 0
-        length = rect.w if axis == 1 else rect.d
-        k_low = int(rng.integers(1, k))
-        frac = np.clip(k_low / k + rng.uniform(-0.12, 0.12), 0.15, 0.85)
-        cut = (rect.xmin if axis == 1 else rect.ymin) + frac * length
-        if axis == 1:
-            low, high = _Rect(rect.xmin, rect.ymin, cut, rect.ymax), _Rect(cut, rect.ymin, rect.xmax, rect.ymax)
-        else:
-            low, high = _Rect(rect.xmin, rect.ymin, rect.xmax, cut), _Rect(rect.xmin, cut, rect.xmax, rect.ymax)
-        left = split(low, k_low)
-        right = split(high, k - k_low) if left is not None else None
-        if right is None:
-            return None
-        span = (rect.ymin, rect.ymax) if axis == 1 else (rect.xmin, rect.xmax)
-        splits.append(_Split(0 if axis == 0 else 1, cut, span[0], span[1], left, right))
-        return left + right
-
-    if split(_Rect(0.0, 0.0, float(width), float(depth)), n) is None:
+    if _bsp(rng, cfg, _Rect(0.0, 0.0, float(width), float(depth)), n, leaves, splits) is None:
         return None
     return leaves, splits
+
+
+def _bsp(rng, cfg: HouseConfig, rect: _Rect, k: int, leaves: list[_Rect], splits: list[_Split]) -> "list[int] | None":
+    """Cuts ``rect`` into ``k`` leaves (appended to ``leaves``, their split walls to
+    ``splits``); their indices, or None when a leaf came out narrower than ``min_room_side``."""
+    if k == 1:
+        if min(rect.w, rect.d) < cfg.min_room_side:
+            return None
+        leaves.append(rect)
+        return [len(leaves) - 1]
+    axis = 1 if rect.w > rect.d * rng.uniform(0.8, 1.25) else 0
+    length = rect.w if axis == 1 else rect.d
+    k_low = int(rng.integers(1, k))
+    frac = np.clip(k_low / k + rng.uniform(-0.12, 0.12), 0.15, 0.85)
+    cut = (rect.xmin if axis == 1 else rect.ymin) + frac * length
+    if axis == 1:
+        low, high = _Rect(rect.xmin, rect.ymin, cut, rect.ymax), _Rect(cut, rect.ymin, rect.xmax, rect.ymax)
+    else:
+        low, high = _Rect(rect.xmin, rect.ymin, rect.xmax, cut), _Rect(rect.xmin, cut, rect.xmax, rect.ymax)
+    left = _bsp(rng, cfg, low, k_low, leaves, splits)
+    right = _bsp(rng, cfg, high, k - k_low, leaves, splits) if left is not None else None
+    if right is None:
+        return None
+    span = (rect.ymin, rect.ymax) if axis == 1 else (rect.xmin, rect.xmax)
+    splits.append(_Split(0 if axis == 0 else 1, cut, span[0], span[1], left, right))
+    return left + right
 
 
 def _touching_interval(rect: _Rect, split: _Split) -> "tuple[float, float] | None":
@@ -154,6 +164,175 @@ def _doors(rng, cfg: HouseConfig, leaves: list[_Rect], splits: list[_Split]) -> 
     return doors
 
 
+@dataclasses.dataclass
+class _CorridorPlan:
+    """A hallway plan: room rectangles (``leaves``), the walls between them (``splits``),
+    which leaves are the hallway, and the openings (doors over a whole shared wall) that
+    join the hallway's branch to it and the two arms of each L-shaped room."""
+
+    leaves: list[_Rect]
+    splits: list[_Split]
+    corridor: list[int]
+    openings: list[Door]
+
+
+def _plan_corridor(rng, cfg: HouseConfig) -> "_CorridorPlan | None":
+    """A hallway along the house's long side (x), a branch off it across the north side in
+    larger houses, each side cut into rooms by BSP; None if this draw failed."""
+    n_rooms = int(rng.integers(cfg.min_rooms, cfg.max_rooms + 1))  # the hallway counts as one
+    n_l = min(int(rng.integers(cfg.l_rooms[0], cfg.l_rooms[1] + 1)), (n_rooms - 1) // 2)
+    leaves_wanted = n_rooms - 1 + n_l
+    c = float(rng.uniform(*cfg.corridor_width))
+    area = float(np.sum(rng.uniform(*cfg.room_area, size=leaves_wanted)))
+    aspect = float(rng.uniform(1.3, 1.9))
+    width = np.sqrt(area * aspect)
+    area += c * width  # the hallway's own floor
+    if cfg.floor_area is not None:
+        area = float(np.clip(area, *cfg.floor_area))
+    if cfg.max_diagonal:  # diagonal^2 = area (aspect + 1 / aspect)
+        area = min(area, 0.99 * cfg.max_diagonal ** 2 / (aspect + 1.0 / aspect))
+    width = max(min(np.sqrt(area * aspect), cfg.max_extent), cfg.min_long_side)
+    depth = area / width
+    if depth > cfg.max_extent or depth > width or (cfg.max_diagonal and np.hypot(width, depth) > cfg.max_diagonal):
+        return None
+    side = depth - c
+    south = float(side * rng.uniform(0.4, 0.6))
+    north = side - south
+    if min(south, north) < cfg.min_room_side:
+        return None
+    branch = leaves_wanted >= _CORRIDOR_BRANCH_LEAVES and rng.uniform() < 0.7
+    leaves: list[_Rect] = []
+    splits: list[_Split] = []
+    y0, y1 = south, south + c
+    bands = [_Rect(0.0, 0.0, width, y0)]
+    if branch:
+        bx = float(width * rng.uniform(0.35, 0.6))
+        bands += [_Rect(0.0, y1, bx, depth), _Rect(bx + c, y1, width, depth)]
+    else:
+        bands.append(_Rect(0.0, y1, width, depth))
+    # Rectangles per side in proportion to its floor (at least one each).
+    areas = np.array([b.w * b.d for b in bands])
+    if leaves_wanted < len(bands):
+        return None
+    counts = np.ones(len(bands), int)
+    for _ in range(leaves_wanted - len(bands)):
+        counts[int(np.argmax(areas / counts * rng.uniform(0.85, 1.15, len(bands))))] += 1
+    band_leaves = []
+    for band, k in zip(bands, counts):
+        for _ in range(_BAND_TRIES):  # a long band in many rooms often leaves one too narrow
+            n_leaves, n_splits = len(leaves), len(splits)
+            got = _bsp(rng, cfg, band, int(k), leaves, splits)
+            if got is not None:
+                break
+            del leaves[n_leaves:], splits[n_splits:]
+        else:
+            return None
+        band_leaves.append(got)
+    spine = len(leaves)
+    leaves.append(_Rect(0.0, y0, width, y1))
+    corridor = [spine]
+    north_leaves = [i for got in band_leaves[1:] for i in got]
+    splits.append(_Split(0, y0, 0.0, width, band_leaves[0], [spine]))
+    openings: list[Door] = []
+    if branch:
+        arm = len(leaves)
+        leaves.append(_Rect(bx, y1, bx + c, depth))
+        corridor.append(arm)
+        splits.append(_Split(0, y1, 0.0, width, [spine], north_leaves + [arm]))
+        splits.append(_Split(1, bx, y1, depth, band_leaves[1], [arm]))
+        splits.append(_Split(1, bx + c, y1, depth, [arm], band_leaves[2]))
+        openings.append(Door(spine, arm, 0, y1, bx, bx + c))
+    else:
+        splits.append(_Split(0, y1, 0.0, width, [spine], north_leaves))
+    # L-shaped rooms: two rectangles across a partition wall where one's whole side lies along
+    # the other's, flush with it at one end (flush at neither end the union is a T, at both a
+    # rectangle).
+    candidates = []
+    for sp in splits:
+        for a in sp.left:
+            for b in sp.right:
+                ia, ib = _touching_interval(leaves[a], sp), _touching_interval(leaves[b], sp)
+                if a in corridor or b in corridor or ia is None or ib is None:
+                    continue
+                lo, hi = max(ia[0], ib[0]), min(ia[1], ib[1])
+                if hi - lo < cfg.min_room_side:
+                    continue
+                full = [abs(i[0] - lo) < 1e-6 and abs(i[1] - hi) < 1e-6 for i in (ia, ib)]
+                flush = [abs(i[0] - lo) < 1e-6 or abs(i[1] - hi) < 1e-6 for i in (ia, ib)]
+                if full[0] != full[1] and all(flush):
+                    candidates.append(Door(a, b, sp.axis, sp.line, float(lo), float(hi)))
+    used: set[int] = set()
+    for ci in rng.permutation(len(candidates)) if candidates else []:
+        door = candidates[ci]
+        if len(openings) - len(corridor) + 1 >= n_l or door.room_a in used or door.room_b in used:
+            continue
+        area_l = leaves[door.room_a].w * leaves[door.room_a].d + leaves[door.room_b].w * leaves[door.room_b].d
+        if area_l > 2.0 * cfg.room_area[1]:
+            continue
+        used.update((door.room_a, door.room_b))
+        openings.append(door)
+    n_l_made = len(openings) - (len(corridor) - 1)
+    if n_l_made < cfg.l_rooms[0] or not cfg.min_rooms <= len(leaves) - len(openings) <= cfg.max_rooms:
+        return None
+    return _CorridorPlan(leaves, splits, corridor, openings)
+
+
+def _door_width(rng, cfg: HouseConfig, room: float) -> float:
+    """A door's width: ``door_width[0]`` with ``narrow_door_prob``, else uniform; at most ``room``."""
+    narrow = cfg.narrow_door_prob > 0 and rng.uniform() < cfg.narrow_door_prob
+    return min(cfg.door_width[0] if narrow else rng.uniform(*cfg.door_width), room)
+
+
+def _corridor_doors(rng, cfg: HouseConfig, plan: _CorridorPlan) -> "list[Door] | None":
+    """The openings, a door onto the hallway for every room bordering it, and doors through
+    the partitions wherever they join two parts of the plan not yet joined (with
+    ``extra_door_prob`` where they are); None if the plan stays in parts."""
+    leaves, corridor = plan.leaves, set(plan.corridor)
+    parent = list(range(len(leaves)))
+
+    def root(i):
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    def join(a, b) -> bool:
+        ra, rb = root(a), root(b)
+        parent[ra] = rb
+        return ra != rb
+
+    doors = list(plan.openings)
+    for door in doors:
+        join(door.room_a, door.room_b)
+    hallway, inner = [], []
+    for sp in plan.splits:
+        for a in sp.left:
+            for b in sp.right:
+                ia, ib = _touching_interval(leaves[a], sp), _touching_interval(leaves[b], sp)
+                if ia is None or ib is None or (a in corridor and b in corridor):
+                    continue
+                lo, hi = max(ia[0], ib[0]), min(ia[1], ib[1])
+                if hi - lo >= cfg.door_width[0] + 2 * _DOOR_END_CLEARANCE:
+                    (hallway if (a in corridor or b in corridor) else inner).append((a, b, sp, lo, hi))
+    rng.shuffle(hallway)
+    rng.shuffle(inner)
+
+    def cut(a, b, sp, lo, hi):
+        width = _door_width(rng, cfg, hi - lo - 2 * _DOOR_END_CLEARANCE)
+        start = rng.uniform(lo + _DOOR_END_CLEARANCE, hi - _DOOR_END_CLEARANCE - width)
+        doors.append(Door(a, b, sp.axis, sp.line, float(start), float(start + width)))
+
+    for a, b, sp, lo, hi in hallway:  # one door onto the hallway per room
+        if join(a, b):
+            cut(a, b, sp, lo, hi)
+    for a, b, sp, lo, hi in inner:
+        if root(a) != root(b) or rng.uniform() < cfg.extra_door_prob:
+            join(a, b)
+            cut(a, b, sp, lo, hi)
+    if len({root(i) for i in range(len(leaves))}) > 1:
+        return None
+    return doors
+
+
 def _assign_room_types(rng, leaves: list[_Rect]) -> list[str]:
     n = len(leaves)
     types = [""] * n
@@ -163,8 +342,14 @@ def _assign_room_types(rng, leaves: list[_Rect]) -> list[str]:
         if n >= 4 and max(r.w, r.d) / min(r.w, r.d) >= 2.4 and min(r.w, r.d) <= 3.0 and "corridor" not in types:
             types[i] = "corridor"
             remaining.remove(i)
+    _types_by_area(rng, [leaves[i].w * leaves[i].d for i in range(n)], remaining, types)
+    return types
+
+
+def _types_by_area(rng, areas: list[float], remaining: list[int], types: list[str]) -> None:
+    """Fills ``types[i]`` for the ``remaining`` indices from their ``areas``."""
     wanted = list(_ROOM_TYPE_ORDER[: len(remaining)])
-    by_area = sorted(remaining, key=lambda i: -leaves[i].w * leaves[i].d)
+    by_area = sorted(remaining, key=lambda i: -areas[i])
     # Largest room: living room; smallest rooms: bathrooms; the rest shuffled.
     if "living_room" in wanted:
         types[by_area[0]] = "living_room"
@@ -177,7 +362,35 @@ def _assign_room_types(rng, leaves: list[_Rect]) -> list[str]:
     rest = by_area[: len(by_area) - n_bath]
     for i, t in zip(rest, rng.permutation(np.array(wanted, dtype=object)) if wanted else []):
         types[i] = str(t)
-    return types
+
+
+def _corridor_room_types(rng, plan: _CorridorPlan) -> tuple[list[str], list[str]]:
+    """(room type of each leaf, the type whose priors furnish it). The hallway's leaves are
+    ``corridor``; the other rooms (an L-shaped room counts once, by its whole area) get types
+    by area; the smaller arm of an L is furnished as a corridor (sparsely), so that an L
+    room holds one room's furniture."""
+    leaves = plan.leaves
+    region = list(range(len(leaves)))
+    for door in plan.openings:
+        a, b = sorted((door.room_a, door.room_b))
+        region = [a if r == b else r for r in region]
+    area = {r: 0.0 for r in region}
+    for i, r in enumerate(region):
+        area[r] += leaves[i].w * leaves[i].d
+    heads = sorted(area)
+    hallway = {region[i] for i in plan.corridor}
+    types_of = {r: "corridor" for r in hallway}
+    rooms = [r for r in heads if r not in hallway]
+    by_index = [""] * len(heads)
+    _types_by_area(rng, [area[r] for r in heads], [heads.index(r) for r in rooms], by_index)
+    types_of.update({r: by_index[heads.index(r)] for r in rooms})
+    types = [types_of[r] for r in region]
+    furnish = list(types)
+    for i, r in enumerate(region):
+        arms = [j for j in range(len(leaves)) if region[j] == r]
+        if r not in hallway and len(arms) > 1 and leaves[i].w * leaves[i].d < max(leaves[j].w * leaves[j].d for j in arms):
+            furnish[i] = "corridor"
+    return types, furnish
 
 
 def _wall_geoms(builder: GeomBuilder, cfg, bounds, splits, doors, height, wall_rgba, rng):
@@ -213,8 +426,11 @@ def _wall_geoms(builder: GeomBuilder, cfg, bounds, splits, doors, height, wall_r
 class _Furnisher:
     """Places furniture room by room, keeping footprints apart and doors clear."""
 
-    def __init__(self, rng, cfg: HouseConfig, rooms: list[Room], doors: list[Door]):
+    def __init__(self, rng, cfg: HouseConfig, rooms: list[Room], doors: list[Door],
+                 quota: "dict[str, int] | None" = None):
         self.rng, self.cfg, self.rooms = rng, cfg, rooms
+        # Instances each goal category may still get (``goal_instances``); None: no bound.
+        self.quota = quota
         self.blocked: list[tuple[float, float, float, float]] = []  # axis-aligned boxes
         t = cfg.wall_thickness
         half_w = _DOOR_ZONE_DEPTH
@@ -239,7 +455,12 @@ class _Furnisher:
             return False
         return all(x1 <= b[0] or b[2] <= x0 or y1 <= b[1] or b[3] <= y0 for b in self.blocked)
 
+    def _allowed(self, category: str) -> bool:
+        return self.quota is None or self.quota.get(category, 1) > 0
+
     def _commit(self, category, tpl, x, y, yaw, room_index):
+        if self.quota is not None and category in self.quota:
+            self.quota[category] -= 1
         self.blocked.append(self._aabb(tpl, x, y, yaw))
         self.placed.append((category, tpl, x, y, yaw, room_index))
 
@@ -266,9 +487,12 @@ class _Furnisher:
     def try_place(self, category: str, room_index: int, mode: str, tries: int = 40) -> bool:
         room = self.rooms[room_index]
         rng = self.rng
+        if not self._allowed("tv" if mode == "tv" else category):
+            return False
         for _ in range(tries):
             if mode == "tv":
                 stand = furniture.cabinet(rng, height=float(rng.uniform(0.45, 0.6)))
+                stand.surfaces = []  # the tv stands on it
                 pose = self._wall_pose(room, stand, corner=False)
                 if pose is None:
                     continue
@@ -280,6 +504,8 @@ class _Furnisher:
                 tx, ty = x - back * np.cos(yaw), y - back * np.sin(yaw)
                 self._commit("cabinet", stand, x, y, yaw, room_index)
                 self.placed.append(("tv", tpl, tx, ty, yaw, room_index))
+                if self.quota is not None and "tv" in self.quota:
+                    self.quota["tv"] -= 1
                 return True
             if mode == "dining" or mode == "desk":
                 tpl = furniture.table(rng)
@@ -332,6 +558,8 @@ class _Furnisher:
         for lx, ly, face in slots:
             if not desk and self.rng.uniform() < 0.25:
                 continue
+            if not self._allowed("chair"):
+                return
             chair = furniture.chair(self.rng)
             push = chair.half_extents[0] + 2 * _GAP + 0.01
             dx, dy = (lx + np.sign(lx) * push, ly) if lx != 0 else (lx, ly + np.sign(ly) * push)
@@ -340,9 +568,12 @@ class _Furnisher:
             if self._fits(self.rooms[room_index], self._aabb(chair, wx, wy, cyaw)):
                 self._commit("chair", chair, wx, wy, cyaw, room_index)
 
-    def furnish(self, room_types: list[str]) -> None:
+    def furnish(self, room_types: list[str], order: "list[int] | None" = None) -> None:
+        """Furnishes room ``i`` by the priors of ``room_types[i]``, rooms in ``order``
+        (default: index order)."""
         allowed = set(self.cfg.categories)
-        for room_index, room_type in enumerate(room_types):
+        for room_index in range(len(room_types)) if order is None else order:
+            room_type = room_types[room_index]
             for category, prob, lo, hi, mode in ROOM_PRIORS[room_type]:
                 needed = {"dining": ("table",), "desk": ("table",), "tv": ("tv", "cabinet")}.get(mode, (category,))
                 if mode == "center_low":
@@ -359,6 +590,71 @@ class _Furnisher:
         if "chair" not in allowed:
             self.placed = [p for p in self.placed if p[0] != "chair"]
 
+    def clutter(self, order: list[int]) -> None:
+        """Small unlabelled objects, ``clutter_density`` per m^2 of each room (Poisson): a
+        share on the tops of its tables, cabinets and shelves, the rest on the floor, mostly
+        against a wall. Floor pieces keep to the free floor (doors clear), surface pieces
+        apart from each other on their surface."""
+        rng = self.rng
+        on_surface: dict[tuple[int, int], list[tuple[float, float, float]]] = {}  # (piece, surface) -> discs
+        for room_index in order:
+            room = self.rooms[room_index]
+            tops = [(p, k) for p, (_, tpl, *_rest, r) in enumerate(self.placed) if r == room_index
+                    for k in range(len(tpl.surfaces))]
+            for _ in range(int(rng.poisson(self.cfg.clutter_density * room.area))):
+                if tops and rng.uniform() < _SURFACE_CLUTTER_SHARE:
+                    self._clutter_on_surface(tops[int(rng.integers(len(tops)))], on_surface)
+                else:
+                    self._clutter_on_floor(room_index)
+
+    def _clutter_on_surface(self, top, on_surface) -> None:
+        rng = self.rng
+        piece, k = top
+        _, host, hx, hy, hyaw, room_index = self.placed[piece]
+        surface = host.surfaces[k]
+        tpl = furniture.clutter(rng, on_floor=False, base_z=surface.z, max_height=0.85 * surface.clearance,
+                                max_half=min(surface.hx, surface.hy))
+        if tpl is None:
+            return
+        r = tpl.half_extents[0]
+        u, v = rng.uniform(-surface.hx + r, surface.hx - r), rng.uniform(-surface.hy + r, surface.hy - r)
+        discs = on_surface.setdefault(top, [])
+        if any(np.hypot(u - a, v - b) < r + q + 0.02 for a, b, q in discs):
+            return
+        discs.append((u, v, r))
+        c, s = np.cos(hyaw), np.sin(hyaw)
+        self.placed.append(("clutter", tpl, hx + c * u - s * v, hy + s * u + c * v, float(rng.uniform(-np.pi, np.pi)),
+                            room_index))
+
+    def _clutter_on_floor(self, room_index: int, tries: int = 10) -> None:
+        rng = self.rng
+        room = self.rooms[room_index]
+        tpl = furniture.clutter(rng, on_floor=True)
+        for _ in range(tries):
+            if rng.uniform() < 0.7:
+                pose = self._wall_pose(room, tpl, corner=rng.uniform() < 0.4)
+                if pose is None:
+                    continue
+                x, y, yaw = pose
+            else:
+                m = self.inset + max(tpl.half_extents)
+                if room.width < 2 * m or room.depth < 2 * m:
+                    return
+                x, y = rng.uniform(room.xmin + m, room.xmax - m), rng.uniform(room.ymin + m, room.ymax - m)
+                yaw = float(rng.uniform(-np.pi, np.pi))
+            # Clear of other pieces by an agent's width, and a free-standing piece of the walls
+            # too, so that clutter narrows the floor but never closes a way.
+            padded = self._aabb(tpl, x, y, yaw, gap=_CLUTTER_CLEARANCE)
+            inner = (room.xmin + self.inset, room.ymin + self.inset, room.xmax - self.inset, room.ymax - self.inset)
+            against_wall = any(abs(a - b) < 0.02 for a, b in zip(self._aabb(tpl, x, y, yaw, gap=0.0), inner))
+            within = (inner[0] <= padded[0] and inner[1] <= padded[1] and padded[2] <= inner[2]
+                      and padded[3] <= inner[3])
+            if (self._fits(room, self._aabb(tpl, x, y, yaw)) and (against_wall or within)
+                    and all(padded[2] <= b[0] or b[2] <= padded[0] or padded[3] <= b[1] or b[3] <= padded[1]
+                            for b in self.blocked)):
+                self._commit("clutter", tpl, x, y, yaw, room_index)
+                return
+
 
 def generate_house(seed: int, config: "HouseConfig | None" = None) -> House:
     """Generates the house for ``seed`` under ``config`` (default ``HouseConfig()``)."""
@@ -369,16 +665,23 @@ def generate_house(seed: int, config: "HouseConfig | None" = None) -> House:
         raise ValueError(f"seed={seed!r}: must be a non-negative integer")
     rng = np.random.default_rng([int(seed), 0xEC1])
     for _ in range(_MAX_PLAN_TRIES):
-        plan = _plan(rng, cfg)
-        if plan is None:
-            continue
-        leaves, splits = plan
-        doors = _doors(rng, cfg, leaves, splits)
+        if cfg.layout == "corridor":
+            plan = _plan_corridor(rng, cfg)
+            doors = None if plan is None else _corridor_doors(rng, cfg, plan)
+        else:
+            plan = _plan(rng, cfg)
+            doors = None if plan is None else _doors(rng, cfg, *plan)
         if doors is not None:
             break
     else:
-        raise ValueError(f"could not lay out a floor plan for seed {seed} under {cfg}; relax room_area or min_room_side")
-    room_types = _assign_room_types(rng, leaves)
+        raise ValueError(f"could not lay out a floor plan for seed {seed} under {cfg}; relax room_area or min_room_side"
+                         + (", or widen floor_area, max_diagonal or max_extent" if cfg.layout == "corridor" else ""))
+    if cfg.layout == "corridor":
+        leaves, splits = plan.leaves, plan.splits
+        room_types, furnish_types = _corridor_room_types(rng, plan)
+    else:
+        leaves, splits = plan
+        room_types = furnish_types = _assign_room_types(rng, leaves)
     rooms = [Room(r.xmin, r.ymin, r.xmax, r.ymax, t) for r, t in zip(leaves, room_types)]
     bounds = (0.0, 0.0, max(r.xmax for r in leaves), max(r.ymax for r in leaves))
     height = float(rng.uniform(*cfg.wall_height))
@@ -386,8 +689,17 @@ def generate_house(seed: int, config: "HouseConfig | None" = None) -> House:
     wall_rgba[:3] = 0.55 + 0.45 * wall_rgba[:3]
     floor_rgba = furniture.instance_color(rng)
 
-    furnisher = _Furnisher(rng, cfg, rooms, doors)
-    furnisher.furnish(room_types)
+    quota, order = None, None
+    if cfg.goal_instances is not None or cfg.absent_goals[1] > 0:
+        goals = list(cfg.goal_categories)
+        absent = set(rng.choice(goals, int(rng.integers(cfg.absent_goals[0], cfg.absent_goals[1] + 1)), replace=False))
+        most = cfg.goal_instances or (1 << 30, 1 << 30)
+        quota = {g: 0 if g in absent else int(rng.integers(most[0], most[1] + 1)) for g in goals}
+        order = [int(i) for i in rng.permutation(len(rooms))]  # the quota goes to rooms anywhere in the house
+    furnisher = _Furnisher(rng, cfg, rooms, doors, quota)
+    furnisher.furnish(furnish_types, order)
+    if cfg.clutter_density > 0:
+        furnisher.clutter(order or list(range(len(rooms))))
 
     def assemble(placed) -> House:
         builder = GeomBuilder()
@@ -412,9 +724,21 @@ def generate_house(seed: int, config: "HouseConfig | None" = None) -> House:
 
     placed = list(furnisher.placed)
     house = assemble(placed)
-    # Drop furniture (newest first) until every room is reachable from every other.
+    # Drop furniture (newest first) until every room is reachable from every other. In a
+    # hallway plan only pieces in a room cut off, or in a room with a door to one, can be why.
     while placed and not navigation.rooms_connected(house, cfg):
-        placed.pop()
+        if cfg.layout == "corridor":
+            component = navigation.main_component(navigation.free_cells(house, cfg))
+            cut_off = {k for k, mask in enumerate(navigation.room_masks(house, cfg)) if not np.any(component & mask)}
+            near = cut_off | {d.room_a if d.room_b in cut_off else d.room_b for d in doors
+                              if d.room_a in cut_off or d.room_b in cut_off}
+            suspects = [k for k, piece in enumerate(placed) if piece[5] in near]
+            gone = placed.pop(suspects[-1] if suspects else -1)
+            if gone[1].surfaces:  # what stood on it goes with it
+                x0, y0, x1, y1 = furnisher._aabb(gone[1], gone[2], gone[3], gone[4])
+                placed = [p for p in placed if not (p[1].base_z > 0 and x0 <= p[2] <= x1 and y0 <= p[3] <= y1)]
+        else:
+            placed.pop()
         house = assemble(placed)
     return house
 

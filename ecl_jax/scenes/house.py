@@ -116,6 +116,24 @@ class House:
     def num_geoms(self) -> int:
         return int(self.geom_type.shape[0])
 
+    def room_regions(self) -> list[int]:
+        """The room (region) each rectangle of ``rooms`` belongs to, numbered 0.. in order of
+        first appearance. Rectangles joined by an *opening*, a door over their whole shared
+        wall (the two arms of an L-shaped room, a hallway and its branch), are one room; a
+        door narrower than the wall joins two rooms."""
+        parent = list(range(len(self.rooms)))
+
+        def root(i):
+            while parent[i] != i:
+                i = parent[i]
+            return i
+
+        for door in self.doors:
+            if is_opening(door, self.rooms[door.room_a], self.rooms[door.room_b]):
+                parent[root(door.room_a)] = root(door.room_b)
+        numbers: dict[int, int] = {}
+        return [numbers.setdefault(root(i), len(numbers)) for i in range(len(self.rooms))]
+
     def type_counts(self) -> dict[str, int]:
         """Number of geoms of each type name."""
         return {name: int(np.sum(self.geom_type == code)) for name, code in GEOM_TYPES.items()}
@@ -133,6 +151,23 @@ class House:
             and self.wall_height == other.wall_height
             and self.seed == other.seed
         )
+
+
+def shared_wall(a: Room, b: Room, axis: int, line: float) -> "tuple[float, float] | None":
+    """The stretch (lo, hi) of the wall ``axis``/``line`` (as :class:`Door`'s) that rooms
+    ``a`` and ``b`` both border, or None."""
+    eps = 1e-6
+    sides = [(r.ymin, r.ymax, r.xmin, r.xmax) if axis == 0 else (r.xmin, r.xmax, r.ymin, r.ymax) for r in (a, b)]
+    if not all(abs(lo - line) < eps or abs(hi - line) < eps for lo, hi, _, _ in sides):
+        return None
+    lo, hi = max(sides[0][2], sides[1][2]), min(sides[0][3], sides[1][3])
+    return (lo, hi) if hi > lo + eps else None
+
+
+def is_opening(door: Door, a: Room, b: Room) -> bool:
+    """True when ``door`` spans the whole wall that rooms ``a`` and ``b`` share."""
+    wall = shared_wall(a, b, door.axis, door.line)
+    return wall is not None and door.lo <= wall[0] + 1e-6 and door.hi >= wall[1] - 1e-6
 
 
 class GeomBuilder:

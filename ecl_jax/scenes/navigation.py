@@ -151,6 +151,28 @@ def room_masks(house: House, cfg: HouseConfig) -> list[np.ndarray]:
             for r in house.rooms]
 
 
+def region_grid(house: House, cfg: HouseConfig) -> np.ndarray:
+    """(H, W) int16: the room (:meth:`House.room_regions`) of every cell centre, -1 in none
+    (on a wall line, or outside)."""
+    regions = house.room_regions()
+    grid = np.full(cfg.grid_shape, -1, np.int16)
+    for mask, region in zip(room_masks(house, cfg), regions):
+        grid[mask] = region
+    return grid
+
+
+def goal_regions(house: House) -> np.ndarray:
+    """(NUM_GOAL_CATEGORIES, R) bool: room ``r`` (:meth:`House.room_regions`) holds an
+    instance of goal category ``g``."""
+    regions = house.room_regions()
+    out = np.zeros((len(GOAL_CATEGORIES), max(regions, default=-1) + 1), bool)
+    goal_of = {class_id(name): k for k, name in enumerate(GOAL_CATEGORIES)}
+    for obj in house.objects:
+        if obj.class_id in goal_of:
+            out[goal_of[obj.class_id], regions[obj.room]] = True
+    return out
+
+
 def rooms_connected(house: House, cfg: HouseConfig) -> bool:
     """True when every room has navigable cells in one connected component."""
     component = main_component(free_cells(house, cfg))
@@ -177,15 +199,24 @@ def _goal_fields(navigable, regions):
     return jax.vmap(lambda src: geodesic_distance(navigable, src))(regions)
 
 
-def navigation_ground_truth(house: House, cfg: HouseConfig) -> dict[str, np.ndarray]:
+def navigation_inputs(house: House, cfg: HouseConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The host-side part of :func:`navigation_ground_truth` (numpy and scipy only, so it runs
+    in a process pool): ``navigable`` (H, W) bool and the success regions (6, H, W) bool."""
+    navigable = main_component(free_cells(house, cfg))
+    return navigable, success_regions(house, cfg, navigable)
+
+
+def navigation_ground_truth(house: House, cfg: HouseConfig,
+                            inputs: "tuple[np.ndarray, np.ndarray] | None" = None) -> dict[str, np.ndarray]:
     """Arrays for :class:`ecl_jax.scenes.pool.SceneNavigation` (numpy).
 
     Returns ``navigable`` (H, W) bool, ``goal_distance`` (6, H, W) float32 metres
     (inf where unreachable), ``goal_present`` (6,) bool (a reachable success region
-    exists), ``grid_origin`` (2,) and ``bounds`` (4,) float32.
+    exists), ``grid_origin`` (2,) and ``bounds`` (4,) float32. ``inputs``: what
+    :func:`navigation_inputs` returned for this house, when computed elsewhere; the
+    distance fields are solved here, on the default device.
     """
-    navigable = main_component(free_cells(house, cfg))
-    regions = success_regions(house, cfg, navigable)
+    navigable, regions = navigation_inputs(house, cfg) if inputs is None else inputs
     goal_distance = np.asarray(_goal_fields(jnp.asarray(navigable), jnp.asarray(regions)), np.float32)
     return {
         "navigable": navigable,
