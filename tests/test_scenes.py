@@ -19,7 +19,8 @@ from ecl_jax.scenes.classes import GOAL_CATEGORIES, class_id
 from ecl_jax.scenes.config import HouseConfig
 from ecl_jax.scenes.furniture import TEMPLATES
 from ecl_jax.scenes.generator import generate_house, with_room_floors
-from ecl_jax.scenes.house import GEOM_TYPES, quat_to_mat
+from ecl_jax.mapping.config import MapConfig
+from ecl_jax.scenes.house import GEOM_TYPES, is_opening, quat_to_mat
 from ecl_jax.scenes.io import load_pool, load_scenes, save_scenes
 from ecl_jax.scenes.mjcf import compile_house, house_to_mjcf, labels_from_model, layout_of
 from ecl_jax.scenes.navigation import free_cells, local_half_extents, navigation_ground_truth, room_masks
@@ -180,23 +181,28 @@ def test_every_room_reachable_from_every_other(houses, navs):
             assert np.any(navigable & mask)
 
 
-def test_distance_fields_match_scikit_fmm(houses, navs):
+def _check_fields_against_scikit_fmm(house, nav, cfg, categories: int = 3) -> int:
+    """Asserts the goal distance fields of ``nav`` agree with scikit-fmm away from walls; returns
+    how many fields were checked."""
+    navigable = nav["navigable"]
+    clearance = ndimage.distance_transform_edt(navigable) * cfg.cell_size
     checked = 0
-    for house, nav in zip(houses[:2], navs[:2]):
-        navigable = nav["navigable"]
-        clearance = ndimage.distance_transform_edt(navigable) * CFG.cell_size
-        for k in np.nonzero(nav["goal_present"])[0][:3]:
-            ours = nav["goal_distance"][k]
-            source = np.isfinite(ours) & (ours == 0)
-            phi = np.where(source, -1.0, 1.0)
-            ref = skfmm.distance(np.ma.MaskedArray(phi, ~navigable), dx=CFG.cell_size)
-            ref = np.ma.filled(ref, np.inf) + CFG.cell_size / 2  # skfmm measures from the cell-boundary contour
-            away = np.isfinite(ours) & np.isfinite(ref) & (clearance > 0.3) & (ref > 1.0)
-            rel = np.abs(ours[away] - ref[away]) / ref[away]
-            assert away.sum() > 500
-            assert rel.max() < 0.05 and np.median(rel) < 0.01, (house.seed, k, rel.max())
-            checked += 1
-    assert checked >= 3
+    for k in np.nonzero(nav["goal_present"])[0][:categories]:
+        ours = nav["goal_distance"][k]
+        source = np.isfinite(ours) & (ours == 0)
+        phi = np.where(source, -1.0, 1.0)
+        ref = skfmm.distance(np.ma.MaskedArray(phi, ~navigable), dx=cfg.cell_size)
+        ref = np.ma.filled(ref, np.inf) + cfg.cell_size / 2  # skfmm measures from the cell-boundary contour
+        away = np.isfinite(ours) & np.isfinite(ref) & (clearance > 0.3) & (ref > 1.0)
+        rel = np.abs(ours[away] - ref[away]) / ref[away]
+        assert away.sum() > 500
+        assert rel.max() < 0.05 and np.median(rel) < 0.01, (house.seed, k, rel.max())
+        checked += 1
+    return checked
+
+
+def test_distance_fields_match_scikit_fmm(houses, navs):
+    assert sum(_check_fields_against_scikit_fmm(h, n, CFG) for h, n in zip(houses[:2], navs[:2])) >= 3
 
 
 def test_geodesic_is_never_shorter_than_euclidean(houses, navs):
@@ -283,6 +289,92 @@ def test_splits_never_overlap():
 def test_bad_config_raises(field, value):
     with pytest.raises(ValueError, match=field):
         HouseConfig(**{field: value})
+
+
+HARD = HouseConfig.preset("hard")
+
+
+@pytest.fixture(scope="module")
+def hard_house():
+    """One house of the hard preset (the first hard val scene) and its navigation ground truth."""
+    house = generate_house(scene_seeds("val", 1)[0], HARD)
+    # This file compiles with most XLA optimisations off (conftest); the Eikonal solver on the hard
+    # grid runs about five times slower so, longer than the compile it saves.
+    old = jax.config.values["jax_disable_most_optimizations"]
+    jax.config.update("jax_disable_most_optimizations", False)
+    try:
+        return house, navigation_ground_truth(house, HARD)
+    finally:
+        jax.config.update("jax_disable_most_optimizations", old)
+
+
+def test_hard_houses_have_a_hallway_l_shaped_rooms_narrow_doors_clutter_and_few_goals(hard_house):
+    from ecl_jax.mapping.config import map_size_for
+    from ecl_jax.mapping.map2d import required_size
+
+    house, nav = hard_house
+    regions = house.room_regions()
+    rooms = max(regions) + 1
+    assert 8 <= rooms <= 16 and len(house.rooms) > rooms  # an L-shaped room is two rectangles
+    xmin, ymin, xmax, ymax = house.bounds
+    w, d = xmax - xmin, ymax - ymin
+    assert 120 <= w * d <= 400 and max(w, d) > 12.8  # no 128-cell window of 10 cm holds the house
+    # The paper's 48 m map holds it from its worst start: a corner, facing along the diagonal.
+    corner = np.array([[xmin, ymin, np.arctan2(d, w)]])
+    assert map_size_for(HARD) == 960 and required_size(np.array([house.bounds]), corner, np.zeros(1, int),
+                                                       MapConfig()) <= 960
+    # A hallway that most rooms open onto (a door with the hallway on one side).
+    hallway = {k for k, room in enumerate(house.rooms) if room.room_type == "corridor"}
+    onto = {regions[door.room_a if door.room_b in hallway else door.room_b] for door in house.doors
+            if (door.room_a in hallway) != (door.room_b in hallway)}
+    assert hallway and len(onto) >= (rooms - 1) // 2
+    # An L-shaped room: two rectangles joined over a whole wall whose union is no rectangle.
+    l_shaped = 0
+    for r in set(regions) - {regions[k] for k in hallway}:
+        arms = [house.rooms[k] for k in range(len(regions)) if regions[k] == r]
+        if len(arms) == 2:
+            box = (max(a.xmax for a in arms) - min(a.xmin for a in arms)) * (max(a.ymax for a in arms) - min(a.ymin for a in arms))
+            l_shaped += box > sum(a.area for a in arms) + 0.5
+    assert l_shaped >= 1
+    widths = [door.width for door, opening in ((dr, is_opening(dr, house.rooms[dr.room_a], house.rooms[dr.room_b]))
+                                              for dr in house.doors) if not opening]
+    assert min(widths) == pytest.approx(0.8) and max(widths) <= 1.1 + 1e-9
+    # Clutter: unlabelled instances on the floor and on tops.
+    clutter = [o for o in house.objects if o.class_id == class_id("clutter")]
+    lowest = [house.geom_pos[house.geom_instance == o.instance_id, 2].min() for o in clutter]
+    assert len(clutter) >= 5 and min(lowest) < 0.35 and max(lowest) > 0.4
+    # One or two instances of each goal category present, and some categories absent.
+    counts = np.array([sum(o.class_id == class_id(name) for o in house.objects) for name in GOAL_CATEGORIES])
+    assert counts.max() <= 2 and (counts == 0).any() and np.array_equal(nav["goal_present"], counts > 0)
+
+
+def test_hard_houses_are_one_component_with_every_room_reachable(hard_house):
+    house, nav = hard_house
+    labels, n = ndimage.label(nav["navigable"])
+    assert n == 1
+    for mask in room_masks(house, HARD):
+        assert np.any(nav["navigable"] & mask)
+
+
+def test_hard_distance_fields_match_scikit_fmm(hard_house):
+    assert _check_fields_against_scikit_fmm(*hard_house, HARD, categories=2) == 2
+
+
+def test_presets_and_impossible_houses_raise_naming_the_field():
+    assert HouseConfig.preset("easy") == HouseConfig()
+    assert HouseConfig.preset("hard", max_rooms=12).max_rooms == 12
+    with pytest.raises(ValueError, match="presets are easy, hard"):
+        HouseConfig.preset("medium")
+    with pytest.raises(ValueError, match="floor_area"):  # 16 rooms in 100 m^2
+        HouseConfig.preset("hard", min_rooms=16, floor_area=(80.0, 100.0))
+    with pytest.raises(ValueError, match="min_rooms"):  # 16 rooms of 9 m^2 in a 10 m x 10 m house
+        HouseConfig(min_rooms=16, max_rooms=16, max_extent=10.0, room_area=(9.0, 9.0), min_room_side=2.4)
+    with pytest.raises(ValueError, match="max_rooms"):
+        HouseConfig.preset("hard", max_rooms=17)
+    with pytest.raises(ValueError, match="l_rooms"):
+        HouseConfig(l_rooms=(1, 2))  # L-shaped rooms need the hallway layout
+    with pytest.raises(ValueError, match="absent_goals"):
+        HouseConfig.preset("hard", absent_goals=(0, 6))
 
 
 def test_bad_inputs_raise(tmp_path, houses):

@@ -31,14 +31,17 @@ class HouseConfig:
     Floor plan. ``layout="bsp"`` cuts the house by binary space partition into 2..
     ``max_rooms`` rooms, a door through every split. ``layout="corridor"`` lays a hallway
     (``corridor_width`` wide) along the house, with a branch off it in larger houses, and
-    partitions the two sides into rooms that open onto it (rooms behind rooms open onto
-    their neighbours); it counts the hallway as one of its ``min_rooms``..``max_rooms``
-    rooms. ``l_rooms`` (lo, hi): L-shaped rooms per house, each two rectangles of the plan
+    partitions the two sides into rooms that open onto it (rooms behind rooms, and a share
+    ``1 - hallway_door_prob`` of those that border it, open onto their neighbours instead); it
+    counts the hallway as one of its ``min_rooms``..``max_rooms`` rooms. ``l_rooms`` (lo, hi): L-shaped rooms per house, each two rectangles of the plan
     joined by an opening over their whole shared wall (``House.room_regions``); a house
     gets as many as its plan allows. ``floor_area`` (lo, hi), when set, bounds the area
-    inside the outer walls; ``max_diagonal``, when positive, the outer walls' diagonal
-    (so that a start-centred map of side ``2 * max_diagonal`` holds the house from any
-    start and heading); ``min_long_side`` is the least length of the house's longer side.
+    inside the outer walls. ``map_reach``, when positive, is the half-side (m) of the
+    start-centred map the agents keep: the outer walls' diagonal is at most ``sqrt(2) *
+    map_reach``, so that from every start some headings keep the whole house within
+    ``map_reach`` along both axes of the start frame, and episodes start with such headings
+    only (``generate_episodes(max_reach=...)``). ``min_long_side`` is the least length of the
+    house's longer side.
 
     Doors are ``door_width`` (lo, hi) wide; a share ``narrow_door_prob`` of them exactly
     ``door_width[0]``. ``clutter_density``: small unlabelled objects (class ``clutter``)
@@ -64,13 +67,14 @@ class HouseConfig:
     door_width: tuple[float, float] = (0.9, 1.2)
     door_height: float = 2.1
     extra_door_prob: float = 0.3
+    hallway_door_prob: float = 1.0
     furniture_density: float = 1.0
     categories: tuple[str, ...] = OBJECT_CATEGORIES
     ceiling: bool = True
     corridor_width: tuple[float, float] = (1.2, 1.6)
     l_rooms: tuple[int, int] = (0, 0)
     floor_area: "tuple[float, float] | None" = None
-    max_diagonal: float = 0.0
+    map_reach: float = 0.0
     min_long_side: float = 0.0
     narrow_door_prob: float = 0.0
     clutter_density: float = 0.0
@@ -115,7 +119,7 @@ class HouseConfig:
                  f"must be (lo, hi) with 0.8 <= lo <= hi <= min_room_side - 0.6 = {self.min_room_side - 0.6:.2f} m")
         if not 1.5 <= self.door_height < wlo:
             fail("door_height", self.door_height, f"must be in [1.5, wall_height[0]={wlo})")
-        for field in ("extra_door_prob", "narrow_door_prob"):
+        for field in ("extra_door_prob", "narrow_door_prob", "hallway_door_prob"):
             if not 0.0 <= getattr(self, field) <= 1.0:
                 fail(field, getattr(self, field), "must be in [0, 1]")
         if not 0.0 <= self.furniture_density <= 3.0:
@@ -138,16 +142,15 @@ class HouseConfig:
             fail("l_rooms", self.l_rooms, "must be (0, 0) with layout='bsp' (L-shaped rooms need layout='corridor')")
         if not 0.0 <= self.min_long_side <= self.max_extent:
             fail("min_long_side", self.min_long_side, f"must be in [0, max_extent={self.max_extent}] m")
-        if self.max_diagonal != 0.0 and not self.min_long_side < self.max_diagonal <= math.sqrt(2) * self.max_extent:
-            fail("max_diagonal", self.max_diagonal,
-                 f"must be 0 (no bound) or in (min_long_side={self.min_long_side}, sqrt(2) * max_extent="
-                 f"{math.sqrt(2) * self.max_extent:.2f}] m")
+        if self.map_reach != 0.0 and not self.min_long_side / math.sqrt(2) < self.map_reach <= 50.0:
+            fail("map_reach", self.map_reach,
+                 f"must be 0 (no bound) or in (min_long_side / sqrt(2) = {self.min_long_side / math.sqrt(2):.2f}, 50] m")
         needed = math.sqrt(self.max_rooms * hi) * 1.6
         if self.max_extent < max(needed * 0.5, self.min_room_side * 2):
             fail("max_extent", self.max_extent, f"is too small for {self.max_rooms} rooms of up to {hi} m^2")
-        # The largest floor a house within max_extent (and max_diagonal) can have.
+        # The largest floor a house within max_extent (and a diagonal of sqrt(2) map_reach) can have.
         side = self.max_extent
-        capacity = side * side if not self.max_diagonal else min(side * side, 0.5 * self.max_diagonal ** 2)
+        capacity = side * side if not self.map_reach else min(side * side, self.map_reach ** 2)
         least = self.min_rooms * lo  # the rooms alone, at their smallest
         if self.floor_area is not None:
             alo, ahi = _pair(self.floor_area, "floor_area", fail)
@@ -160,7 +163,7 @@ class HouseConfig:
             if alo > capacity:
                 fail("floor_area", self.floor_area,
                      f"is too large: a house within max_extent={self.max_extent} m"
-                     + (f" and max_diagonal={self.max_diagonal} m" if self.max_diagonal else "")
+                     + (f" and map_reach={self.map_reach} m" if self.map_reach else "")
                      + f" holds at most {capacity:.0f} m^2")
             if self.min_long_side * self.min_room_side * 2 > ahi:
                 fail("min_long_side", self.min_long_side,
@@ -246,27 +249,29 @@ def _pair(value, field, fail):
 PRESETS: dict[str, dict] = {
     # Every recorded easy-split row: 2-8 rooms by binary space partition, 44-79 m^2 (val).
     "easy": {},
-    # ObjectNav-Hard (issue 49). The outer walls' diagonal stays under 23.9 m, so the paper's
-    # 48 m map (960 cells of 5 cm) holds a house from any start and heading; the longer side
-    # exceeds 14 m, so the modular agents' 12.8 m planning window never holds a whole house.
+    # ObjectNav-Hard (issue 49). Episodes start with headings from which the house lies within
+    # 23.9 m of the start along both axes, so the paper's 48 m map (960 cells of 5 cm) holds it;
+    # the longer side exceeds 14 m, so the modular agents' 12.8 m planning window never holds a
+    # whole house.
     "hard": {
         "layout": "corridor",
         "min_rooms": 8,
         "max_rooms": 16,
-        "room_area": (9.0, 22.0),
-        "max_extent": 20.0,
-        "max_diagonal": 23.9,
+        "room_area": (9.0, 30.0),
+        "max_extent": 25.0,
+        "map_reach": 23.9,
         "min_long_side": 14.0,
-        "floor_area": (120.0, 285.0),
+        "floor_area": (120.0, 400.0),
         "door_width": (0.8, 1.1),
         "narrow_door_prob": 0.35,
         "extra_door_prob": 0.15,
+        "hallway_door_prob": 0.75,
         "l_rooms": (1, 3),
         "clutter_density": 0.15,
         "goal_instances": (1, 2),
         "absent_goals": (1, 3),
         "texture_cell": 0.5,
         "min_start_distance": 3.0,
-        "max_start_distance": 60.0,
+        "max_start_distance": 80.0,
     },
 }

@@ -189,11 +189,12 @@ def _plan_corridor(rng, cfg: HouseConfig) -> "_CorridorPlan | None":
     area += c * width  # the hallway's own floor
     if cfg.floor_area is not None:
         area = float(np.clip(area, *cfg.floor_area))
-    if cfg.max_diagonal:  # diagonal^2 = area (aspect + 1 / aspect)
-        area = min(area, 0.99 * cfg.max_diagonal ** 2 / (aspect + 1.0 / aspect))
+    diagonal = np.sqrt(2.0) * cfg.map_reach
+    if diagonal:  # diagonal^2 = area (aspect + 1 / aspect)
+        area = min(area, 0.99 * diagonal ** 2 / (aspect + 1.0 / aspect))
     width = max(min(np.sqrt(area * aspect), cfg.max_extent), cfg.min_long_side)
     depth = area / width
-    if depth > cfg.max_extent or depth > width or (cfg.max_diagonal and np.hypot(width, depth) > cfg.max_diagonal):
+    if depth > cfg.max_extent or depth > width or (diagonal and np.hypot(width, depth) > diagonal):
         return None
     side = depth - c
     south = float(side * rng.uniform(0.4, 0.6))
@@ -284,9 +285,10 @@ def _door_width(rng, cfg: HouseConfig, room: float) -> float:
 
 
 def _corridor_doors(rng, cfg: HouseConfig, plan: _CorridorPlan) -> "list[Door] | None":
-    """The openings, a door onto the hallway for every room bordering it, and doors through
-    the partitions wherever they join two parts of the plan not yet joined (with
-    ``extra_door_prob`` where they are); None if the plan stays in parts."""
+    """The openings, a door onto the hallway for a share ``hallway_door_prob`` of the rooms
+    bordering it, doors through the partitions wherever they join two parts of the plan not yet
+    joined (with ``extra_door_prob`` where they are), then a hallway door for any room still
+    apart; None if the plan stays in parts."""
     leaves, corridor = plan.leaves, set(plan.corridor)
     parent = list(range(len(leaves)))
 
@@ -321,12 +323,16 @@ def _corridor_doors(rng, cfg: HouseConfig, plan: _CorridorPlan) -> "list[Door] |
         start = rng.uniform(lo + _DOOR_END_CLEARANCE, hi - _DOOR_END_CLEARANCE - width)
         doors.append(Door(a, b, sp.axis, sp.line, float(start), float(start + width)))
 
-    for a, b, sp, lo, hi in hallway:  # one door onto the hallway per room
-        if join(a, b):
+    for a, b, sp, lo, hi in hallway:  # one door onto the hallway per room, for most rooms
+        if root(a) != root(b) and rng.uniform() < cfg.hallway_door_prob:
+            join(a, b)
             cut(a, b, sp, lo, hi)
     for a, b, sp, lo, hi in inner:
         if root(a) != root(b) or rng.uniform() < cfg.extra_door_prob:
             join(a, b)
+            cut(a, b, sp, lo, hi)
+    for a, b, sp, lo, hi in hallway:  # rooms the partitions left apart open onto the hallway after all
+        if join(a, b):
             cut(a, b, sp, lo, hi)
     if len({root(i) for i in range(len(leaves))}) > 1:
         return None
@@ -675,7 +681,7 @@ def generate_house(seed: int, config: "HouseConfig | None" = None) -> House:
             break
     else:
         raise ValueError(f"could not lay out a floor plan for seed {seed} under {cfg}; relax room_area or min_room_side"
-                         + (", or widen floor_area, max_diagonal or max_extent" if cfg.layout == "corridor" else ""))
+                         + (", or widen floor_area, map_reach or max_extent" if cfg.layout == "corridor" else ""))
     if cfg.layout == "corridor":
         leaves, splits = plan.leaves, plan.splits
         room_types, furnish_types = _corridor_room_types(rng, plan)
