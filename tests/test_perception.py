@@ -11,6 +11,7 @@ from ecl_jax.perception import (
     BACKGROUND,
     NUM_LABELS,
     NoisySegmenterConfig,
+    PersistentSegmenterConfig,
     confusion_matrix,
     labels_of,
     make_segmenter,
@@ -111,6 +112,73 @@ def test_spurious_blobs_appear_on_background_only_when_configured():
     some = measure(on, {"semantic": semantic[None], "depth": depth[None]}, keys, repeats=8)
     assert np.nansum(none["spurious"]) == 0.0
     assert 0.01 < np.nanmax(some["spurious"]) < 0.3
+
+
+def _object_grid_frame(depth: float, bearing: float, cls: str = "chair", scene: int = 0, block: int = 2):
+    """A frame of (H / block)^2 objects of class ``cls``, instances 1.., each a block of pixels at
+    ``depth``, all seen along the world bearing ``bearing`` (every column's ``ray_yaw``)."""
+    n = H // block
+    instance = 1 + np.arange(n * n, dtype=np.int32).reshape(n, n).repeat(block, 0).repeat(block, 1)
+    return {"semantic": np.full((H, W), class_id(cls), np.int32), "depth": np.full((H, W, 1), depth, np.float32),
+            "instance": instance, "ray_yaw": np.full(W, bearing, np.float32),
+            "world_pose": np.array([0.0, 0.0, bearing], np.float32), "scene": np.int32(scene)}
+
+
+def _wrong_objects(segment, frame) -> np.ndarray:
+    """(objects,) bool: the argmax label of each object's pixels is not its class (all its pixels agree)."""
+    pred = np.asarray(segment(frame, jax.random.PRNGKey(0))).argmax(-1)
+    truth = OBJECT_CATEGORIES.index(CLASS_NAMES[int(frame["semantic"][0, 0])])
+    per_object = [np.unique(pred[frame["instance"] == k]) for k in np.unique(frame["instance"])]
+    assert all(p.size == 1 for p in per_object)  # an object is judged whole
+    return np.array([p[0] != truth for p in per_object])
+
+
+def test_persistent_segmenter_repeats_a_view_and_redraws_from_another_side():
+    cfg = PersistentSegmenterConfig()
+    segment = jax.jit(make_segmenter("persistent", cfg))
+    frame = _object_grid_frame(2.5, bearing=0.3)
+    a = np.asarray(segment(frame, jax.random.PRNGKey(1)))
+    np.testing.assert_array_equal(a, np.asarray(segment(frame, jax.random.PRNGKey(2))))  # same view, same mistakes
+    np.testing.assert_allclose(a.sum(-1), 1.0, atol=1e-6)
+    # Each object errs with the configured rate at its depth (256 objects: 4 sigma of that count).
+    want = float(cfg.noise.error_rate(2.5))
+    here = _wrong_objects(segment, frame)
+    assert abs(here.mean() - want) < 4 * np.sqrt(want * (1 - want) / here.size), (here.mean(), want)
+    # From the opposite side the draws are new: the objects wrong from both sides are about want^2.
+    there = _wrong_objects(segment, _object_grid_frame(2.5, bearing=0.3 + np.pi))
+    assert not np.array_equal(here, there)
+    both = np.mean(here & there)
+    assert abs(both - want ** 2) < 4 * np.sqrt(want ** 2 * (1 - want ** 2) / here.size), (both, want ** 2)
+    # Coming closer within the band (1.5-3 m) only corrects: what is wrong at 1.6 m was wrong at 2.9 m.
+    near, far = (_wrong_objects(segment, _object_grid_frame(d, bearing=0.3)) for d in (1.6, 2.9))
+    assert np.all(far[near]) and far.sum() > near.sum()
+    # Another scene, other objects: other draws.
+    assert not np.array_equal(here, _wrong_objects(segment, _object_grid_frame(2.5, 0.3, scene=1)))
+
+
+def test_persistent_segmenter_takes_clutter_for_objects_and_walls_only_when_asked():
+    noise = NoisySegmenterConfig(spurious_near=0.3, spurious_far=0.3)
+    raw = make_segmenter("persistent", PersistentSegmenterConfig(noise=noise))
+    segment = jax.jit(raw)
+    # Clutter, background to the segmenter, is judged whole and labelled an object with e(d) (1 - miss).
+    clutter = _object_grid_frame(3.0, 1.0, cls="clutter")
+    pred = np.asarray(segment(clutter, None)).argmax(-1)
+    labelled = np.array([pred[clutter["instance"] == k][0] != BACKGROUND for k in np.unique(clutter["instance"])])
+    want = float(noise.error_rate(3.0)) * (1 - noise.miss_weight)
+    assert abs(labelled.mean() - want) < 4 * np.sqrt(want * (1 - want) / labelled.size), (labelled.mean(), want)
+    # A wall 3 m ahead across a 70 degree view: no object labels, unless structure hallucinations are
+    # on; then 0.5 m cells of it, some taken for objects, most not.
+    wall = dict(clutter, semantic=np.full((H, W), class_id("wall"), np.int32), instance=np.zeros((H, W), np.int32),
+                ray_yaw=(1.0 + np.linspace(0.6, -0.6, W)).astype(np.float32))
+    assert np.all(np.asarray(segment(wall, None)).argmax(-1) == BACKGROUND)
+    spurious = jax.jit(make_segmenter("persistent", PersistentSegmenterConfig(noise=noise, structure_spurious=True)))
+    cells = np.asarray(spurious(wall, None)).argmax(-1) != BACKGROUND
+    assert 0.05 < cells.mean() < 0.7 and np.all(cells == cells[:1])  # a cell's pixels share their column's fate
+    with pytest.raises(ValueError, match="instance.*privileged_obs=True"):
+        raw({"semantic": wall["semantic"], "depth": wall["depth"]}, None)
+    with pytest.raises(ValueError, match="PersistentSegmenterConfig.distance_bands"):
+        PersistentSegmenterConfig(distance_bands=(3.0, 1.5))
+    assert PersistentSegmenterConfig.from_dict({"noise": {"error_far": 0.3}, "sides": 8}).noise.error_far == 0.3
 
 
 def test_bad_segmenter_input_raises():

@@ -1,6 +1,6 @@
 """Segmenter models: per-pixel class probabilities (C object classes + background).
 
-    segment = make_segmenter("noisy")                  # or "oracle"
+    segment = make_segmenter("noisy")                  # or "oracle", "persistent"
     probs = jax.vmap(segment)(obs, keys)               # obs: the env's batched observation; (B, H, W, C + 1)
 
 Column layout, error model and statistics are in :mod:`ecl_jax.perception.segmenter`.
@@ -11,6 +11,7 @@ from ecl_jax.perception.segmenter import (
     NUM_LABELS,
     NUM_OBJECT_CLASSES,
     NoisySegmenterConfig,
+    PersistentSegmenterConfig,
     Segmenter,
     confusion_matrix,
     expected_confusion,
@@ -18,9 +19,13 @@ from ecl_jax.perception.segmenter import (
     label_names,
     labels_of,
     make_noisy_segmenter,
+    make_persistent_segmenter,
     make_segmenter,
     measure,
     oracle,
+    recall_at,
+    register_segmenter,
+    segmenter_reads,
 )
 
 __all__ = [
@@ -28,6 +33,7 @@ __all__ = [
     "NUM_LABELS",
     "NUM_OBJECT_CLASSES",
     "NoisySegmenterConfig",
+    "PersistentSegmenterConfig",
     "Segmenter",
     "confusion_matrix",
     "expected_confusion",
@@ -35,7 +41,11 @@ __all__ = [
     "label_names",
     "labels_of",
     "make_noisy_segmenter",
+    "make_persistent_segmenter",
     "make_segmenter",
     "measure",
     "oracle",
+    "recall_at",
+    "register_segmenter",
+    "segmenter_reads",
 ]

@@ -37,8 +37,38 @@ segmenter whose mistakes are spatially coherent:
   (background when it has none). Correct background pixels are pure background, so
   the maps stay clean where the segmenter sees nothing.
 
-Errors are drawn afresh from each frame's key (they do not stick to an object
-across frames). Everything is deterministic given the key.
+The noisy segmenter draws its errors afresh from each frame's key (they do not stick to an
+object across frames). Everything is deterministic given the key.
+
+``persistent`` (:func:`make_persistent_segmenter`) errs as a detector does: the same object
+seen from the same place gets the same label in every frame, and coming closer or seeing it
+from another side can change it. It reads the privileged entries of the frame
+(``EnvConfig(privileged_obs=True)``): ``instance`` (H, W) int32 ground-truth instance ids,
+``ray_yaw`` (W,) the world-frame azimuth of each pixel column, ``world_pose`` (3,) and
+``scene`` (). Its error rates, confusions, confidences and spurious rates are those of a
+:class:`NoisySegmenterConfig`, but every decision is a hash of *what* is seen and *from
+where*, not a draw from the frame's key (which it ignores):
+
+* an **object** (instance > 0 with a labelled class) is judged whole, per frame, at its
+  mean depth ``d`` over its pixels: it is mislabelled when ``u < e(d)``, where ``u`` hashes
+  (scene, instance, distance band, side) and the side is the sector (of ``sides``) of the
+  mean world-frame bearing of its pixels. Within a band a mistake clears as the agent comes
+  closer (``e`` falls while ``u`` stays); in another band or from another side ``u`` is
+  drawn anew. The wrong label follows the confusion row as in ``noisy`` (misses included);
+* an **unlabelled object** (class ``clutter``: a box, a vase), which is background to it, is
+  judged whole like any object: it is mistaken, with the same ``e(d)``, for an object class
+  drawn uniformly, or missed with ``miss_weight`` (for it the right answer), so it takes an
+  object label with ``e(d) (1 - miss_weight)``. A detector's false positives fall on
+  things that look like what it knows;
+* **structure** (walls, floor; instance 0) is never given an object label by default. With
+  ``structure_spurious`` it is cut into world cells of ``patch_size`` metres and a cell seen
+  from a band and side hallucinates a random object class with the spurious rate ``s(d)`` at
+  the pixel's depth, the persistent counterpart of ``noisy``'s spurious blobs (every 0.5 m of
+  floor and wall then has its own chance from every band and side: tens of false goals in an
+  episode through a large house, far more than on things).
+
+So labelled objects err at ``noisy``'s rate in any one frame; only what happens across
+frames differs.
 """
 
 from __future__ import annotations
@@ -274,6 +304,139 @@ def make_noisy_segmenter(config: "NoisySegmenterConfig | None" = None) -> Segmen
     return segment
 
 
+@dataclasses.dataclass(frozen=True)
+class PersistentSegmenterConfig:
+    """The persistent segmenter (module docstring): the rates of ``noise``, ``distance_bands``
+    (m, the band edges by mean object depth), ``sides`` sectors of world bearing,
+    ``structure_spurious`` (hallucinations on walls and floors, in world cells of ``patch_size``
+    m; off by default) and ``seed`` (another seed, another detector)."""
+
+    noise: NoisySegmenterConfig = NoisySegmenterConfig()
+    distance_bands: tuple[float, ...] = (1.5, 3.0)
+    sides: int = 4
+    patch_size: float = 0.5
+    structure_spurious: bool = False
+    seed: int = 0
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "PersistentSegmenterConfig":
+        """From JSON-like ``values``; ``noise`` may be a dict of ``NoisySegmenterConfig`` fields."""
+        values = dict(values)
+        noise = values.pop("noise", {})
+        noise = noise if isinstance(noise, NoisySegmenterConfig) else NoisySegmenterConfig(**noise)
+        if "distance_bands" in values:
+            values["distance_bands"] = tuple(values["distance_bands"])
+        return cls(noise=noise, **values)
+
+    def __post_init__(self) -> None:
+        def fail(field, allowed):
+            raise ValueError(f"PersistentSegmenterConfig.{field}={getattr(self, field)!r}: {allowed}")
+
+        if not isinstance(self.noise, NoisySegmenterConfig):
+            fail("noise", "must be a NoisySegmenterConfig")
+        bands = tuple(self.distance_bands)
+        if any(not b > 0 for b in bands) or list(bands) != sorted(set(bands)):
+            fail("distance_bands", "must be increasing positive depths (m)")
+        if not isinstance(self.sides, int) or isinstance(self.sides, bool) or not 1 <= self.sides <= 64:
+            fail("sides", "must be an integer in [1, 64]")
+        if not 0.05 <= self.patch_size <= 5.0:
+            fail("patch_size", "must be in [0.05, 5] m")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed < 2 ** 31:
+            fail("seed", "must be an integer in [0, 2^31)")
+
+
+PERSISTENT_INPUTS: tuple[str, ...] = ("semantic", "depth", "instance", "ray_yaw", "world_pose", "scene")
+MAX_INSTANCES = 1024  # instance ids are taken modulo this for the per-frame object statistics
+
+
+def _mix32(x: jax.Array) -> jax.Array:
+    """MurmurHash3's 32-bit finaliser (uint32 -> uint32)."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x85EBCA6B)
+    x = x ^ (x >> 13)
+    x = x * jnp.uint32(0xC2B2AE35)
+    return x ^ (x >> 16)
+
+
+def _hash_uniform(seed: int, *fields: jax.Array) -> jax.Array:
+    """A uniform in [0, 1) (float32) that is a hash of ``seed`` and the int ``fields``
+    (broadcast together). Hand-written: a jax.random key per pixel would cost a threefry
+    each, and these draws need only be reproducible, not cryptographic."""
+    h = jnp.uint32(_mix32(jnp.uint32(seed) + jnp.uint32(0x9E3779B9)))
+    for f in fields:
+        bits = jax.lax.bitcast_convert_type(jnp.asarray(f, jnp.int32), jnp.uint32)
+        h = _mix32(h ^ (bits + jnp.uint32(0x9E3779B9) + (h << 6) + (h >> 2)))
+    return (h >> 8).astype(jnp.float32) / float(1 << 24)
+
+
+def make_persistent_segmenter(config: "PersistentSegmenterConfig | None" = None) -> Segmenter:
+    """The persistent segmenter (see the module docstring) as a pure function of one frame;
+    the key is ignored. The function's ``reads`` lists the frame entries it needs."""
+    cfg = config or PersistentSegmenterConfig()
+    noise = cfg.noise
+    cdf = jnp.asarray(np.cumsum(confusion_matrix(noise), axis=1), jnp.float32)
+    partner = jnp.asarray(np.append(_partners(confusion_matrix(noise)), BACKGROUND).astype(np.int32))
+    bands = jnp.asarray(cfg.distance_bands, jnp.float32)
+    sector = 2.0 * np.pi / cfg.sides
+    clutter = class_id("clutter")
+
+    def segment(frame: Mapping[str, jax.Array], key: "jax.Array | None" = None) -> jax.Array:
+        missing = [name for name in PERSISTENT_INPUTS if name not in frame]
+        if missing:
+            raise ValueError(f"the frame has no {', '.join(missing)}: the persistent segmenter reads "
+                             f"{', '.join(PERSISTENT_INPUTS)} (make the env with EnvConfig(privileged_obs=True))")
+        semantic, depth = _semantic_and_depth(frame)
+        _check_frame(semantic, depth)
+        d = _depth2d(depth)
+        h, w = semantic.shape
+        instance = jnp.asarray(frame["instance"], jnp.int32)
+        ray_yaw = jnp.broadcast_to(jnp.asarray(frame["ray_yaw"], jnp.float32), (h, w))
+        pose = jnp.asarray(frame["world_pose"], jnp.float32)
+        scene = jnp.asarray(frame["scene"], jnp.int32)
+        truth = labels_of(semantic)
+        # Each object's mean depth and mean bearing over its pixels in this frame.
+        ids = jnp.remainder(instance, MAX_INSTANCES).reshape(-1)
+        sums = jnp.zeros((MAX_INSTANCES, 4), jnp.float32).at[ids].add(
+            jnp.stack([jnp.ones_like(d), d, jnp.cos(ray_yaw), jnp.sin(ray_yaw)], -1).reshape(-1, 4))
+        count = jnp.maximum(sums[:, 0], 1.0)
+        object_depth = (sums[:, 1] / count)[ids].reshape(h, w)
+        object_bearing = jnp.arctan2(sums[:, 3], sums[:, 2])[ids].reshape(h, w)
+        # Structure: the world cell of each pixel's hit point (the camera has no pitch, so the
+        # horizontal range is the z-depth over the cosine of the column's bearing).
+        reach = d / jnp.maximum(jnp.cos(ray_yaw - pose[2]), 1e-3)
+        cx = jnp.floor((pose[0] + reach * jnp.cos(ray_yaw)) / cfg.patch_size).astype(jnp.int32)
+        cy = jnp.floor((pose[1] + reach * jnp.sin(ray_yaw)) / cfg.patch_size).astype(jnp.int32)
+        is_instance = instance > 0
+        judged_depth = jnp.where(is_instance, object_depth, d)
+        bearing = jnp.where(is_instance, object_bearing, ray_yaw)
+        band = jnp.searchsorted(bands, judged_depth, side="right").astype(jnp.int32)
+        side = jnp.floor(jnp.remainder(bearing, 2.0 * np.pi) / sector).astype(jnp.int32) % cfg.sides
+        # What is seen (an instance, or a structure cell) and from where: one hash per decision.
+        kind = jnp.where(is_instance, 1, 2)
+        a = jnp.where(is_instance, instance, cx)
+        b = jnp.where(is_instance, 0, cy)
+        u_err, u_pick = (_hash_uniform(cfg.seed, salt, scene, kind, a, b, band, side) for salt in (1, 2))
+        error = noise.error_rate(judged_depth)
+        is_object = truth != BACKGROUND
+        wrong = is_object & (u_err < error)
+        rows = cdf[truth]
+        confused = jnp.minimum(jnp.sum(rows <= u_pick[..., None], axis=-1), NUM_LABELS - 1).astype(jnp.int32)
+        # A uniform object class from the same draw, for clutter and structure hallucinations.
+        any_class = jnp.minimum((u_pick * NUM_OBJECT_CLASSES).astype(jnp.int32), NUM_OBJECT_CLASSES - 1)
+        is_clutter = semantic == clutter
+        false_clutter = is_clutter & is_instance & (u_err < error * (1.0 - noise.miss_weight))
+        false_structure = ~is_instance & (semantic > 0) & (u_err < noise.spurious_rate(d)) & cfg.structure_spurious
+        pred = jnp.where(wrong, confused, jnp.where(false_clutter | false_structure, any_class, truth))
+        runner = jnp.where(pred != truth, truth, partner[truth])
+        conf = noise.confidence(d)
+        conf = jnp.where((pred == BACKGROUND) & (truth == BACKGROUND), 1.0, conf)
+        return (conf[..., None] * jax.nn.one_hot(pred, NUM_LABELS, dtype=jnp.float32)
+                + (1.0 - conf)[..., None] * jax.nn.one_hot(runner, NUM_LABELS, dtype=jnp.float32))
+
+    segment.reads = PERSISTENT_INPUTS
+    return segment
+
+
 def _partners(e: np.ndarray) -> np.ndarray:
     """(C,) the most confusable *object* class of each object class, or background when
     the row has no object mass."""
@@ -285,16 +448,31 @@ def _partners(e: np.ndarray) -> np.ndarray:
 SEGMENTERS: dict[str, Callable[..., Segmenter]] = {
     "oracle": lambda config=None: oracle,
     "noisy": make_noisy_segmenter,
+    "persistent": make_persistent_segmenter,
 }
 
 
-def make_segmenter(name: str, config: "NoisySegmenterConfig | None" = None) -> Segmenter:
-    """The segmenter ``name`` (``oracle`` or ``noisy``); unknown names list the valid ones."""
+def register_segmenter(name: str, factory: Callable[..., Segmenter]) -> None:
+    """Adds ``factory(config=None) -> segment`` under ``name`` (a learned segmenter, say)."""
+    if name in SEGMENTERS:
+        raise ValueError(f"segmenter {name!r} is registered twice")
+    SEGMENTERS[name] = factory
+
+
+def make_segmenter(name: str, config=None) -> Segmenter:
+    """The segmenter ``name`` (``oracle``, ``noisy``, ``persistent`` or a registered one) built
+    from its ``config`` (``NoisySegmenterConfig`` for noisy, ``PersistentSegmenterConfig`` for
+    persistent); unknown names list the valid ones."""
     if name not in SEGMENTERS:
         raise ValueError(f"unknown segmenter {name!r}; valid segmenters are {', '.join(sorted(SEGMENTERS))}")
     if name == "oracle" and config is not None:
         raise ValueError("the oracle segmenter takes no config")
     return SEGMENTERS[name](config)
+
+
+def segmenter_reads(segment: Segmenter) -> tuple[str, ...]:
+    """The frame entries ``segment`` reads: its ``reads`` attribute, else semantic and depth."""
+    return tuple(getattr(segment, "reads", ("semantic", "depth")))
 
 
 def label_names() -> tuple[str, ...]:
@@ -309,10 +487,12 @@ def measure(segment: Segmenter, frames: Mapping[str, np.ndarray], key: jax.Array
     to the segmenter), each segmented ``repeats`` times with keys split from ``key``.
 
     Returns numpy arrays: ``confusion`` (C + 1, C + 1) pixel counts of (true label,
-    argmax label); ``bins`` the depth bin edges (m); per bin: ``object_pixels``,
+    argmax label) and ``confusion_by_bin`` (bins, C + 1, C + 1) the same per depth bin;
+    ``bins`` the depth bin edges (m); per bin: ``object_pixels``,
     ``object_error`` (fraction of object pixels whose argmax is wrong), ``missed``
-    (fraction of object pixels predicted background), ``background_pixels`` and
-    ``spurious`` (fraction of background pixels given an object label).
+    (fraction of object pixels predicted background), ``background_pixels``,
+    ``spurious`` (fraction of background pixels given an object label) and
+    ``pixel_accuracy`` (fraction of all pixels whose argmax is right).
     """
     frames = {name: jnp.asarray(value) for name, value in frames.items()}
     semantic, depth = _semantic_and_depth(frames)
@@ -328,14 +508,15 @@ def measure(segment: Segmenter, frames: Mapping[str, np.ndarray], key: jax.Array
         truth = labels_of(frame["semantic"])
         pred = jnp.argmax(jax.vmap(lambda k: segment(frame, k))(ks), axis=-1)  # (R, H, W)
         t = jnp.broadcast_to(truth, pred.shape)
-        conf = jnp.zeros((NUM_LABELS * NUM_LABELS,), jnp.int32).at[(t * NUM_LABELS + pred).reshape(-1)].add(1)
         b = jnp.broadcast_to(jnp.clip(jnp.searchsorted(bins, dep, side="right") - 1, 0, nbins - 1), pred.shape)
+        conf = jnp.zeros((nbins * NUM_LABELS * NUM_LABELS,), jnp.int32).at[
+            ((b * NUM_LABELS + t) * NUM_LABELS + pred).reshape(-1)].add(1)
         obj = t != BACKGROUND
 
         def per_bin(mask):
             return jnp.zeros(nbins, jnp.int32).at[b.reshape(-1)].add(mask.reshape(-1).astype(jnp.int32))
 
-        return (conf.reshape(NUM_LABELS, NUM_LABELS), per_bin(obj), per_bin(obj & (pred != t)),
+        return (conf.reshape(nbins, NUM_LABELS, NUM_LABELS), per_bin(obj), per_bin(obj & (pred != t)),
                 per_bin(obj & (pred == BACKGROUND)), per_bin(~obj), per_bin(~obj & (pred != BACKGROUND)))
 
     totals = None
@@ -343,23 +524,50 @@ def measure(segment: Segmenter, frames: Mapping[str, np.ndarray], key: jax.Array
         frame = {name: value[i] for name, value in frames.items()}
         out = [np.asarray(x, np.int64) for x in stats(frame, depth[i], keys[i])]
         totals = out if totals is None else [a + b for a, b in zip(totals, out)]
-    conf, obj, err, miss, bg, spur = totals
+    by_bin, obj, err, miss, bg, spur = totals
     with np.errstate(invalid="ignore", divide="ignore"):
-        return {"confusion": conf, "bins": np.asarray(depth_bins), "object_pixels": obj, "object_error": err / obj,
-                "missed": miss / obj, "background_pixels": bg, "spurious": spur / bg}
+        return {"confusion": by_bin.sum(axis=0), "confusion_by_bin": by_bin, "bins": np.asarray(depth_bins),
+                "object_pixels": obj, "object_error": err / obj, "missed": miss / obj, "background_pixels": bg,
+                "spurious": spur / bg,
+                "pixel_accuracy": np.trace(by_bin, axis1=1, axis2=2) / by_bin.sum(axis=(1, 2))}
+
+
+def recall_at(stats: dict, depths=(1.0, 2.0, 4.0)) -> dict[float, np.ndarray]:
+    """Per-label recall, (C + 1,) per depth: the fraction of a label's pixels in the depth bin
+    of :func:`measure`'s ``stats`` that holds ``depth`` whose argmax is that label (nan where
+    the bin has none of it)."""
+    bins = stats["bins"]
+    out = {}
+    for depth in depths:
+        b = int(np.clip(np.searchsorted(bins, depth, side="right") - 1, 0, len(bins) - 2))
+        conf = stats["confusion_by_bin"][b].astype(np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[depth] = np.diag(conf) / conf.sum(axis=1)
+    return out
 
 
 
 def format_stats(stats: dict, cfg: "NoisySegmenterConfig | None" = None) -> str:
     """A text report of :func:`measure`'s statistics (with the configured rates when ``cfg`` is given)."""
     bins = stats["bins"]
-    lines = ["depth bin (m)   object px   error   (config)   missed   background px   spurious"]
+    lines = ["depth bin (m)   object px   error   (config)   missed   background px   spurious   pixel acc."]
     for b in range(len(bins) - 1):
         mid = 0.5 * (bins[b] + bins[b + 1])
         want = f"{float(cfg.error_rate(mid)):8.3f}" if cfg is not None else "       -"
         lines.append(f"{bins[b]:4.1f} - {bins[b + 1]:4.1f}     {stats['object_pixels'][b]:9d}   "
                      f"{stats['object_error'][b]:5.3f}   {want}   {stats['missed'][b]:6.3f}   "
-                     f"{stats['background_pixels'][b]:13d}   {stats['spurious'][b]:8.4f}")
+                     f"{stats['background_pixels'][b]:13d}   {stats['spurious'][b]:8.4f}   "
+                     f"{stats['pixel_accuracy'][b]:10.3f}")
+    conf_all = stats["confusion"]
+    lines.append(f"pixel accuracy over all depths: {np.trace(conf_all) / max(conf_all.sum(), 1):.3f}")
+    recalls = recall_at(stats)
+    lines += ["", "recall by label at 1, 2 and 4 m (pixels of the depth bin holding that depth):",
+              "label          " + " ".join(f"{d:>6.0f} m" for d in recalls)]
+    for k, name in enumerate(label_names()):
+        values = [recalls[d][k] for d in recalls]
+        if all(np.isnan(v) for v in values):
+            continue
+        lines.append(f"{name[:13]:13s}  " + " ".join("     -  " if np.isnan(v) else f"{v:8.3f}" for v in values))
     names = label_names()
     conf = stats["confusion"].astype(np.float64)
     rows = conf / np.maximum(conf.sum(axis=1, keepdims=True), 1)

@@ -16,6 +16,16 @@ at the end), path length, steps, collisions.
 Privileged information (ground-truth geodesic distance to the goal) is in
 ``info['privileged_goal_distance']`` for shaped rewards and metrics; policies
 must not read it.
+
+Observations: ``rgb`` (H, W, 3) uint8, ``depth`` (H, W, 1) float32 m, ``semantic`` (H, W)
+int32 ground-truth class ids (for segmenter models), ``pose`` (3,) relative to the episode
+start, ``goal`` () int32. With ``EnvConfig.privileged_obs`` also the entries a simulated
+segmenter needs to make the same mistake on the same object seen from the same place
+(:func:`~ecl_jax.perception.segmenter.make_persistent_segmenter`), all **privileged**
+(ground truth or the world frame; policies must not read them): ``instance`` (H, W) int32
+ground-truth instance ids (0 structure and void), ``world_pose`` (3,) float32 x, y (m),
+yaw (rad) in the scene's world frame, ``ray_yaw`` (W,) float32 the world-frame azimuth
+(rad) of each pixel column's rays, and ``scene`` () int32 the scene's index in the pool.
 """
 
 from __future__ import annotations
@@ -33,6 +43,9 @@ from ecl_jax.scenes.classes import goal_class_ids
 from ecl_jax.scenes.pool import ScenePool
 from ecl_jax.sim import motion
 from ecl_jax.sim.episodes import EpisodeSet, check_episodes
+
+
+PRIVILEGED_OBS: tuple[str, ...] = ("instance", "world_pose", "ray_yaw", "scene")  # see the module docstring
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +66,7 @@ class EnvConfig:
     success_reward: float = 2.5
     progress_reward_scale: float = 1.0
     slack_reward: float = -0.001
+    privileged_obs: bool = False
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
@@ -122,17 +136,23 @@ class ObjectNavEnv(Env):
         self.config = config or EnvConfig()
         check_episodes(episodes, pool)
         self.camera = self.config.camera
+        self.render_config = render_config
         self._render = make_renderer(self.camera, pool.geometry.geom_type, render_config)
         self._footprints = jax.vmap(lambda g: motion.scene_footprints(g, self.config.agent_height))(pool.geometry)
         self._goal_class = jnp.asarray(goal_class_ids(), jnp.int32)
         self._turn = float(np.radians(self.config.turn_angle_deg))
+        u, _ = self.camera.pixel_tangents()
+        self._column_bearing = jnp.asarray(np.arctan(u[0]), jnp.float32)  # (W,) rad, left positive
 
     # brax Env API ---------------------------------------------------------
     @property
     def observation_size(self):
         c = self.config
-        return {"rgb": (c.height, c.width, 3), "depth": (c.height, c.width, 1), "semantic": (c.height, c.width),
-                "pose": (3,), "goal": ()}
+        sizes = {"rgb": (c.height, c.width, 3), "depth": (c.height, c.width, 1), "semantic": (c.height, c.width),
+                 "pose": (3,), "goal": ()}
+        if c.privileged_obs:
+            sizes.update(instance=(c.height, c.width), world_pose=(3,), ray_yaw=(c.width,), scene=())
+        return sizes
 
     @property
     def action_size(self) -> int:
@@ -246,6 +266,9 @@ class ObjectNavEnv(Env):
         relative = jnp.stack([c * d[0] + s * d[1], -s * d[0] + c * d[1], motion.wrap_angle(agent.yaw - agent.start[2])])
         obs = {"rgb": frame.rgb, "depth": frame.depth[..., None], "semantic": frame.semantic,
                "pose": relative.astype(jnp.float32), "goal": agent.goal}
+        if self.config.privileged_obs:
+            obs.update(instance=frame.instance, world_pose=pose.astype(jnp.float32),
+                       ray_yaw=motion.wrap_angle(agent.yaw + self._column_bearing), scene=agent.scene)
         return obs, frame
 
     # Helpers ---------------------------------------------------------------

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ecl_jax.sim.env import PRIVILEGED_OBS
 from ecl_jax.sim.metrics import PER_EPISODE_KEYS
 
 
@@ -20,9 +21,10 @@ AGENT_VISIBLE_INFO = ("map2d", "map3d", "cloud", "neighbours", "labels", "steps"
 
 
 def agent_view(state) -> dict:
-    """What an agent may read: the observation plus the maps a mapping wrapper keeps
-    (``info['map2d']``, ``info['labels']``, ...) and the step count, never privileged information."""
-    view = dict(state.obs)
+    """What an agent may read: the observation (less its privileged entries, which only
+    simulated segmenters read) plus the maps a mapping wrapper keeps (``info['map2d']``,
+    ``info['labels']``, ...) and the step count, never privileged information."""
+    view = {k: v for k, v in state.obs.items() if k not in PRIVILEGED_OBS}
     view.update({k: state.info[k] for k in AGENT_VISIBLE_INFO if k in state.info})
     return view
 

@@ -2,10 +2,13 @@
 
     python experiments/analysis/segmenter_stats.py --segmenter=noisy --houses=2 --frames=64 --res=64x64
     python experiments/analysis/segmenter_stats.py --config='{"error_far": 0.6}'     # NoisySegmenterConfig overrides
+    python experiments/analysis/segmenter_stats.py --segmenter=persistent --preset=hard --houses=2
 
 Prints, per depth bin, the error rate of object pixels (with the configured rate at the
-bin centre), the share of missed objects and of spurious labels on background, then
-the confusion matrix of (true label, argmax label).
+bin centre), the share of missed objects and of spurious labels on background and the pixel
+accuracy, then each label's recall at 1, 2 and 4 m and the confusion matrix of (true label,
+argmax label). ``--preset`` picks the houses (``HouseConfig.preset``: easy or hard);
+``--config`` overrides the noisy segmenter's rates, which the persistent one shares.
 """
 
 from __future__ import annotations
@@ -19,19 +22,23 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def render_frames(num_houses: int, frames: int, height: int, width: int, seed: int = 0):
-    """(semantic (N, H, W), depth (N, H, W)) from random navigable poses of generated houses."""
+def render_frames(num_houses: int, frames: int, height: int, width: int, seed: int = 0, preset: str = "easy"):
+    """Frames from random navigable poses of generated houses of ``preset``: a dict of (N, ...)
+    arrays, ``semantic`` (N, H, W), ``depth`` (N, H, W) and the privileged entries of the env's
+    observation (``instance``, ``ray_yaw``, ``world_pose``, ``scene``; ``ObjectNavEnv``)."""
     from ecl_jax.render import Camera, make_renderer
     from ecl_jax.scenes.config import HouseConfig
     from ecl_jax.scenes.generator import generate_house
     from ecl_jax.scenes.pool import make_pool
 
-    cfg = HouseConfig()
+    cfg = HouseConfig.preset(preset)
+    camera = Camera(height=height, width=width)
     pool = make_pool([generate_house(seed + k, cfg) for k in range(num_houses)], cfg)
-    render = jax.jit(jax.vmap(make_renderer(Camera(height=height, width=width), pool.geometry.geom_type)))
+    render = jax.jit(jax.vmap(make_renderer(camera, pool.geometry.geom_type)))
+    bearing = np.arctan(camera.pixel_tangents()[0][0])
     rng = np.random.default_rng(seed)
     nav = pool.navigation
-    sems, deps = [], []
+    out = {"semantic": [], "depth": [], "instance": [], "ray_yaw": [], "world_pose": [], "scene": []}
     for s in range(num_houses):
         rows, cols = np.nonzero(np.asarray(nav.navigable[s]))
         pick = rng.integers(0, rows.size, frames)
@@ -40,17 +47,22 @@ def render_frames(num_houses: int, frames: int, height: int, width: int, seed: i
                           rng.uniform(-np.pi, np.pi, frames)], -1).astype(np.float32)
         geometry = jax.tree.map(lambda x: jnp.broadcast_to(x[s], (frames,) + x.shape[1:]), pool.geometry)
         frame = render(geometry, jnp.asarray(poses))
-        sems.append(np.asarray(frame.semantic))
-        deps.append(np.asarray(frame.depth))
-    return np.concatenate(sems), np.concatenate(deps)
+        out["semantic"].append(np.asarray(frame.semantic))
+        out["depth"].append(np.asarray(frame.depth))
+        out["instance"].append(np.asarray(frame.instance))
+        out["ray_yaw"].append((poses[:, 2:3] + bearing[None]).astype(np.float32))
+        out["world_pose"].append(poses)
+        out["scene"].append(np.full(frames, s, np.int32))
+    return {name: np.concatenate(parts) for name, parts in out.items()}
 
 
 def main(argv=None) -> int:
-    from ecl_jax.perception import NoisySegmenterConfig, format_stats, make_segmenter, measure
+    from ecl_jax.perception import NoisySegmenterConfig, PersistentSegmenterConfig, format_stats, make_segmenter, measure
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--segmenter", default="noisy", help="oracle or noisy")
+    parser.add_argument("--segmenter", default="noisy", help="oracle, noisy or persistent")
     parser.add_argument("--config", default=None, help="JSON object of NoisySegmenterConfig overrides")
+    parser.add_argument("--preset", default="easy", help="house preset (HouseConfig.preset): easy or hard")
     parser.add_argument("--houses", type=int, default=2)
     parser.add_argument("--frames", type=int, default=64, help="frames per house")
     parser.add_argument("--repeats", type=int, default=4, help="segmenter keys per frame")
@@ -59,14 +71,13 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     h, w = (int(v) for v in args.res.lower().split("x"))
     cfg = None
-    if args.segmenter == "noisy":
+    if args.segmenter in ("noisy", "persistent"):
         cfg = NoisySegmenterConfig(**json.loads(args.config)) if args.config else NoisySegmenterConfig()
-    segment = make_segmenter(args.segmenter, cfg)
-    semantic, depth = render_frames(args.houses, args.frames, h, w, args.seed)
-    stats = measure(segment, {"semantic": semantic, "depth": depth}, jax.random.PRNGKey(args.seed),
-                    repeats=args.repeats)
-    print(f"{args.segmenter} segmenter on {len(semantic)} frames {h}x{w} x {args.repeats} keys "
-          f"({args.houses} houses from seed {args.seed})")
+    segment = make_segmenter(args.segmenter, PersistentSegmenterConfig(noise=cfg) if args.segmenter == "persistent" else cfg)
+    frames = render_frames(args.houses, args.frames, h, w, args.seed, args.preset)
+    stats = measure(segment, frames, jax.random.PRNGKey(args.seed), repeats=args.repeats)
+    print(f"{args.segmenter} segmenter on {len(frames['semantic'])} frames {h}x{w} x {args.repeats} keys "
+          f"({args.houses} {args.preset} houses from seed {args.seed})")
     print(format_stats(stats, cfg))
     return 0
 
