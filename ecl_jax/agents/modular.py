@@ -489,3 +489,39 @@ def fbe_agent(env, **kwargs) -> Agent:
 def random_sample_agent(env, **kwargs) -> Agent:
     """Random Sample: random long-term goals on the map; the goal object once it is in the map."""
     return make_modular_agent(env, "random", ModularConfig(**kwargs) if kwargs else None)
+
+
+# The first rule set of the modular agents: each rule added since the first recorded baseline rows
+# (FBE 18.2% SR with the noisy segmenter on the easy val split, RESULTS.md) set back to the value the
+# README gives for the rule before it. The other fields (pool, window, radii, thresholds) are those
+# of the first rows. The paper's tables compare against these; ``fbe`` and ``random_sample`` are the
+# tuned baselines.
+PAPER_RULES: dict[str, object] = {
+    "approach_shape": "square",
+    "verify_goal_pixels": 0,
+    "verify_frames": 1,
+    "verify_max_depth": 2.0,
+    "verify_goal_share": 0.0,
+    "spin_at_frontier": False,
+    "squeeze_steps": 0,
+    "squeeze_tight": False,
+    "redraw_unreachable": False,
+    "goal_must_lead": False,
+    "goal_votes": 0,
+    "walls_bound_approach": False,
+    "remember_stalls": False,
+}
+
+
+@register_agent("fbe_paper")
+def fbe_paper_agent(env, **kwargs) -> Agent:
+    """FBE as first recorded (:data:`PAPER_RULES`): the paper's frontier baseline."""
+    return dataclasses.replace(make_modular_agent(env, "fbe", ModularConfig(**{**PAPER_RULES, **kwargs})),
+                               name="fbe_paper")
+
+
+@register_agent("random_sample_paper")
+def random_sample_paper_agent(env, **kwargs) -> Agent:
+    """Random Sample as first recorded (:data:`PAPER_RULES`): the paper's random-goal baseline."""
+    return dataclasses.replace(make_modular_agent(env, "random", ModularConfig(**{**PAPER_RULES, **kwargs})),
+                               name="random_sample_paper")
