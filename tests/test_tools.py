@@ -1,7 +1,8 @@
 """The developer tools of ``experiments/``: the device profiler's trace and HLO readers
 (``profile_mapping.py``), the M2D pixel-write variants (``m2d_variants.py``), which must
 write exactly what the library writes, and the test suite's compile report
-(``ECL_JAX_COMPILE_REPORT``, ``compile_report.py``)."""
+(``ECL_JAX_COMPILE_REPORT``, ``compile_report.py``); the paired comparison of evaluation runs
+(``compare.py``) and its bootstrap intervals."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import compare
 import compile_report
 import m2d_variants  # experiments/ (tests/conftest.py puts it on the path)
 import profile_mapping
@@ -124,3 +126,52 @@ def test_stop_frames_tables_score_hand_built_frames():
     (line,) = stop_frames.failed_stops(frames)  # episode 5 succeeded: only frame 3's STOP is listed
     assert line == (f"episode 7 step 12: {OBJECT_CATEGORIES[0]}, 16 goal labels at a median 0.50 m, 0 true goal "
                     "pixels (no real instance); the labels lie on background 16")
+
+
+def test_bootstrap_intervals_cover_a_known_proportion_at_the_nominal_rate():
+    """Seeded simulation: runs of 200 Bernoulli(0.3) episodes; the 90% interval of the SR must
+    hold 0.3 in about 90% of them, and the paired interval of a known difference likewise."""
+    from ecl_jax.sim.metrics import bootstrap_interval, paired_difference
+
+    rng = np.random.default_rng(0)
+    trials, n = 250, 200
+    covered = paired_covered = 0
+    for t in range(trials):
+        a = (rng.uniform(size=n) < 0.3).astype(float)
+        lo, hi = bootstrap_interval(a, confidence=0.9, resamples=500, seed=t)
+        covered += lo <= 0.3 <= hi
+        b = np.maximum(a, rng.uniform(size=n) < 0.2)  # b succeeds where a does, and in 20% of the rest
+        _, lo, hi = paired_difference(a, b, confidence=0.9, resamples=500, seed=t)
+        paired_covered += lo <= 0.7 * 0.2 <= hi
+    sigma = np.sqrt(0.9 * 0.1 / trials)  # of a coverage estimate over this many runs
+    assert abs(covered / trials - 0.9) < 3 * sigma + 0.02, covered / trials
+    assert abs(paired_covered / trials - 0.9) < 3 * sigma + 0.02, paired_covered / trials
+
+
+def _fake_run(directory, agent, success, spl, goal=None, pool="abc"):
+    import json
+
+    os.makedirs(directory)
+    n = len(success)
+    with open(os.path.join(directory, "results.json"), "w") as f:
+        json.dump({"agent": agent, "segmenter": "persistent", "pool": pool}, f)
+    np.savez(os.path.join(directory, "episodes.npz"), episode=np.arange(n), goal=np.zeros(n) if goal is None else goal,
+             optimal_length=np.linspace(3, 9, n), success=np.asarray(success, float), spl=np.asarray(spl, float))
+    return str(directory)
+
+
+def test_compare_pairs_runs_on_the_same_episodes_and_refuses_others(tmp_path, capsys):
+    a = _fake_run(tmp_path / "fbe_paper", "fbe_paper", [1, 0, 0, 1, 0, 0, 1, 0], [0.5, 0, 0, 0.8, 0, 0, 0.4, 0])
+    b = _fake_run(tmp_path / "fbe", "fbe", [1, 1, 0, 1, 1, 0, 1, 0], [0.6, 0.5, 0, 0.8, 0.7, 0, 0.4, 0])
+    assert compare.main([a, b, "--resamples=500"]) == 0
+    out = capsys.readouterr().out
+    assert "| fbe_paper | fbe_paper | persistent | 37.5 (" in out          # 3 of 8
+    assert "| fbe | fbe_paper | +25.0 (" in out and "| 2 | 0 |" in out       # 2 episodes won, none lost
+    table = compare.compare([compare.load_run(a), compare.load_run(b)], resamples=500)
+    assert table["differences"][0]["SPL"][0] == pytest.approx(100 * (0.1 + 0.5 + 0.7) / 8)
+    other = _fake_run(tmp_path / "other", "fbe", [1] * 8, [1] * 8, goal=np.arange(8) % 6)
+    assert compare.main([a, other]) == 2
+    assert "did not play the same episodes: goal differs" in capsys.readouterr().err
+    assert compare.main([a, _fake_run(tmp_path / "pool", "fbe", [1] * 8, [1] * 8, pool="xyz")]) == 2
+    with pytest.raises(ValueError, match="not an eval_objectnav.py run directory"):
+        compare.load_run(str(tmp_path))

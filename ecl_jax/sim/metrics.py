@@ -103,3 +103,31 @@ def format_table(results: dict, title: str = "", failures: "dict | None" = None)
 def to_json(results: dict, path: str, **extra) -> None:
     with open(path, "w") as f:
         json.dump({**results, **extra}, f, indent=1)
+
+
+def bootstrap_interval(values: np.ndarray, confidence: float = 0.95, resamples: int = 10000,
+                       seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval (lo, hi) of the mean of ``values`` (N,) over episodes
+    (``scipy.stats.bootstrap``), deterministic given ``seed``."""
+    from scipy import stats
+
+    values = np.asarray(values, np.float64)
+    if values.ndim != 1 or values.size < 2:
+        raise ValueError(f"values.shape={values.shape}: need (N,) with N >= 2 episodes")
+    if np.all(values == values[0]):  # every resample has the same mean
+        return float(values[0]), float(values[0])
+    ci = stats.bootstrap((values,), np.mean, confidence_level=confidence, n_resamples=resamples,
+                         method="percentile", vectorized=True, random_state=np.random.default_rng(seed)).confidence_interval
+    return float(ci.low), float(ci.high)
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, confidence: float = 0.95, resamples: int = 10000,
+                      seed: int = 0) -> tuple[float, float, float]:
+    """Mean of ``b - a`` over paired episodes (the same episodes played by two runs) and its
+    percentile bootstrap interval: (difference, lo, hi). Episodes are resampled, each with
+    both runs' values, so what the episodes share (their difficulty) cancels."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.shape != b.shape:
+        raise ValueError(f"paired values need one shape, got {a.shape} and {b.shape}")
+    lo, hi = bootstrap_interval(b - a, confidence, resamples, seed)
+    return float(np.mean(b - a)), lo, hi

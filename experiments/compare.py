@@ -1,0 +1,128 @@
+"""SR and SPL of evaluation runs with bootstrap confidence intervals, and the paired
+difference of each run against the first on the same episodes.
+
+    python experiments/compare.py out/hard_fbe_paper_persistent out/hard_fbe_persistent ...
+
+Each RUN_DIR is an ``eval_objectnav.py`` output (``results.json`` and ``episodes.npz``). The
+runs must have played the same episodes of the same scenes (the same episode indices with the
+same goals and shortest paths, and the same pool); runs on different episode sets are refused,
+as their SR cannot be paired. Intervals: percentile bootstrap over episodes
+(``ecl_jax.sim.metrics.bootstrap_interval``, ``--resamples`` draws, seed ``--seed``); a paired
+difference resamples episodes with both runs' values. Prints Markdown tables; ``--json``
+also writes the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+from ecl_jax.sim.metrics import bootstrap_interval, paired_difference
+
+EPISODE_SET_KEYS = ("episode", "goal", "optimal_length")  # what identifies the episodes a run played
+
+
+def load_run(run_dir: str) -> dict:
+    """``results.json`` and ``episodes.npz`` of one run, with its name (the folder's)."""
+    paths = [os.path.join(run_dir, name) for name in ("results.json", "episodes.npz")]
+    missing = [p for p in paths if not os.path.isfile(p)]
+    if missing:
+        raise ValueError(f"{run_dir!r} is not an eval_objectnav.py run directory: {', '.join(missing)} missing")
+    with open(paths[0]) as f:
+        results = json.load(f)
+    with np.load(paths[1]) as data:
+        episodes = {k: np.asarray(data[k]) for k in data.files}
+    return {"name": os.path.basename(os.path.normpath(run_dir)), "results": results, "episodes": episodes}
+
+
+def check_same_episodes(runs: list[dict]) -> None:
+    """Raises ``ValueError`` naming the first run whose episode set differs from the first run's."""
+    first = runs[0]
+    for run in runs[1:]:
+        why = None
+        if run["results"].get("pool") != first["results"].get("pool"):
+            why = f"pool {run['results'].get('pool')!r} against {first['results'].get('pool')!r}"
+        for key in EPISODE_SET_KEYS:
+            a, b = first["episodes"].get(key), run["episodes"].get(key)
+            if why:
+                break
+            if a is None or b is None:
+                why = f"no {key!r} in episodes.npz"
+            elif a.shape != b.shape or not np.array_equal(a, b):
+                why = f"{key} differs ({a.size} against {b.size} episodes)"
+        if why:
+            raise ValueError(f"runs {first['name']!r} and {run['name']!r} did not play the same episodes: {why}; "
+                             "compare runs of one episode set (eval_objectnav.py --episode-file, same --episodes "
+                             "and --episode-ids)")
+
+
+def compare(runs: list[dict], confidence: float = 0.95, resamples: int = 10000, seed: int = 0) -> dict:
+    """Per run SR and SPL (percent) with intervals; per run after the first the paired
+    difference against the first (percentage points) and the episodes it won and lost."""
+    check_same_episodes(runs)
+    out = {"episodes": int(runs[0]["episodes"]["episode"].size), "confidence": confidence, "runs": [],
+           "differences": []}
+    base = runs[0]["episodes"]
+    for run in runs:
+        e, r = run["episodes"], run["results"]
+        row = {"run": run["name"], "agent": r.get("agent"), "segmenter": r.get("segmenter")}
+        for metric, key in (("SR", "success"), ("SPL", "spl")):
+            lo, hi = bootstrap_interval(e[key], confidence, resamples, seed)
+            row[metric] = [100 * float(np.mean(e[key])), 100 * lo, 100 * hi]
+        out["runs"].append(row)
+    for run in runs[1:]:
+        e = run["episodes"]
+        row = {"run": run["name"], "against": runs[0]["name"],
+               "won": int(np.sum((e["success"] > 0.5) & (base["success"] < 0.5))),
+               "lost": int(np.sum((e["success"] < 0.5) & (base["success"] > 0.5)))}
+        for metric, key in (("SR", "success"), ("SPL", "spl")):
+            row[metric] = [100 * v for v in paired_difference(base[key], e[key], confidence, resamples, seed)]
+        out["differences"].append(row)
+    return out
+
+
+def format_markdown(table: dict) -> str:
+    pct = round(100 * table["confidence"])
+    lines = [f"{table['episodes']} episodes, {pct}% bootstrap intervals",
+             "", f"| run | agent | segmenter | SR % ({pct}% CI) | SPL % ({pct}% CI) |", "|---|---|---|---|---|"]
+    for r in table["runs"]:
+        lines.append(f"| {r['run']} | {r['agent']} | {r['segmenter']} | {r['SR'][0]:.1f} ({r['SR'][1]:.1f}-{r['SR'][2]:.1f}) | "
+                     f"{r['SPL'][0]:.1f} ({r['SPL'][1]:.1f}-{r['SPL'][2]:.1f}) |")
+    if table["differences"]:
+        lines += ["", f"| run | against | SR points ({pct}% CI) | SPL points ({pct}% CI) | episodes won | lost |",
+                  "|---|---|---|---|---|---|"]
+        for d in table["differences"]:
+            lines.append(f"| {d['run']} | {d['against']} | {d['SR'][0]:+.1f} ({d['SR'][1]:+.1f} to {d['SR'][2]:+.1f}) | "
+                         f"{d['SPL'][0]:+.1f} ({d['SPL'][1]:+.1f} to {d['SPL'][2]:+.1f}) | {d['won']} | {d['lost']} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", nargs="+", metavar="RUN_DIR", help="eval_objectnav.py output directories; the first "
+                                                                    "is the reference of the paired differences")
+    parser.add_argument("--confidence", type=float, default=0.95)
+    parser.add_argument("--resamples", type=int, default=10000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", default=None, help="also write the numbers to this JSON file")
+    args = parser.parse_args(argv)
+    if not 0.0 < args.confidence < 1.0:
+        parser.error(f"--confidence={args.confidence}: must be in (0, 1)")
+    try:
+        table = compare([load_run(r) for r in args.runs], args.confidence, args.resamples, args.seed)
+    except ValueError as err:
+        print(f"compare.py: {err}", file=sys.stderr)
+        return 2
+    print(format_markdown(table))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(table, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
