@@ -2,9 +2,17 @@
 
     python experiments/eval_objectnav.py --agent=fbe --split=val --episodes=500 --segmenter=oracle --out=out/eval_fbe
 
-Without ``--scenes``, the split is generated with its defaults (5 val scenes).
+Without ``--scenes``, the split is generated with its defaults (5 val scenes of ``--preset``).
 Every agent sees the scene through the chosen segmenter and the maps of
-``MappingWrapper``. Writes ``results.json`` (the table's numbers, and why the failed
+``MappingWrapper``, whose size holds the scenes from every start (48 m for the hard preset,
+``ecl_jax.mapping.map_size_for``). The scenes' config sets the defaults of
+``--texture-cell``, ``--min-start-distance`` and ``--max-start-distance`` (the hard preset:
+0.5 m texture, starts 3-60 m from the goal):
+
+    python experiments/make_scenes.py --preset=hard --split=val --num=20 --out=scenes/hard_val --no-previews
+    python experiments/eval_objectnav.py --agent=fbe_paper --segmenter=persistent --scenes=scenes/hard_val \
+        --episodes=2000 --batch=250 --episode-file=scenes/hard_val/episodes_2000.npz --out=out/hard_fbe_paper_persistent
+ Writes ``results.json`` (the table's numbers, and why the failed
 episodes failed: out of steps, STOP in the goal's region without the goal in view, or
 STOP outside it), ``episodes.npz`` (per-episode metrics), ``episode_0.gif``
 (RGB | depth | semantic of the first episode) and ``trajectories.png`` (top-down paths
@@ -16,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import json
 import os
 import sys
 import time
@@ -26,14 +35,15 @@ from tqdm.auto import tqdm
 
 import ecl_jax.agents.modular  # noqa: F401  (registers fbe, random_sample)
 from ecl_jax.agents import get_agent, registered_agents
-from ecl_jax.mapping import MappingWrapper
-from ecl_jax.perception.segmenter import make_segmenter
+from ecl_jax.mapping import MapConfig, MappingWrapper, map_size_for
+from ecl_jax.perception.segmenter import (SEGMENTERS, NoisySegmenterConfig, PersistentSegmenterConfig, make_segmenter,
+                                          segmenter_reads)
 from ecl_jax.render import RenderConfig
 from ecl_jax.scenes.build import generate_split
 from ecl_jax.scenes.config import HouseConfig
 from ecl_jax.scenes.io import load_pool
 from ecl_jax.scenes.pool import make_pool
-from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
+from ecl_jax.sim.env import PRIVILEGED_OBS, EnvConfig, ObjectNavEnv
 from ecl_jax.sim.episodes import generate_episodes, load_episodes, save_episodes
 from ecl_jax.sim.evaluate import evaluate
 from ecl_jax.sim.metrics import aggregate, failure_breakdown, format_table, to_json
@@ -60,6 +70,18 @@ def parse_option(text: str) -> tuple[str, object]:
         return key, value
 
 
+def segmenter_config(name: str, text: "str | None"):
+    """The config of segmenter ``name`` from a JSON object (None: its default)."""
+    if text is None:
+        return None
+    values = json.loads(text)
+    if name == "noisy":
+        return NoisySegmenterConfig(**values)
+    if name == "persistent":
+        return PersistentSegmenterConfig.from_dict(values)
+    raise ValueError(f"segmenter {name!r} takes no --segmenter-config here")
+
+
 def parse_ids(text: str) -> list[int]:
     """'50,85,320' -> [50, 85, 320]: distinct, non-negative episode indices."""
     try:
@@ -79,43 +101,59 @@ def main(argv=None) -> int:
                              "random_sample (ecl_jax.agents.modular.ModularConfig); repeatable")
     parser.add_argument("--split", default="val", choices=("train", "val", "test"))
     parser.add_argument("--scenes", default=None, help="scene directory from make_scenes.py (default: generate the split)")
+    parser.add_argument("--preset", default="easy", help="house preset of a generated split (without --scenes)")
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--episode-file", default=None, help="load (or, if missing, save) the episode set here")
     parser.add_argument("--episode-ids", type=parse_ids, default=None, metavar="I,J,...",
                         help="play only these episodes of the set (indices below --episodes)")
     parser.add_argument("--episode-seed", type=int, default=0)
-    parser.add_argument("--min-start-distance", type=float, default=1.0)
+    parser.add_argument("--min-start-distance", type=float, default=None,
+                        help="m, geodesic (default: the scenes' HouseConfig.min_start_distance, 1 m for easy)")
+    parser.add_argument("--max-start-distance", type=float, default=None,
+                        help="m, geodesic (default: the scenes' HouseConfig.max_start_distance, 30 m for easy)")
     parser.add_argument("--res", type=parse_res, default=(128, 128))
     parser.add_argument("--max-steps", type=int, default=500)
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", required=True)
-    parser.add_argument("--segmenter", default="oracle", choices=("oracle", "noisy"))
+    parser.add_argument("--segmenter", default="oracle", choices=sorted(SEGMENTERS),
+                        help="persistent: the noisy segmenter's errors kept per object and view (default oracle)")
+    parser.add_argument("--segmenter-config", default=None, metavar="JSON",
+                        help="the segmenter's config fields, e.g. '{\"error_far\": 0.3}' for noisy (NoisySegmenterConfig) "
+                             "or '{\"noise\": {\"error_far\": 0.3}, \"sides\": 8}' for persistent")
     parser.add_argument("--plots", type=int, default=4, help="top-down trajectory plots of the first N episodes")
     parser.add_argument("--no-video", action="store_true")
-    parser.add_argument("--texture-cell", type=float, default=0.0,
-                        help="side (m) of the world cubes of the albedo texture; 0: flat shading (default, "
-                             "as in every recorded figure)")
+    parser.add_argument("--texture-cell", type=float, default=None,
+                        help="side (m) of the world cubes of the albedo texture; 0: flat shading (default: the "
+                             "scenes' HouseConfig.texture_cell, 0 for easy as in every easy-split figure, 0.5 for hard)")
     parser.add_argument("--texture-contrast", type=float, default=0.4,
                         help="texture factors lie in [1 - contrast, 1] (default 0.4)")
     args = parser.parse_args(argv)
-    try:
-        render_config = RenderConfig(texture_cell=args.texture_cell, texture_contrast=args.texture_contrast)
-    except ValueError as err:
-        parser.error(str(err))
 
     os.makedirs(args.out, exist_ok=True)
+    preset = args.preset
     if args.scenes:
-        pool, houses, cfg, _ = load_pool(args.scenes)
+        pool, houses, cfg, meta = load_pool(args.scenes)
+        preset = meta.get("preset", "custom")
     else:
-        cfg = HouseConfig()
+        try:
+            cfg = HouseConfig.preset(args.preset)
+        except ValueError as err:
+            parser.error(str(err))
         houses, navigation, _ = generate_split(args.split, cfg=cfg)
         pool = make_pool(houses, cfg, navigation=navigation)
+    texture_cell = cfg.texture_cell if args.texture_cell is None else args.texture_cell
+    min_start = cfg.min_start_distance if args.min_start_distance is None else args.min_start_distance
+    max_start = cfg.max_start_distance if args.max_start_distance is None else args.max_start_distance
+    try:
+        render_config = RenderConfig(texture_cell=texture_cell, texture_contrast=args.texture_contrast)
+    except ValueError as err:
+        parser.error(str(err))
     if args.episode_file and os.path.exists(args.episode_file):
         episodes = load_episodes(args.episode_file, pool)
     else:
-        episodes = generate_episodes(pool.navigation, args.episodes, args.episode_seed, args.min_start_distance,
-                                     pool_fingerprint=pool.fingerprint)
+        episodes = generate_episodes(pool.navigation, args.episodes, args.episode_seed, min_start, max_start,
+                                     pool_fingerprint=pool.fingerprint, max_reach=cfg.map_reach)
         if args.episode_file:
             save_episodes(args.episode_file, episodes)
     if args.episodes > episodes.num_episodes:
@@ -123,10 +161,14 @@ def main(argv=None) -> int:
     if args.episode_ids and max(args.episode_ids) >= args.episodes:
         parser.error(f"--episode-ids: {max(args.episode_ids)} is not below --episodes={args.episodes}")
     indices = np.asarray(args.episode_ids if args.episode_ids else np.arange(args.episodes), np.int32)
-    env = MappingWrapper(ObjectNavEnv(pool, episodes, EnvConfig(height=args.res[0], width=args.res[1],
-                                                                max_steps=args.max_steps),
-                                      render_config=render_config),
-                         make_segmenter(args.segmenter))
+    try:
+        segment = make_segmenter(args.segmenter, segmenter_config(args.segmenter, args.segmenter_config))
+    except (ValueError, TypeError) as err:
+        parser.error(f"--segmenter-config for --segmenter={args.segmenter}: {err}")
+    privileged = any(name in PRIVILEGED_OBS for name in segmenter_reads(segment))
+    env_config = EnvConfig(height=args.res[0], width=args.res[1], max_steps=args.max_steps, privileged_obs=privileged)
+    map_config = MapConfig(size=max(map_size_for(cfg, MapConfig().cell_size), MapConfig().size))
+    env = MappingWrapper(ObjectNavEnv(pool, episodes, env_config, render_config=render_config), segment, map_config)
     agent_options = dict(args.agent_option)
     try:
         agent = get_agent(args.agent, env, **agent_options)
@@ -143,12 +185,15 @@ def main(argv=None) -> int:
     results = aggregate(per_episode, goals)
     failures = failure_breakdown(per_episode, goals, args.max_steps, env.unwrapped.region_tolerance)
     title = (f"{args.agent} agent, {args.segmenter} segmenter, {args.split} split, {indices.size} episodes, "
-             f"{args.res[0]}x{args.res[1]}, {pool.num_scenes} scenes")
+             f"{args.res[0]}x{args.res[1]}, {pool.num_scenes} scenes ({preset} preset)")
     print(format_table(results, title, failures))
     to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, segmenter=args.segmenter, split=args.split,
+            preset=preset,
             episodes=int(indices.size), episode_ids=args.episode_ids, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint,
-            texture_cell=args.texture_cell, texture_contrast=args.texture_contrast, max_steps=args.max_steps,
+            texture_cell=texture_cell, texture_contrast=args.texture_contrast, max_steps=args.max_steps,
+            min_start_distance=min_start, max_start_distance=max_start, map_size=map_config.size,
             agent_options=agent_options, agent_settings=dict(agent.settings), failures=failures, timings=timings,
+            segmenter_config=json.loads(args.segmenter_config) if args.segmenter_config else None,
             device=device)
     np.savez(os.path.join(args.out, "episodes.npz"), episode=indices, goal=goals, **per_episode)
     if frames is not None and not args.no_video:

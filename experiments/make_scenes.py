@@ -25,23 +25,26 @@ from tqdm.auto import tqdm
 from ecl_jax.scenes.build import generate_split
 from ecl_jax.scenes.classes import GOAL_CATEGORIES, class_id
 from ecl_jax.scenes.config import PRESETS, HouseConfig
+from ecl_jax.scenes.house import is_opening
 from ecl_jax.scenes.io import save_scenes
 from ecl_jax.scenes.splits import SPLIT_IDS
 
 
 def house_summary(house, navigation: dict, cfg: HouseConfig) -> dict:
     """Numbers that say how hard a house is to search: rooms (an L-shaped room counts once),
-    L-shaped rooms, floor inside the outer walls (m^2), sides (m), doors and those of the
-    narrowest width, clutter pieces, goal instances and goal categories present."""
+    L-shaped rooms, floor inside the outer walls (m^2), sides (m), doors (the openings that join
+    an L's arms or the hallway's branch aside) and those of the narrowest width, clutter pieces,
+    goal instances and goal categories present."""
     regions = house.room_regions()
     arms = np.bincount(regions)
     hallway = {regions[k] for k, room in enumerate(house.rooms) if room.room_type == "corridor"}
     xmin, ymin, xmax, ymax = house.bounds
     goal_ids = {class_id(name) for name in GOAL_CATEGORIES}
+    doors = [d for d in house.doors if not is_opening(d, house.rooms[d.room_a], house.rooms[d.room_b])]
     return {"rooms": len(arms), "l_rooms": int(sum(n > 1 for r, n in enumerate(arms) if r not in hallway)),
             "floor_m2": (xmax - xmin) * (ymax - ymin), "long_side_m": max(xmax - xmin, ymax - ymin),
             "short_side_m": min(xmax - xmin, ymax - ymin),
-            "doors": len(house.doors), "narrow_doors": sum(abs(d.width - cfg.door_width[0]) < 1e-6 for d in house.doors),
+            "doors": len(doors), "narrow_doors": sum(abs(d.width - cfg.door_width[0]) < 1e-6 for d in doors),
             "clutter": sum(o.class_id == class_id("clutter") for o in house.objects),
             "goal_instances": sum(o.class_id in goal_ids for o in house.objects),
             "goal_categories": int(np.sum(navigation["goal_present"])), "geoms": house.num_geoms}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import chex
@@ -337,6 +338,103 @@ def test_agents_record_every_setting_they_resolved(room_env):
     assert get_agent("random", room_env, stop_prob=0.0).settings == {"stop_prob": 0.0, "forward_prob": 0.6}
     with pytest.raises(TypeError, match="approach_shap"):
         get_agent("fbe", mapped, approach_shap="disc")
+
+
+def test_paper_baselines_resolve_to_the_first_rules_the_readme_lists(room_env):
+    """``fbe_paper`` and ``random_sample_paper``: every option the README names as giving the rule
+    before one the modular agents gained takes that value; every other setting is today's default
+    (the first rows' pool, window, radii and thresholds)."""
+    import ast
+    import dataclasses
+    import os
+    import re
+
+    import ecl_jax.agents.modular  # noqa: F401  (registers the modular agents)
+    from ecl_jax.agents.modular import ModularConfig
+    from ecl_jax.mapping import MappingWrapper
+    from ecl_jax.perception.segmenter import make_segmenter
+
+    with open(os.path.join(os.path.dirname(os.path.dirname(__file__)), "README.md")) as f:
+        readme = f.read()
+    section = readme[readme.index("Each rule the modular agents gained"):]
+    section = section[:section.index("\n\n", section.index("\n- "))]  # the list of options
+    earlier = {}
+    for key, text in re.findall(r"`(\w+)=([^`]+)`:", section):
+        try:
+            earlier[key] = ast.literal_eval(text)
+        except ValueError:
+            earlier[key] = text
+    assert {"approach_shape", "verify_goal_pixels", "spin_at_frontier", "goal_votes", "remember_stalls"} <= set(earlier)
+    mapped = MappingWrapper(room_env, make_segmenter("oracle"))
+    defaults = dataclasses.asdict(ModularConfig())
+    for name in ("fbe_paper", "random_sample_paper"):
+        agent = get_agent(name, mapped)
+        assert agent.name == name
+        assert agent.settings == {**defaults, **earlier}, name
+    assert get_agent("fbe_paper", mapped, window=64).settings["window"] == 64  # options still apply
+
+
+def test_privileged_observations_are_the_renderer_s_and_agents_never_see_them(room_env):
+    from ecl_jax.sim.env import PRIVILEGED_OBS
+    from ecl_jax.sim.evaluate import agent_view
+
+    env = ObjectNavEnv(room_env.pool, room_env.episodes, dataclasses.replace(SMALL, privileged_obs=True))
+    state = jax.jit(env.reset_to)(1)
+    obs = state.obs
+    assert set(PRIVILEGED_OBS) <= set(obs) and set(obs) == set(env.observation_size)
+    x, y, yaw = 3.0, 1.2, np.pi / 2  # episode 1's start, facing the bed
+    np.testing.assert_allclose(np.asarray(obs["world_pose"]), [x, y, yaw], atol=1e-6)
+    u = (1.0 - 2.0 * (np.arange(SMALL.width) + 0.5) / SMALL.width) * np.tan(np.radians(SMALL.hfov_deg) / 2)
+    np.testing.assert_allclose(np.asarray(obs["ray_yaw"]), yaw + np.arctan(u), atol=1e-5)
+    instance = np.asarray(obs["instance"])
+    np.testing.assert_array_equal(instance > 0, np.isin(np.asarray(obs["semantic"]), [class_id("bed"), class_id("cabinet")]))
+    assert set(np.unique(instance)) <= {0, 1, 2} and int(obs["scene"]) == 0
+    assert not set(PRIVILEGED_OBS) & set(agent_view(state))
+    assert not set(PRIVILEGED_OBS) & set(room_env.observation_size)  # off by default
+
+
+def test_episodes_start_with_headings_the_map_holds(room_env):
+    """``max_reach``: every start's heading keeps the 4 m x 3 m room within 3.2 m along both axes
+    of the start frame (``required_size``, which checks the agents' maps, agrees); without it the
+    draws are the earlier ones, some of which reach farther."""
+    from ecl_jax.mapping.config import MapConfig
+    from ecl_jax.mapping.map2d import required_size
+    from ecl_jax.sim.episodes import start_reach
+
+    nav = room_env.pool.navigation
+    free = generate_episodes(nav, 64, seed=2, min_start_distance=0.5)
+    held = generate_episodes(nav, 64, seed=2, min_start_distance=0.5, max_reach=3.2)
+    bounds = np.asarray(nav.bounds)[np.asarray(held.scene)]
+    assert np.all(start_reach(bounds, np.asarray(held.start)) <= 3.2)
+    assert np.any(start_reach(bounds, np.asarray(free.start)) > 3.2)
+    need = required_size(np.asarray(nav.bounds), np.asarray(held.start), np.asarray(held.scene), MapConfig())
+    assert need <= 2 * (round(3.2 / 0.05) + 1)  # cells of 5 cm: 3.2 m each side of the start
+    np.testing.assert_array_equal(np.asarray(free.start),
+                                  np.asarray(generate_episodes(nav, 64, seed=2, min_start_distance=0.5).start))
+
+
+def test_episode_statistics_on_a_hand_measured_room():
+    """Starts in the tiny room: shortest path is the episode's l_opt; the straight line is the
+    distance to the nearest cell of the bed's success region, measured here by brute force."""
+    from ecl_jax.scenes.navigation import navigation_ground_truth
+    from ecl_jax.sim.episodes import episode_statistics
+
+    house = tiny_room()
+    pool = make_pool([house], CFG)
+    episodes = generate_episodes(pool.navigation, 12, seed=1, min_start_distance=0.5, pool_fingerprint=pool.fingerprint)
+    stats = episode_statistics(episodes, pool.navigation, [house], CFG)
+    nav = navigation_ground_truth(house, CFG)
+    region = np.argwhere(nav["navigable"] & (nav["goal_distance"][goal_index("bed")] == 0))
+    centers = nav["grid_origin"] + (region[:, ::-1] + 0.5) * CFG.cell_size
+    start = np.asarray(episodes.start)[:, :2]
+    cells = nav["grid_origin"] + (np.floor((start - nav["grid_origin"]) / CFG.cell_size) + 0.5) * CFG.cell_size
+    brute = np.min(np.linalg.norm(cells[:, None] - centers[None], axis=-1), axis=1)
+    np.testing.assert_allclose(stats["straight_line"], brute, atol=1e-6)
+    np.testing.assert_allclose(stats["shortest_path"], np.asarray(episodes.optimal_length))
+    assert np.all(stats["ratio"] >= 1.0 - 0.05) and not stats["other_room"].any()  # one room: the bed's
+    s = stats["summary"]
+    assert s["shortest_path_median"] == pytest.approx(np.median(stats["shortest_path"]))
+    assert s["other_room_share"] == 0.0
 
 
 def test_invalid_action_raises_at_the_boundary(room_env):

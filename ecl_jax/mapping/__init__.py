@@ -25,7 +25,7 @@ from ecl_jax.mapping.cloud import (
     reset_window,
     update_window,
 )
-from ecl_jax.mapping.config import CloudConfig, MapConfig, covering_size
+from ecl_jax.mapping.config import CloudConfig, MapConfig, covering_size, map_size_for
 from ecl_jax.mapping.export import (
     cloud_to_trimesh,
     export_maps,
@@ -59,6 +59,6 @@ __all__ = [
     "as_float", "camera_points", "check_map_covers", "cloud_to_trimesh", "covering_size", "egocentric_crop",
     "export_maps", "frame_points", "fuse", "layers_image", "view_window",
     "fused_cloud", "init_map2d", "init_window", "knn", "knn_brute", "knn_grid", "last_frames", "local_cloud",
-    "map2d_image", "map_points", "push_frame", "required_size", "reset_map2d", "reset_window", "save_cloud_ply",
-    "save_map2d_png", "to_cell", "update_map2d", "update_window", "wrap_for_training_with_maps",
+    "map2d_image", "map_points", "map_size_for", "push_frame", "required_size", "reset_map2d", "reset_window",
+    "save_cloud_ply", "save_map2d_png", "to_cell", "update_map2d", "update_window", "wrap_for_training_with_maps",
 ]

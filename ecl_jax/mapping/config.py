@@ -20,15 +20,26 @@ def covering_size(max_extent: float, cell_size: float, multiple: int = 16) -> in
     return multiple * math.ceil(n / multiple)
 
 
+def map_size_for(house_cfg: HouseConfig, cell_size: float = 0.05, multiple: int = 16) -> int:
+    """Cells per side of a start-centred map that holds every house of ``house_cfg`` from its
+    episodes' starts: twice its ``map_reach`` when set (960 cells, the paper's 48 m, for the hard
+    preset, whose episodes start with the headings that fit), else :func:`covering_size` of its
+    ``max_extent`` (912 by default: any start and heading)."""
+    if house_cfg.map_reach:
+        n = math.ceil(2.0 * house_cfg.map_reach / cell_size)
+        return multiple * math.ceil(n / multiple)
+    return covering_size(house_cfg.max_extent, cell_size, multiple)
+
+
 @dataclasses.dataclass(frozen=True)
 class MapConfig:
     """The 2-D semantic map M2D (lengths in metres).
 
     ``size`` cells per side of ``cell_size`` m, centred on the episode start. The
     default, 912 cells (45.6 m), covers a house of ``HouseConfig().max_extent`` = 16 m
-    from any start and heading (the paper's map is 48 m); :func:`check_map_covers`
-    checks a real pool. ``obstacle_heights`` is the band of point heights above the
-    floor that count as obstacles; points up to ``semantic_max_height`` are projected
+    from any start and heading; the hard preset's houses take the paper's 48 m
+    (:func:`map_size_for`); :func:`check_map_covers` checks a real pool.
+    ``obstacle_heights`` is the band of point heights above the floor that count as obstacles; points up to ``semantic_max_height`` are projected
     into the class channels (ceilings are not). Explored space reaches
     ``explored_range`` of z-depth along every pixel column. ``semantic_topk`` classes
     per pixel (the most probable) are written to the class channels. The agent's

@@ -53,6 +53,7 @@ from flax import struct
 from ecl_jax.mapping.config import MapConfig
 from ecl_jax.mapping.projection import as_depth, check_pose, check_probs, hit_mask, map_points
 from ecl_jax.render.camera import Camera
+from ecl_jax.sim.episodes import start_reach
 
 OBSTACLE: int = 0
 EXPLORED: int = 1
@@ -324,12 +325,7 @@ def required_size(bounds: np.ndarray, starts: np.ndarray, scenes: np.ndarray, cf
     """Smallest even map size (cells) that holds, in each episode's start frame, the whole
     scene rectangle ``bounds[scene]`` (xmin, ymin, xmax, ymax) around ``starts`` (N, 3)."""
     bounds, starts, scenes = np.asarray(bounds, np.float64), np.asarray(starts, np.float64), np.asarray(scenes)
-    b = bounds[scenes]
-    corners = np.stack([b[:, [0, 1]], b[:, [2, 1]], b[:, [0, 3]], b[:, [2, 3]]], axis=1)  # (N, 4, 2)
-    d = corners - starts[:, None, :2]
-    c, s = np.cos(starts[:, 2])[:, None], np.sin(starts[:, 2])[:, None]
-    fx, fy = c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]
-    reach = float(np.max(np.abs(np.stack([fx, fy])))) if len(starts) else 0.0
+    reach = float(np.max(start_reach(bounds[scenes], starts))) if len(starts) else 0.0
     return 2 * (math.floor(reach / cfg.cell_size) + 1)
 
 

@@ -39,12 +39,30 @@ class EpisodeSet:
         return jax.tree.map(lambda x: x[index], self)
 
 
+def start_reach(bounds: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """How far (m) the rectangle ``bounds`` (..., 4) reaches from ``start`` (..., 3) along the axes
+    of the start frame: the largest |x| or |y| of its corners there (as ``required_size``)."""
+    bounds, start = np.asarray(bounds, np.float64), np.asarray(start, np.float64)
+    corners = np.stack([bounds[..., [0, 1]], bounds[..., [2, 1]], bounds[..., [0, 3]], bounds[..., [2, 3]]], -2)
+    d = corners - start[..., None, :2]
+    c, s = np.cos(start[..., 2])[..., None], np.sin(start[..., 2])[..., None]
+    return np.max(np.maximum(np.abs(c * d[..., 0] + s * d[..., 1]), np.abs(-s * d[..., 0] + c * d[..., 1])), -1)
+
+
+_HEADING_TRIES = 64
+
+
 def generate_episodes(navigation, num_episodes: int, seed: int, min_start_distance: float = 1.0,
-                      max_start_distance: float = 30.0, pool_fingerprint: str = "") -> EpisodeSet:
+                      max_start_distance: float = 30.0, pool_fingerprint: str = "",
+                      max_reach: float = 0.0) -> EpisodeSet:
     """Draws ``num_episodes`` episodes, cycling through the scenes of the pool.
 
     ``navigation`` is the pool's :class:`~ecl_jax.scenes.pool.SceneNavigation`
-    (stacked over scenes). Deterministic given the arguments.
+    (stacked over scenes). With ``max_reach`` (m) > 0 a start's heading is drawn among those
+    from which the scene's outer walls lie within ``max_reach`` along both axes of the start
+    frame (:func:`start_reach`), so a start-centred map of side ``2 * max_reach`` holds the scene
+    (``HouseConfig.map_reach``); a cell with no such heading among 64 draws is drawn again.
+    Deterministic given the arguments.
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes={num_episodes}: must be >= 1")
@@ -65,21 +83,80 @@ def generate_episodes(navigation, num_episodes: int, seed: int, min_start_distan
     usable = [s for s in range(num_scenes) if len(candidates[s])]
     if not usable:
         raise ValueError(f"no scene has a goal at least {min_start_distance} m from a navigable start")
+    bounds = np.asarray(navigation.bounds)
     for k in range(num_episodes):
         s = usable[k % len(usable)]
         goals = np.unique(candidates[s][:, 0])
         goal = int(rng.choice(goals))
         cells = candidates[s][candidates[s][:, 0] == goal]
-        _, i, j = cells[rng.integers(len(cells))]
-        x, y = origin[s, 0] + (j + 0.5) * cell, origin[s, 1] + (i + 0.5) * cell
+        while True:
+            _, i, j = cells[rng.integers(len(cells))]
+            x, y = origin[s, 0] + (j + 0.5) * cell, origin[s, 1] + (i + 0.5) * cell
+            if max_reach <= 0:
+                yaw = rng.uniform(-np.pi, np.pi)
+                break
+            yaws = rng.uniform(-np.pi, np.pi, _HEADING_TRIES)
+            fits = start_reach(bounds[s], np.stack([np.full_like(yaws, x), np.full_like(yaws, y), yaws], -1)) <= max_reach
+            if fits.any():
+                yaw = yaws[np.argmax(fits)]
+                break
         out["scene"].append(s)
-        out["start"].append((x, y, rng.uniform(-np.pi, np.pi)))
+        out["start"].append((x, y, yaw))
         out["goal"].append(goal)
         out["optimal_length"].append(distance[s, goal, i, j])
     return EpisodeSet(scene=jnp.asarray(out["scene"], jnp.int32), start=jnp.asarray(out["start"], jnp.float32),
                       goal=jnp.asarray(out["goal"], jnp.int32),
                       optimal_length=jnp.asarray(out["optimal_length"], jnp.float32),
                       pool_fingerprint=pool_fingerprint)
+
+
+def episode_statistics(episodes: EpisodeSet, navigation, houses=None, cfg=None) -> dict:
+    """How much search an episode set asks for: numpy arrays per episode and a summary.
+
+    ``shortest_path`` (N,) m is ``optimal_length``; ``straight_line`` (N,) m the Euclidean
+    distance from the start to the nearest cell of the goal's success region, and ``ratio``
+    their quotient (1 where the way is straight). With ``houses`` and their ``cfg`` also
+    ``other_room`` (N,) bool: the start's room (:meth:`House.room_regions`) holds no instance
+    of the goal category. ``summary`` holds the mean, median and 90th percentile of the
+    first three (``shortest_path_mean``, ...) and ``other_room_share``.
+    """
+    from scipy import ndimage
+
+    from ecl_jax.scenes import navigation as nav_lib
+
+    navigable = np.asarray(navigation.navigable)
+    distance = np.asarray(navigation.goal_distance)
+    origin = np.asarray(navigation.grid_origin)
+    cell = float(navigation.cell_size)
+    scene, goal = np.asarray(episodes.scene), np.asarray(episodes.goal)
+    start = np.asarray(episodes.start, np.float64)
+    j = np.floor((start[:, 0] - origin[scene, 0]) / cell).astype(int)
+    i = np.floor((start[:, 1] - origin[scene, 1]) / cell).astype(int)
+    straight = np.zeros(len(scene))
+    for s, g in sorted(set(zip(scene.tolist(), goal.tolist()))):
+        region = navigable[s] & (distance[s, g] == 0)
+        edt = ndimage.distance_transform_edt(~region) * cell
+        rows = (scene == s) & (goal == g)
+        straight[rows] = edt[i[rows], j[rows]]
+    shortest = np.asarray(episodes.optimal_length, np.float64)
+    out = {"shortest_path": shortest, "straight_line": straight,
+           "ratio": shortest / np.maximum(straight, cell)}
+    summary = {}
+    for name in ("shortest_path", "straight_line", "ratio"):
+        values = out[name]
+        summary.update({f"{name}_mean": float(values.mean()), f"{name}_median": float(np.median(values)),
+                        f"{name}_p90": float(np.percentile(values, 90))})
+    if houses is not None:
+        other = np.zeros(len(scene), bool)
+        for s in np.unique(scene):
+            grid, holds = nav_lib.region_grid(houses[s], cfg), nav_lib.goal_regions(houses[s])
+            rows = np.nonzero(scene == s)[0]
+            room = grid[i[rows], j[rows]]
+            other[rows] = (room < 0) | ~holds[goal[rows], np.maximum(room, 0)]
+        out["other_room"] = other
+        summary["other_room_share"] = float(other.mean())
+    out["summary"] = summary
+    return out
 
 
 def save_episodes(path: str, episodes: EpisodeSet) -> None:
