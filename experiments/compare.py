@@ -90,14 +90,16 @@ def format_markdown(table: dict) -> str:
     lines = [f"{table['episodes']} episodes, {pct}% bootstrap intervals",
              "", f"| run | agent | segmenter | SR % ({pct}% CI) | SPL % ({pct}% CI) |", "|---|---|---|---|---|"]
     for r in table["runs"]:
-        lines.append(f"| {r['run']} | {r['agent']} | {r['segmenter']} | {r['SR'][0]:.1f} ({r['SR'][1]:.1f}-{r['SR'][2]:.1f}) | "
-                     f"{r['SPL'][0]:.1f} ({r['SPL'][1]:.1f}-{r['SPL'][2]:.1f}) |")
+        sr, spl = r["SR"], r["SPL"]
+        lines.append(f"| {r['run']} | {r['agent']} | {r['segmenter']} | {sr[0]:.1f} ({sr[1]:.1f}-{sr[2]:.1f}) | "
+                     f"{spl[0]:.1f} ({spl[1]:.1f}-{spl[2]:.1f}) |")
     if table["differences"]:
         lines += ["", f"| run | against | SR points ({pct}% CI) | SPL points ({pct}% CI) | episodes won | lost |",
                   "|---|---|---|---|---|---|"]
         for d in table["differences"]:
-            lines.append(f"| {d['run']} | {d['against']} | {d['SR'][0]:+.1f} ({d['SR'][1]:+.1f} to {d['SR'][2]:+.1f}) | "
-                         f"{d['SPL'][0]:+.1f} ({d['SPL'][1]:+.1f} to {d['SPL'][2]:+.1f}) | {d['won']} | {d['lost']} |")
+            sr, spl = d["SR"], d["SPL"]
+            lines.append(f"| {d['run']} | {d['against']} | {sr[0]:+.1f} ({sr[1]:+.1f} to {sr[2]:+.1f}) | "
+                         f"{spl[0]:+.1f} ({spl[1]:+.1f} to {spl[2]:+.1f}) | {d['won']} | {d['lost']} |")
     return "\n".join(lines)
 
 

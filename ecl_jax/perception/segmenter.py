@@ -532,6 +532,21 @@ def measure(segment: Segmenter, frames: Mapping[str, np.ndarray], key: jax.Array
                 "pixel_accuracy": np.trace(by_bin, axis1=1, axis2=2) / by_bin.sum(axis=(1, 2))}
 
 
+def merge_stats(parts: "list[dict]") -> dict:
+    """:func:`measure`'s statistics of several runs (same depth bins) as one: the counts summed,
+    the rates taken over the sums (e.g. one run per seed of a persistent segmenter)."""
+    obj = sum(p["object_pixels"] for p in parts)
+    bg = sum(p["background_pixels"] for p in parts)
+    by_bin = sum(p["confusion_by_bin"] for p in parts)
+    count = lambda rate, pixels: sum(np.nan_to_num(p[rate]) * p[pixels] for p in parts)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return {"confusion": by_bin.sum(axis=0), "confusion_by_bin": by_bin, "bins": parts[0]["bins"],
+                "object_pixels": obj, "object_error": count("object_error", "object_pixels") / obj,
+                "missed": count("missed", "object_pixels") / obj, "background_pixels": bg,
+                "spurious": count("spurious", "background_pixels") / bg,
+                "pixel_accuracy": np.trace(by_bin, axis1=1, axis2=2) / by_bin.sum(axis=(1, 2))}
+
+
 def recall_at(stats: dict, depths=(1.0, 2.0, 4.0)) -> dict[float, np.ndarray]:
     """Per-label recall, (C + 1,) per depth: the fraction of a label's pixels in the depth bin
     of :func:`measure`'s ``stats`` that holds ``depth`` whose argmax is that label (nan where

@@ -57,7 +57,8 @@ def render_frames(num_houses: int, frames: int, height: int, width: int, seed: i
 
 
 def main(argv=None) -> int:
-    from ecl_jax.perception import NoisySegmenterConfig, PersistentSegmenterConfig, format_stats, make_segmenter, measure
+    from ecl_jax.perception import (NoisySegmenterConfig, PersistentSegmenterConfig, format_stats, make_segmenter,
+                                    measure, merge_stats)
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--segmenter", default="noisy", help="oracle, noisy or persistent")
@@ -65,7 +66,8 @@ def main(argv=None) -> int:
     parser.add_argument("--preset", default="easy", help="house preset (HouseConfig.preset): easy or hard")
     parser.add_argument("--houses", type=int, default=2)
     parser.add_argument("--frames", type=int, default=64, help="frames per house")
-    parser.add_argument("--repeats", type=int, default=4, help="segmenter keys per frame")
+    parser.add_argument("--repeats", type=int, default=4,
+                        help="segmenter keys per frame (persistent: detector seeds, PersistentSegmenterConfig.seed)")
     parser.add_argument("--res", default="64x64")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
@@ -73,10 +75,15 @@ def main(argv=None) -> int:
     cfg = None
     if args.segmenter in ("noisy", "persistent"):
         cfg = NoisySegmenterConfig(**json.loads(args.config)) if args.config else NoisySegmenterConfig()
-    segment = make_segmenter(args.segmenter, PersistentSegmenterConfig(noise=cfg) if args.segmenter == "persistent" else cfg)
     frames = render_frames(args.houses, args.frames, h, w, args.seed, args.preset)
-    stats = measure(segment, frames, jax.random.PRNGKey(args.seed), repeats=args.repeats)
-    print(f"{args.segmenter} segmenter on {len(frames['semantic'])} frames {h}x{w} x {args.repeats} keys "
+    key = jax.random.PRNGKey(args.seed)
+    if args.segmenter == "persistent":  # its draws ignore the key: one detector seed per repeat
+        stats = merge_stats([measure(make_segmenter("persistent", PersistentSegmenterConfig(noise=cfg, seed=r)), frames,
+                                     key) for r in range(args.repeats)])
+    else:
+        stats = measure(make_segmenter(args.segmenter, cfg), frames, key, repeats=args.repeats)
+    print(f"{args.segmenter} segmenter on {len(frames['semantic'])} frames {h}x{w} x {args.repeats} "
+          f"{'detector seeds' if args.segmenter == 'persistent' else 'keys'} "
           f"({args.houses} {args.preset} houses from seed {args.seed})")
     print(format_stats(stats, cfg))
     return 0
