@@ -237,6 +237,9 @@ def _env_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--env-res", default="64x64,128x128")
     g.add_argument("--env-steps", type=int, default=32, help="steps per timed rollout")
     g.add_argument("--env-scenes", type=int, default=25, help="train scenes in the pool")
+    g.add_argument("--env-presets", default="easy",
+                   help="comma-separated house presets (HouseConfig.preset), each timed in the same run: easy,hard "
+                        "gives the hard houses beside the easy ones (default easy)")
 
 
 @suite("env", _env_flags)
@@ -244,7 +247,7 @@ def env_suite(args) -> list[dict]:
     import benchmark_env
 
     return benchmark_env.run(parse_ints(args.env_batches), parse_res(args.env_res), args.env_steps, args.env_scenes,
-                             min_time=args.min_time)
+                             min_time=args.min_time, presets=args.env_presets.split(","))
 
 
 def _ppo_flags(p: argparse.ArgumentParser) -> None:

@@ -311,6 +311,7 @@ def hard_house():
 def test_hard_houses_have_a_hallway_l_shaped_rooms_narrow_doors_clutter_and_few_goals(hard_house):
     from ecl_jax.mapping.config import map_size_for
     from ecl_jax.mapping.map2d import required_size
+    from ecl_jax.sim.episodes import start_reach
 
     house, nav = hard_house
     regions = house.room_regions()
@@ -319,10 +320,14 @@ def test_hard_houses_have_a_hallway_l_shaped_rooms_narrow_doors_clutter_and_few_
     xmin, ymin, xmax, ymax = house.bounds
     w, d = xmax - xmin, ymax - ymin
     assert 120 <= w * d <= 400 and max(w, d) > 12.8  # no 128-cell window of 10 cm holds the house
-    # The paper's 48 m map holds it from its worst start: a corner, facing along the diagonal.
-    corner = np.array([[xmin, ymin, np.arctan2(d, w)]])
-    assert map_size_for(HARD) == 960 and required_size(np.array([house.bounds]), corner, np.zeros(1, int),
-                                                       MapConfig()) <= 960
+    # Episodes start with the headings from which the paper's 48 m map holds the house: from each
+    # corner, its worst starts, some headings do.
+    assert map_size_for(HARD) == 960 and np.hypot(w, d) <= np.sqrt(2) * HARD.map_reach
+    yaws = np.linspace(-np.pi, np.pi, 721)
+    for x, y in [(xmin, ymin), (xmax, ymin), (xmin, ymax), (xmax, ymax)]:
+        starts = np.stack([np.full_like(yaws, x), np.full_like(yaws, y), yaws], -1)
+        best = starts[np.argmin(start_reach(np.asarray(house.bounds), starts))]
+        assert required_size(np.array([house.bounds]), best[None], np.zeros(1, int), MapConfig()) <= 960
     # A hallway that most rooms open onto (a door with the hallway on one side).
     hallway = {k for k, room in enumerate(house.rooms) if room.room_type == "corridor"}
     onto = {regions[door.room_a if door.room_b in hallway else door.room_b] for door in house.doors

@@ -37,10 +37,10 @@ def time_call(fn, *args, min_time: float = 1.0, min_reps: int = 3, max_reps: int
 
 
 @functools.lru_cache(maxsize=2)
-def scene_pool(num_scenes: int, split: str = "train", num_episodes: int = NUM_EPISODES):
+def scene_pool(num_scenes: int, split: str = "train", num_episodes: int = NUM_EPISODES, preset: str = "easy"):
     """``(pool, episodes)``: the first ``num_scenes`` scenes of ``split`` (generated
-    deterministically with the default ``HouseConfig``, nothing downloaded) as a
-    ``ScenePool``, and ``num_episodes`` episodes in it (seed 0).
+    deterministically with ``HouseConfig.preset(preset)``, nothing downloaded) as a
+    ``ScenePool``, and ``num_episodes`` episodes in it (seed 0, the preset's start distances).
 
     Cached (the pool is read-only), so suites run one after another in a process (the tests)
     build it once.
@@ -50,22 +50,29 @@ def scene_pool(num_scenes: int, split: str = "train", num_episodes: int = NUM_EP
     from ecl_jax.scenes.pool import make_pool
     from ecl_jax.sim.episodes import generate_episodes
 
-    cfg = HouseConfig()
+    cfg = HouseConfig.preset(preset)
     houses, nav, _ = generate_split(split, num_scenes, cfg=cfg, progress=False)
     pool = make_pool(houses, cfg, navigation=nav)
-    episodes = generate_episodes(pool.navigation, num_episodes, seed=0, pool_fingerprint=pool.fingerprint)
+    episodes = generate_episodes(pool.navigation, num_episodes, seed=0, min_start_distance=cfg.min_start_distance,
+                                 max_start_distance=cfg.max_start_distance, pool_fingerprint=pool.fingerprint,
+                                 max_reach=cfg.map_reach)
     return pool, episodes
 
 
-def make_env(num_scenes: int, res: tuple[int, int], split: str = "train"):
-    """An unwrapped ``ObjectNavEnv`` on :func:`scene_pool` ``(num_scenes, split)`` rendering
-    ``res = (height, width)`` pixel frames (default ``EnvConfig`` otherwise); its pool is
-    ``env.pool``. Batch it with ``wrap_for_training`` or ``VmapWrapper(AutoResetWrapper(env))``."""
+def make_env(num_scenes: int, res: tuple[int, int], split: str = "train", preset: str = "easy"):
+    """An unwrapped ``ObjectNavEnv`` on :func:`scene_pool` ``(num_scenes, split, preset=preset)``
+    rendering ``res = (height, width)`` pixel frames (default ``EnvConfig`` otherwise; the
+    preset's world-fixed texture, flat for easy); its pool is ``env.pool``. Batch it with
+    ``wrap_for_training`` or ``VmapWrapper(AutoResetWrapper(env))``."""
+    from ecl_jax.render import RenderConfig
+    from ecl_jax.scenes.config import HouseConfig
     from ecl_jax.sim.env import EnvConfig, ObjectNavEnv
 
-    pool, episodes = scene_pool(num_scenes, split)
+    pool, episodes = scene_pool(num_scenes, split, preset=preset)
     height, width = res
-    return ObjectNavEnv(pool, episodes, EnvConfig(height=height, width=width))
+    texture = HouseConfig.preset(preset).texture_cell
+    return ObjectNavEnv(pool, episodes, EnvConfig(height=height, width=width),
+                        render_config=RenderConfig(texture_cell=texture) if texture else None)
 
 
 def batch_keys(batch: int, seed: int = 0) -> jax.Array:

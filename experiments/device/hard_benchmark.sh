@@ -1,0 +1,77 @@
+#!/usr/bin/env bash
+# ObjectNav-Hard on the GPU machine (issue 49): env speed on hard houses beside the easy ones,
+# a pool of hard train houses and its memory, and the baseline table on hard val episodes.
+# Usage, from the project root on that machine (each part fits one device call of 10 minutes):
+#   PARTS="speed pool" bash experiments/device/hard_benchmark.sh                    # about 6 min
+#   PARTS=eval AGENTS="fbe_paper random_sample_paper" bash experiments/device/hard_benchmark.sh   # about 5 min
+#   PARTS=eval AGENTS="fbe random_sample" bash experiments/device/hard_benchmark.sh               # about 5 min
+# then, here, over the run directories of both eval calls (tarballs unpacked side by side):
+#   python experiments/compare.py runs/fbe_paper_persistent runs/fbe_paper_oracle runs/random_sample_paper_persistent ...
+# Parts: speed (experiments/benchmark.py --suite=env --env-presets=easy,hard at 128x128, batch
+# 4096), pool (experiments/benchmarks/hard_pool.py: POOL_SCENES=1000 hard train houses built with
+# WORKERS=16 processes, then stacked on the card), eval (VAL_SCENES=20 hard val scenes, an episode
+# file of EPISODES=2000, then eval_objectnav.py for each of AGENTS x SEGMENTERS (default oracle
+# persistent) at RES=128x128 in batches of BATCH=1000, PARALLEL=2 runs at a time on the card, and
+# compare.py over this call's runs). Everything lands in $OUT/hard_benchmark.tar.gz (re-packed
+# after each step, so a cut-off call still returns what ran); the tables also go to stdout.
+# Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 POOL_SCENES=2 WORKERS=2 VAL_SCENES=2 EPISODES=4 BATCH=4 \
+#   RES=16x16 MAX_STEPS=20 SPEED_ARGS="--env-batches=4 --env-res=16x16 --env-steps=2 --env-scenes=2 --min-time=0" \
+#   OUT=/tmp/hb bash experiments/device/hard_benchmark.sh
+set -uo pipefail
+out=${OUT:-hard_out}
+work=/tmp/hard_benchmark
+source experiments/device/setup.sh
+PY=${PY:-python3}
+pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.log' -o -name '*.md' -o -name 'episodes.npz' \) \
+  -size -4M -print0 | tar -czf "$out/hard_benchmark.tar.gz" --null -T -); }
+step() {  # NAME TIMEOUT COMMAND...: one step, its log in $work/NAME.log
+  local name=$1 limit=$2; shift 2
+  echo "=== $name (timeout ${limit}s) ===" | tee "$work/$name.log"
+  local start; start=$(date +%s)
+  timeout "$limit" "$@" 2>&1 | grep -v -e 'Failed to import' -e 'it/s]' -e 'scene/s]' | tee -a "$work/$name.log"
+  echo "=== $name: rc ${PIPESTATUS[0]}, $(( $(date +%s) - start ))s ===" | tee -a "$work/$name.log"
+  pack
+}
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$work/gpu.log" 2>&1 || true
+for part in ${PARTS:-speed pool eval}; do
+  case $part in
+    speed)
+      step env_speed 300 $PY experiments/benchmark.py --suite=env --env-presets=easy,hard \
+        ${SPEED_ARGS:---env-batches=4096 --env-res=128x128} --json="$work/env_speed.json" ;;
+    pool)
+      step hard_pool 420 $PY experiments/benchmarks/hard_pool.py --scenes="${POOL_SCENES:-1000}" \
+        --workers="${WORKERS:-16}" --json="$work/hard_pool.json" ;;
+    eval)
+      scenes=$work/hard_val
+      episodes=$scenes/episodes_${EPISODES:-2000}.npz
+      [ -f "$scenes/pool.json" ] || step hard_val 240 $PY experiments/make_scenes.py --preset=hard --split=val \
+        --num="${VAL_SCENES:-20}" --out="$scenes" --no-previews --workers="${WORKERS:-16}"
+      [ -f "$episodes" ] || step episodes 240 $PY experiments/analysis/episode_stats.py --scenes="$scenes" \
+        --episodes="${EPISODES:-2000}" --episode-file="$episodes" --json="$work/episode_stats.json"
+      runs=()
+      pids=()
+      for agent in ${AGENTS:-fbe_paper random_sample_paper fbe random_sample}; do
+        for seg in ${SEGMENTERS:-oracle persistent}; do
+          name=${agent}_${seg}
+          runs+=("$work/runs/$name")
+          timeout "${RUN_TIMEOUT:-480}" $PY experiments/eval_objectnav.py --agent="$agent" --segmenter="$seg" \
+            --scenes="$scenes" --episodes="${EPISODES:-2000}" --episode-file="$episodes" --res="${RES:-128x128}" \
+            --batch="${BATCH:-1000}" --max-steps="${MAX_STEPS:-500}" --no-video --plots=0 --out="$work/runs/$name" \
+            > "$work/$name.log" 2>&1 &
+          pids+=($!)
+          if [ ${#pids[@]} -ge "${PARALLEL:-2}" ]; then wait "${pids[@]}"; pids=(); pack; fi
+        done
+      done
+      [ ${#pids[@]} -gt 0 ] && wait "${pids[@]}"
+      for name in "${runs[@]}"; do
+        echo "=== $(basename "$name") ==="; grep -v -e 'Failed to import' -e 'batch/s]' "$work/$(basename "$name").log" | tail -4
+      done
+      done_runs=()
+      for name in "${runs[@]}"; do [ -f "$name/episodes.npz" ] && done_runs+=("$name"); done
+      [ ${#done_runs[@]} -gt 0 ] && step compare 120 $PY experiments/compare.py "${done_runs[@]}" --json="$work/compare.json"
+      ;;
+    *) echo "unknown part $part (speed, pool, eval)"; exit 2 ;;
+  esac
+done
+pack
+ls -la "$out"
