@@ -33,9 +33,9 @@ class HouseConfig:
     (``corridor_width`` wide) along the house, with a branch off it in larger houses, and
     partitions the two sides into rooms that open onto it (rooms behind rooms, and a share
     ``1 - hallway_door_prob`` of those that border it, open onto their neighbours instead); it
-    counts the hallway as one of its ``min_rooms``..``max_rooms`` rooms. ``l_rooms`` (lo, hi): L-shaped rooms per house, each two rectangles of the plan
-    joined by an opening over their whole shared wall (``House.room_regions``); a house
-    gets as many as its plan allows. ``floor_area`` (lo, hi), when set, bounds the area
+    counts the hallway as one of its ``min_rooms``..``max_rooms`` rooms. ``l_rooms`` (lo,
+    hi): L-shaped rooms per house, each two rectangles of the plan joined by an opening over
+    their whole shared wall (``House.room_regions``); a house gets as many as its plan allows. ``floor_area`` (lo, hi), when set, bounds the area
     inside the outer walls. ``map_reach``, when positive, is the half-side (m) of the
     start-centred map the agents keep: the outer walls' diagonal is at most ``sqrt(2) *
     map_reach``, so that from every start some headings keep the whole house within
@@ -261,13 +261,12 @@ PRESETS: dict[str, dict] = {
         "max_extent": 25.0,
         "map_reach": 23.9,
         "min_long_side": 14.0,
-        "floor_area": (120.0, 400.0),
+        "floor_area": (120.0, 330.0),
         "door_width": (0.8, 1.1),
         "narrow_door_prob": 0.35,
         "extra_door_prob": 0.15,
-        "hallway_door_prob": 0.75,
         "l_rooms": (1, 3),
-        "clutter_density": 0.15,
+        "clutter_density": 0.1,
         "goal_instances": (1, 2),
         "absent_goals": (1, 3),
         "texture_cell": 0.5,
