@@ -35,13 +35,13 @@ class HouseConfig:
     ``1 - hallway_door_prob`` of those that border it, open onto their neighbours instead); it
     counts the hallway as one of its ``min_rooms``..``max_rooms`` rooms. ``l_rooms`` (lo,
     hi): L-shaped rooms per house, each two rectangles of the plan joined by an opening over
-    their whole shared wall (``House.room_regions``); a house gets as many as its plan allows. ``floor_area`` (lo, hi), when set, bounds the area
-    inside the outer walls. ``map_reach``, when positive, is the half-side (m) of the
-    start-centred map the agents keep: the outer walls' diagonal is at most ``sqrt(2) *
-    map_reach``, so that from every start some headings keep the whole house within
-    ``map_reach`` along both axes of the start frame, and episodes start with such headings
-    only (``generate_episodes(max_reach=...)``). ``min_long_side`` is the least length of the
-    house's longer side.
+    their whole shared wall (``House.room_regions``); a house gets as many as its plan allows.
+    ``floor_area`` (lo, hi), when set, bounds the area inside the outer walls. ``map_reach``,
+    when positive, is the half-side (m) of the start-centred map the agents keep: the outer
+    walls' diagonal is at most ``sqrt(2) * map_reach``, so that from every start some headings
+    keep the whole house within ``map_reach`` along both axes of the start frame, and episodes
+    start with such headings only (``generate_episodes(max_reach=...)``). ``min_long_side`` is
+    the least length of the house's longer side.
 
     Doors are ``door_width`` (lo, hi) wide; a share ``narrow_door_prob`` of them exactly
     ``door_width[0]``. ``clutter_density``: small unlabelled objects (class ``clutter``)
