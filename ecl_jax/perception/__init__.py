@@ -1,6 +1,6 @@
 """Segmenter models: per-pixel class probabilities (C object classes + background).
 
-    segment = make_segmenter("noisy")                  # or "oracle"
+    segment = make_segmenter("noisy")                  # or "oracle", "persistent"
     probs = jax.vmap(segment)(obs, keys)               # obs: the env's batched observation; (B, H, W, C + 1)
     segment = make_segmenter("learned", checkpoint="runs/recog/ecl")   # a fine-tuned detector
 
@@ -24,6 +24,7 @@ from ecl_jax.perception.segmenter import (
     NUM_LABELS,
     NUM_OBJECT_CLASSES,
     NoisySegmenterConfig,
+    PersistentSegmenterConfig,
     Segmenter,
     confusion_matrix,
     expected_confusion,
@@ -31,9 +32,14 @@ from ecl_jax.perception.segmenter import (
     label_names,
     labels_of,
     make_noisy_segmenter,
+    make_persistent_segmenter,
     make_segmenter,
     measure,
+    merge_stats,
     oracle,
+    recall_at,
+    register_segmenter,
+    segmenter_reads,
 )
 
 __all__ = [
@@ -44,6 +50,7 @@ __all__ = [
     "NUM_LABELS",
     "NUM_OBJECT_CLASSES",
     "NoisySegmenterConfig",
+    "PersistentSegmenterConfig",
     "Segmenter",
     "confusion_matrix",
     "decode",
@@ -53,8 +60,13 @@ __all__ = [
     "labels_of",
     "load_detector",
     "make_noisy_segmenter",
+    "make_persistent_segmenter",
     "make_segmenter",
     "measure",
+    "merge_stats",
     "oracle",
+    "recall_at",
+    "register_segmenter",
     "save_detector",
+    "segmenter_reads",
 ]
