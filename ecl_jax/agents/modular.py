@@ -55,7 +55,11 @@ class ModularConfig:
     (:func:`_approach_cells`). ``approach_radius``, ``approach_shape``: the cells to stop
     at (:func:`_approach_cells`). ``stop_half_angle_deg``: facing the goal
     (:func:`_face_and_stop`). ``resample_every``: Random Sample's goal age
-    (:func:`_random_goal`). ``max_iters``: sweeps of the geodesic solve.
+    (:func:`_random_goal`). ``max_iters``: sweeps of the geodesic solve; ``plan_check_every``:
+    sweeps between its checks (:func:`~ecl_jax.geodesic.geodesic_distance`'s ``check_every``);
+    ``compact_planning``: the batch's solves leave it as they stop, instead of all waiting for the
+    slowest (``compact``; the same distances). ``plan_check_every=16, compact_planning=False`` is
+    the planner of the first versions, kept as the reference.
     ``collision_memory``: :func:`_remember_collision`. ``verify_*``: the check before STOP
     (:func:`_frame_confirms_goal`, :func:`_check_before_stop`; ``verify_goal_pixels=0``
     turns it off). ``spin_at_frontier``: :func:`_spin_at_frontier` (FBE only).
@@ -75,6 +79,8 @@ class ModularConfig:
     stop_half_angle_deg: float = 20.0
     resample_every: int = 20
     max_iters: int = 512
+    plan_check_every: int = 8
+    compact_planning: bool = True
     collision_memory: bool = True
     verify_goal_pixels: int = 16
     verify_max_depth: float = 1.0
@@ -122,8 +128,10 @@ class ModularConfig:
             fail("resample_every", "must be a positive integer")
         if not count("max_iters", 1):
             fail("max_iters", "must be a positive integer (sweeps of the geodesic solve)")
+        if not count("plan_check_every", 1):
+            fail("plan_check_every", "must be a positive integer (sweeps of the geodesic solve between its checks)")
         for field in ("collision_memory", "spin_at_frontier", "squeeze_tight", "redraw_unreachable", "goal_must_lead",
-                      "walls_bound_approach", "remember_stalls"):
+                      "walls_bound_approach", "remember_stalls", "compact_planning"):
             if not isinstance(getattr(self, field), bool):
                 fail(field, "must be True or False")
         if not count("verify_goal_pixels", 0):
@@ -210,10 +218,36 @@ def _count_votes(votes_win: jax.Array, obs, pose: jax.Array, corner: jax.Array, 
                & jnp.all((cell >= 0) & (cell < win), axis=-1))
     is_goal = labels == obs["goal"].astype(labels.dtype)
     index = jnp.where(counted, cell[..., 0] * win + cell[..., 1], win * win).reshape(-1)  # out of bounds: dropped
-    # One scatter-max: 2 where some pixel is the goal, 1 where only other objects, 0 where none.
-    seen = jnp.zeros(win * win, jnp.int32).at[index].max(jnp.where(is_goal, 2, 1).reshape(-1), mode="drop")
-    vote = jnp.asarray([0, -1, 1], jnp.int32)[seen].reshape(win, win)
+    # One scatter-max: 2 where some pixel is the goal, 1 where only other objects, 0 where none; in
+    # bytes (a quarter of the int32 window to clear, and int32 max-scatters onto few cells measured
+    # slower on the GPU: BENCHMARKS.md, the scatter suite).
+    seen = jnp.zeros(win * win, jnp.uint8).at[index].max(jnp.where(is_goal, 2, 1).astype(jnp.uint8).reshape(-1),
+                                                         mode="drop")
+    vote = jnp.asarray([0, -1, 1], jnp.int32)[seen.astype(jnp.int32)].reshape(win, win)
     return jnp.clip(votes_win.astype(jnp.int32) + vote, -127, 127).astype(jnp.int8)
+
+
+@jax.custom_batching.custom_vmap
+def _restart_where(start: jax.Array, fresh: tuple, old: tuple) -> tuple:
+    """The arrays ``old`` replaced by ``fresh`` where ``start`` (one environment starts an
+    episode). Under ``vmap`` the batch's arrays are only selected at steps where some
+    environment starts one: the agent's maps are (Sp, Sp) per environment, and a ``where``
+    over them at every step is a pass over the whole batch's maps, to change nothing on most
+    steps."""
+    return tuple(jnp.where(start, f, o) for f, o in zip(fresh, old))
+
+
+@_restart_where.def_vmap
+def _restart_where_batch(axis_size, in_batched, start, fresh, old):
+    batched = lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + x.shape)
+    fresh = tuple(batched(x, b) for x, b in zip(fresh, in_batched[1]))
+    old = tuple(batched(x, b) for x, b in zip(old, in_batched[2]))
+    start = batched(start, in_batched[0])
+
+    def select():
+        return tuple(jnp.where(start.reshape((axis_size,) + (1,) * (o.ndim - 1)), f, o) for f, o in zip(fresh, old))
+
+    return jax.lax.cond(jnp.any(start), select, lambda: old), tuple(True for _ in old)
 
 
 def _crop(grid: jax.Array, corner: jax.Array, win: int) -> jax.Array:
@@ -490,7 +524,10 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             raise ValueError(f"ModularConfig.{' and '.join(labels_needed)} needs obs['labels'] "
                              "(the agent's segmentation of the current frame, from MappingWrapper)")
         pose = obs["pose"]
-        carry = jax.tree.map(lambda fresh, old: jnp.where(obs["steps"] == 0, fresh, old), init(key), carry)
+        start, fresh = obs["steps"] == 0, init(key)
+        maps = ("blocked", "rejected", "votes", "stalls")  # the (Sp, Sp) ones: selected only when some env starts
+        restarted = _restart_where(start, tuple(getattr(fresh, k) for k in maps), tuple(getattr(carry, k) for k in maps))
+        carry = jax.tree.map(lambda f, o: jnp.where(start, f, o), fresh, carry).replace(**dict(zip(maps, restarted)))
         agent_rc, corner, window_rc = _planning_window(pose, cell, map_cfg.size, cfg.pool, win)
         crop = lambda grid: _crop(grid, corner, win)
         blocked_win = crop(carry.blocked)
@@ -535,7 +572,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         sources = jnp.where(jnp.any(sources), sources, near_agent)  # nothing to do: stay put (turn)
         # Only the cells the local policy looks at (one step around the agent) must be exact.
         watch = _cells_within(window_rc, win, reach) & traversable
-        field = geodesic_distance(traversable, sources, cell_size=cell, max_iters=cfg.max_iters, watch=watch)
+        field = geodesic_distance(traversable, sources, cell_size=cell, max_iters=cfg.max_iters,
+                                  check_every=cfg.plan_check_every, watch=watch, compact=cfg.compact_planning)
         action, reached, stalled = steer(field, window_rc, pose[2], local)
 
         unreachable = jnp.zeros((), bool)
