@@ -58,6 +58,7 @@ def geodesic_distance(
     check_every: int = 16,
     watch: "jax.Array | None" = None,
     compact: bool = False,
+    active: "jax.Array | None" = None,
 ) -> jax.Array:
     """Geodesic distance (metres) from ``sources`` through ``traversable`` cells.
 
@@ -74,6 +75,10 @@ def geodesic_distance(
         full solve in the tests); far cells may still be too large (never too small).
       compact: under ``vmap``, stopped grids leave the batch (see the module docstring);
         the same result, bit for bit.
+      active: optional () bool; false skips the solve (no sweep: the result is 0 on the
+        sources and ``inf`` elsewhere). Under ``vmap`` a batch where few grids are active
+        costs about those grids' solves with ``compact`` (the others leave at once); without
+        it the batch still loops until its slowest active grid stops.
 
     Returns:
       (H, W) float32 metres; ``inf`` on non-traversable or unreachable cells.
@@ -81,7 +86,8 @@ def geodesic_distance(
     """
     if compact:
         solve = _compact_solver(float(cell_size), int(max_iters), int(check_every), watch is not None)
-        return solve(traversable, sources, jnp.zeros_like(traversable, bool) if watch is None else watch)
+        return solve(traversable, sources, jnp.zeros_like(traversable, bool) if watch is None else watch,
+                     jnp.ones((), bool) if active is None else jnp.asarray(active, bool))
     traversable = traversable.astype(bool)
     src = sources.astype(bool) & traversable
     u0 = jnp.where(src, 0.0, _BIG).astype(jnp.float32)
@@ -111,7 +117,8 @@ def geodesic_distance(
         _, changed, it, _ = carry
         return changed & (it < max_iters)
 
-    u, _, _, _ = jax.lax.while_loop(cond, block, (u0, jnp.array(True), jnp.array(0), jnp.array(-1)))
+    start = jnp.array(True) if active is None else jnp.asarray(active, bool)
+    u, _, _, _ = jax.lax.while_loop(cond, block, (u0, start, jnp.array(0), jnp.array(-1)))
     return jnp.where(u >= _BIG * 0.5, jnp.inf, u)
 
 
@@ -145,8 +152,9 @@ def _stage_sizes(batch: int, shrink: int = 4, smallest: int = 2) -> list[int]:
     return sizes
 
 
-def _solve_batch(traversable, sources, watch, h: float, max_iters: int, check_every: int, use_watch: bool):
-    """(B, H, W) fields of :func:`geodesic_distance` for a batch of grids, each swept in blocks
+def _solve_batch(traversable, sources, watch, active, h: float, max_iters: int, check_every: int, use_watch: bool):
+    """(B, H, W) fields of :func:`geodesic_distance` for a batch of grids (those of ``active``
+    (B,) bool false are not swept), each swept in blocks
     of ``check_every`` sweeps until its own loop condition fails, the batch shrinking as they
     stop (:func:`_stage_sizes`). Every grid of a stage that still runs has made the same
     number of sweeps (``it``, one scalar): grids join a stage together and leave it only by
@@ -175,7 +183,7 @@ def _solve_batch(traversable, sources, watch, h: float, max_iters: int, check_ev
         return jax.lax.while_loop(lambda c: jnp.sum(c[3]) > leave_at, block, carry)
 
     first = jnp.full((batch,), -1, jnp.int32)
-    running = jnp.ones((batch,), bool)
+    running = active.astype(bool)
     it = jnp.zeros((), jnp.int32)
     sizes = _stage_sizes(batch)
     for stage, size in enumerate(sizes):
@@ -193,18 +201,18 @@ def _solve_batch(traversable, sources, watch, h: float, max_iters: int, check_ev
 
 @functools.lru_cache(maxsize=None)
 def _compact_solver(h: float, max_iters: int, check_every: int, use_watch: bool):
-    """``solve(traversable, sources, watch) -> (H, W)`` for one grid whose ``vmap`` is
+    """``solve(traversable, sources, watch, active) -> (H, W)`` for one grid whose ``vmap`` is
     :func:`_solve_batch` over the batch (unbatched arguments are broadcast)."""
     settings = dict(h=h, max_iters=max_iters, check_every=check_every, use_watch=use_watch)
 
     @jax.custom_batching.custom_vmap
-    def solve(traversable, sources, watch):
-        return _solve_batch(traversable[None], sources[None], watch[None], **settings)[0]
+    def solve(traversable, sources, watch, active):
+        return _solve_batch(traversable[None], sources[None], watch[None], active[None], **settings)[0]
 
     @solve.def_vmap
-    def solve_batch(axis_size, in_batched, traversable, sources, watch):
+    def solve_batch(axis_size, in_batched, traversable, sources, watch, active):
         args = [x if batched else jnp.broadcast_to(x, (axis_size,) + x.shape)
-                for x, batched in zip((traversable, sources, watch), in_batched)]
+                for x, batched in zip((traversable, sources, watch, active), in_batched)]
         return _solve_batch(*args, **settings), True
 
     return solve

@@ -894,3 +894,74 @@ def test_watched_cells_are_exact_with_checks_every_eight_sweeps():
     w = np.asarray(watch)
     np.testing.assert_array_equal(early[w], full[w])
     assert np.all(early >= full)
+
+
+
+def _walk(agent, maps_at, poses, steps, starts=()):
+    """Actions (T, B) and ``plan_age`` (T, B) of ``agent`` stepped under ``vmap`` on the maps
+    ``maps_at(t)`` (B stacked), the poses (B, 3) moved by each action as the env would in free
+    space (0.25 m forward, 30 degree turns); at step t the environments ``starts[t]`` start an
+    episode (``steps`` = 0)."""
+    act = jax.jit(jax.vmap(agent.act))
+    batch = poses.shape[0]
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    carry = jax.vmap(agent.init)(keys)
+    actions, ages = [], []
+    for t in range(steps):
+        count = np.full(batch, t + 1, np.int32)
+        count[list(starts[t]) if t < len(starts) else []] = 0
+        obs = jax.vmap(lambda m, p, s: {**_agent_obs(m, pose=p), "steps": s})(maps_at(t), jnp.asarray(poses, jnp.float32),
+                                                                             jnp.asarray(count))
+        carry, action = act(carry, obs, keys)
+        action = np.asarray(action)
+        actions.append(action)
+        ages.append(np.asarray(carry.plan_age) if carry.plan_age.size else np.zeros(batch, np.int32))
+        poses = poses.copy()
+        forward = action == motion.MOVE_FORWARD
+        poses[forward, 0] += 0.25 * np.cos(poses[forward, 2])
+        poses[forward, 1] += 0.25 * np.sin(poses[forward, 2])
+        poses[:, 2] += np.deg2rad(30.0) * ((action == motion.TURN_LEFT).astype(float) - (action == motion.TURN_RIGHT))
+    return np.stack(actions), np.stack(ages)
+
+
+def test_kept_plans_and_the_fast_planner_steer_as_the_reference():
+    """Three agents walking toward frontiers 2.5 m away round a wall, under vmap, one of them
+    starting an episode mid-walk: the default planner (checks every 8 sweeps, compact solves,
+    resets selected only on steps where some env starts) plays the reference planner's
+    actions; with ``replan_every=4`` the agent steers by kept plans on most steps (their age
+    climbs to 3) and plays the same actions, and a wall that appears across agent 0's way at
+    step 6 makes it replan at once (a local change), as the reference does."""
+    from ecl_jax.agents.modular import make_modular_agent
+
+    unexplored = [(2.5, 4.0, -4.0, 4.0), (-4.0, -2.5, -4.0, 4.0)]
+    env, m2 = _agent_world([], unexplored=unexplored, obstacles=[(0.8, 1.0, -0.6, 0.6)])
+    _, walled = _agent_world([], unexplored=unexplored, obstacles=[(0.8, 1.0, -0.6, 0.6), (-0.6, -0.4, -0.4, 0.3)])
+    stack = lambda *maps: jax.tree.map(lambda *x: jnp.stack(x), *maps)
+    maps_at = lambda t: stack(walled if t >= 6 else m2, m2, m2)
+    poses = np.asarray([[0.0, 0.2, 0.0], [-0.5, -1.0, 0.5], [0.3, 1.5, 3.0]])
+    starts = [(), (), (), (), (), (1,)]
+    runs = {name: _walk(make_modular_agent(env, "fbe", _hand_map_rules(**options)), maps_at, poses, 9, starts)
+            for name, options in (("reference", {"plan_check_every": 16, "compact_planning": False}),
+                                  ("default", {}), ("kept", {"replan_every": 4}))}
+    reference = runs["reference"][0]
+    assert len(np.unique(reference)) >= 2, reference  # the agents walk and turn
+    np.testing.assert_array_equal(runs["default"][0], reference)
+    np.testing.assert_array_equal(runs["kept"][0], reference)
+    ages = runs["kept"][1]
+    assert ages.max() == 3 and (ages > 0).mean() > 0.4, ages  # most steps steer by kept plans
+    assert ages[5, 0] < 3 and ages[6, 0] == 0 and ages[5, 1] == 0, ages  # the wall; the new episode
+
+
+def test_inactive_grids_are_not_solved_and_the_others_are_the_plain_solve():
+    """``active``: under vmap the active grids get the plain solve's field bit for bit (compact
+    or not), the others no sweep (0 on their source, inf elsewhere)."""
+    free, source, watch = _planning_grids(seed=7)
+    active = jnp.asarray([True, False, True, False, False, False, True, False])
+    plain = np.asarray(jax.vmap(lambda f, s, w: geodesic_distance(f, s, 0.1, 512, 8, watch=w))(free, source, watch))
+    unsolved = np.where(np.asarray(source), 0.0, np.inf)
+    for compact in (True, False):
+        some = np.asarray(jax.vmap(lambda f, s, w, a: geodesic_distance(f, s, 0.1, 512, 8, watch=w, compact=compact,
+                                                                        active=a))(free, source, watch, active))
+        on = np.asarray(active)
+        np.testing.assert_array_equal(some[on], plain[on])
+        np.testing.assert_array_equal(some[~on], unsolved[~on])

@@ -28,6 +28,7 @@ Each rule is a pure function below, documented with what it does and why; each o
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -59,7 +60,8 @@ class ModularConfig:
     sweeps between its checks (:func:`~ecl_jax.geodesic.geodesic_distance`'s ``check_every``);
     ``compact_planning``: the batch's solves leave it as they stop, instead of all waiting for the
     slowest (``compact``; the same distances). ``plan_check_every=16, compact_planning=False`` is
-    the planner of the first versions, kept as the reference.
+    the planner of the first versions, kept as the reference. ``replan_every``: the oldest plan
+    an exploring agent steers by (:func:`_needs_replan`; 1, the reference, solves every step).
     ``collision_memory``: :func:`_remember_collision`. ``verify_*``: the check before STOP
     (:func:`_frame_confirms_goal`, :func:`_check_before_stop`; ``verify_goal_pixels=0``
     turns it off). ``spin_at_frontier``: :func:`_spin_at_frontier` (FBE only).
@@ -81,6 +83,7 @@ class ModularConfig:
     max_iters: int = 512
     plan_check_every: int = 8
     compact_planning: bool = True
+    replan_every: int = 1
     collision_memory: bool = True
     verify_goal_pixels: int = 16
     verify_max_depth: float = 1.0
@@ -128,6 +131,8 @@ class ModularConfig:
             fail("resample_every", "must be a positive integer")
         if not count("max_iters", 1):
             fail("max_iters", "must be a positive integer (sweeps of the geodesic solve)")
+        if not count("replan_every", 1):
+            fail("replan_every", "must be a positive integer (steps a plan is kept; 1 solves every step)")
         if not count("plan_check_every", 1):
             fail("plan_check_every", "must be a positive integer (sweeps of the geodesic solve between its checks)")
         for field in ("collision_memory", "spin_at_frontier", "squeeze_tight", "redraw_unreachable", "goal_must_lead",
@@ -165,7 +170,10 @@ class ModularState:
     with only other object labels there (``goal_votes``; (0, 0) when it is off);
     ``stalls`` (Sp, Sp) bool cells closed to the full-inflation plan, where it stalled
     (``remember_stalls``; (0, 0) when it or ``squeeze_steps`` is off);
-    ``last_xy`` (2,) pose of the previous step; ``last_action`` ()."""
+    ``last_xy`` (2,) pose of the previous step; ``last_action`` ();
+    ``plan`` (win, win) float32 the distance field steered by, in the window at
+    ``plan_corner`` (2,) int32, solved on ``plan_traversable`` (win, win) bool ``plan_age`` ()
+    int32 steps ago (``replan_every`` > 1; (0, 0) fields otherwise)."""
 
     blocked: jax.Array
     rejected: jax.Array
@@ -179,6 +187,10 @@ class ModularState:
     stalls: jax.Array
     last_xy: jax.Array
     last_action: jax.Array
+    plan: jax.Array
+    plan_corner: jax.Array
+    plan_traversable: jax.Array
+    plan_age: jax.Array
 
 
 def _window_channels(m2: map2d_lib.Map2D, corner: jax.Array, win: int, pool: int, channels: jax.Array,
@@ -405,6 +417,33 @@ def _squeeze_countdown(stalled: jax.Array, squeeze: jax.Array, tight: jax.Array,
     return squeeze, tighten | (tight & (squeeze > 0))
 
 
+def _local_change(traversable: jax.Array, plan_traversable: jax.Array, window_rc: jax.Array, plan_rc: jax.Array,
+                  radius: int) -> jax.Array:
+    """() bool: some cell within ``radius`` cells (max norm) of the agent, at ``window_rc`` in
+    ``traversable`` (win, win) and ``plan_rc`` in the plan's ``plan_traversable``, changed
+    (cells outside a window count as closed)."""
+    def around(grid, rc):
+        cell = jnp.floor(rc).astype(jnp.int32)
+        return jax.lax.dynamic_slice(jnp.pad(grid, radius), (cell[0], cell[1]), (2 * radius + 1, 2 * radius + 1))
+
+    return jnp.any(around(traversable, window_rc) != around(plan_traversable, plan_rc))
+
+
+def _needs_replan(age: jax.Array, replan_every: int, seen_object: jax.Array, squeeze: jax.Array,
+                  redrawn: jax.Array, local_change: jax.Array, cached_steer: tuple) -> jax.Array:
+    """() bool: the agent solves a new plan this step (``replan_every`` > 1) instead of steering
+    by the last one (its distance field, in the window it was solved in). The far map changes
+    every step (each frame moves frontiers), but the way on seldom does: the kept plan is
+    steered by until it is ``replan_every`` steps old, unless a goal object is mapped (the
+    approach and the check before STOP plan every step), a squeeze runs, Random Sample drew a
+    goal (``redrawn``), the traversable cells the local policy reads changed
+    (``local_change``), or the kept plan has nothing left to give (``cached_steer``'s
+    (action, reached, stalled): the agent reached its goal, or no step lowers the distance,
+    the cases the stall and frontier rules act on, which then read a fresh plan)."""
+    _, reached, stalled = cached_steer
+    return (age + 1 >= replan_every) | seen_object | (squeeze > 0) | redrawn | local_change | reached | stalled
+
+
 def _spin_at_frontier(action: jax.Array, reached: jax.Array, seen_object: jax.Array) -> jax.Array:
     """FBE's ``spin_at_frontier``: TURN_LEFT in place while the agent stands on the nearest
     frontier and no goal is mapped. The camera sees nothing behind the agent, so its own
@@ -503,6 +542,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     votes_shape = (size, size) if cfg.goal_votes else (0, 0)
     remember_stalls = cfg.remember_stalls and cfg.squeeze_steps > 0  # only squeezes plan past the marks
     stalls_shape = (size, size) if remember_stalls else (0, 0)
+    keep_plans = cfg.replan_every > 1
+    plan_shape = (win, win) if keep_plans else (0, 0)
     class_max = cfg.goal_must_lead or cfg.walls_bound_approach  # read the strongest object class too
     if cfg.goal_votes and not hasattr(env, "camera"):
         raise ValueError(f"ModularConfig.goal_votes={cfg.goal_votes} needs env.camera (the MappingWrapper's) "
@@ -517,7 +558,9 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
                             squeeze=jnp.zeros((), jnp.int32), tight=jnp.zeros((), bool),
                             unreachable=jnp.zeros((), bool), confirmations=jnp.zeros((), jnp.int32),
                             votes=jnp.zeros(votes_shape, jnp.int8), stalls=jnp.zeros(stalls_shape, bool),
-                            last_xy=jnp.zeros((2,), jnp.float32), last_action=jnp.full((), -1, jnp.int32))
+                            last_xy=jnp.zeros((2,), jnp.float32), last_action=jnp.full((), -1, jnp.int32),
+                            plan=jnp.full(plan_shape, jnp.inf, jnp.float32), plan_corner=jnp.zeros((2,), jnp.int32),
+                            plan_traversable=jnp.zeros(plan_shape, bool), plan_age=jnp.zeros((), jnp.int32))
 
     def act(carry: ModularState, obs, key):
         if labels_needed and "labels" not in obs:
@@ -527,7 +570,9 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         start, fresh = obs["steps"] == 0, init(key)
         maps = ("blocked", "rejected", "votes", "stalls")  # the (Sp, Sp) ones: selected only when some env starts
         restarted = _restart_where(start, tuple(getattr(fresh, k) for k in maps), tuple(getattr(carry, k) for k in maps))
-        carry = jax.tree.map(lambda f, o: jnp.where(start, f, o), fresh, carry).replace(**dict(zip(maps, restarted)))
+        kept = {k: getattr(carry, k) for k in ("plan", "plan_traversable")}  # never read at a start: it replans
+        carry = jax.tree.map(lambda f, o: jnp.where(start, f, o), fresh.replace(**kept), carry).replace(
+            **dict(zip(maps, restarted)))
         agent_rc, corner, window_rc = _planning_window(pose, cell, map_cfg.size, cfg.pool, win)
         crop = lambda grid: _crop(grid, corner, win)
         blocked_win = crop(carry.blocked)
@@ -572,13 +617,26 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         sources = jnp.where(jnp.any(sources), sources, near_agent)  # nothing to do: stay put (turn)
         # Only the cells the local policy looks at (one step around the agent) must be exact.
         watch = _cells_within(window_rc, win, reach) & traversable
-        field = geodesic_distance(traversable, sources, cell_size=cell, max_iters=cfg.max_iters,
+        solve = functools.partial(geodesic_distance, traversable, sources, cell_size=cell, max_iters=cfg.max_iters,
                                   check_every=cfg.plan_check_every, watch=watch, compact=cfg.compact_planning)
-        action, reached, stalled = steer(field, window_rc, pose[2], local)
+        if keep_plans:
+            plan_rc = agent_rc - carry.plan_corner
+            redrawn = (age == 0) if mode == "random" else jnp.zeros((), bool)  # Random Sample drew a goal
+            replan = start | _needs_replan(carry.plan_age, cfg.replan_every, seen_object, carry.squeeze, redrawn,
+                                           _local_change(traversable, carry.plan_traversable, window_rc, plan_rc, reach),
+                                           steer(carry.plan, plan_rc, pose[2], local))
+            field = jnp.where(replan, solve(active=replan), carry.plan)
+            field_rc = jnp.where(replan, window_rc, plan_rc)
+            plan = (field, jnp.where(replan, corner, carry.plan_corner),
+                    jnp.where(replan, traversable, carry.plan_traversable), jnp.where(replan, 0, carry.plan_age + 1))
+        else:
+            field, field_rc = solve(), window_rc
+            plan = (carry.plan, carry.plan_corner, carry.plan_traversable, carry.plan_age)
+        action, reached, stalled = steer(field, field_rc, pose[2], local)
 
         unreachable = jnp.zeros((), bool)
         if mode == "random" and cfg.redraw_unreachable:
-            unreachable, age, stalled = _redraw_unreachable(field, window_rc, seen_object, age, stalled,
+            unreachable, age, stalled = _redraw_unreachable(field, field_rc, seen_object, age, stalled,
                                                             carry.unreachable, cfg.resample_every)
         stalls = carry.stalls
         if remember_stalls:
@@ -609,7 +667,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         new_carry = ModularState(blocked=_paste(carry.blocked, blocked_win, corner), rejected=rejected,
                                  goal=carry_goal, age=age, squeeze=squeeze, tight=tight, unreachable=unreachable,
                                  confirmations=confirmations, votes=votes, stalls=stalls, last_xy=pose[:2],
-                                 last_action=action)
+                                 last_action=action, plan=plan[0], plan_corner=plan[1], plan_traversable=plan[2],
+                                 plan_age=plan[3])
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))
