@@ -29,7 +29,7 @@ def agent_view(state) -> dict:
     return view
 
 
-def make_rollout(env, agent, num_steps: int, record: bool = False):
+def make_rollout(env, agent, num_steps: int, record: bool = False, record_actions: bool = False):
     """Returns ``rollout(episode_indices (B,), key) -> (metrics {k: (B,)}, invalid (B,), frames)``.
 
     A ``lax.while_loop`` that stops as soon as every episode of the batch has
@@ -37,7 +37,8 @@ def make_rollout(env, agent, num_steps: int, record: bool = False):
     observations of environment 0 at every step, ``rgb`` (T, H, W, 3), ``depth``
     (T, H, W, 1), ``semantic`` (T, H, W), and every environment's world position
     ``xy`` (T, B, 2) and ``done`` (T, B) (steps after the loop stopped repeat the
-    last values, with ``done`` set); otherwise it is empty.
+    last values, with ``done`` set); otherwise it is empty. With ``record_actions`` it also holds
+    every environment's ``actions`` (T, B) int8, -1 once its episode ended.
     """
     step = jax.vmap(env.step)
 
@@ -59,8 +60,10 @@ def make_rollout(env, agent, num_steps: int, record: bool = False):
             frames = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_steps,) + x.shape),
                                   snapshot(state, jnp.ones((batch,), bool)))
 
+        actions = jnp.full((num_steps if record_actions else 0, batch), -1, jnp.int8)
+
         def body(loop):
-            t, key, state, carry, finished, final, invalid, frames = loop
+            t, key, state, carry, finished, final, invalid, frames, actions = loop
             key, sub = jax.random.split(key)
             carry_next, action = jax.vmap(agent.act)(carry, agent_view(state), jax.random.split(sub, batch))
             new = step(state, action)
@@ -74,19 +77,21 @@ def make_rollout(env, agent, num_steps: int, record: bool = False):
             if record:
                 frames = jax.tree.map(lambda buf, x: jax.lax.dynamic_update_index_in_dim(buf, x, t, 0),
                                       frames, snapshot(state_next, done))
-            return t + 1, key, state_next, carry_next, done, final, invalid, frames
+            if record_actions:
+                actions = actions.at[t].set(jnp.where(finished, -1, action).astype(jnp.int8))
+            return t + 1, key, state_next, carry_next, done, final, invalid, frames, actions
 
         def cond(loop):
             t, finished = loop[0], loop[4]
             return (t < num_steps) & ~jnp.all(finished)
 
-        loop = (jnp.zeros((), jnp.int32), key, state, carry, finished, final, invalid, frames)
-        t_end, _, _, _, finished, final, invalid, frames = jax.lax.while_loop(cond, body, loop)
+        loop = (jnp.zeros((), jnp.int32), key, state, carry, finished, final, invalid, frames, actions)
+        t_end, _, _, _, finished, final, invalid, frames, actions = jax.lax.while_loop(cond, body, loop)
         if record:  # rows after the loop stopped repeat the last step
             frames = jax.tree.map(lambda buf: jnp.where(
                 (jnp.arange(num_steps) >= t_end).reshape((-1,) + (1,) * (buf.ndim - 1)), buf[jnp.maximum(t_end - 1, 0)][None], buf),
                 frames)
-        return final, invalid, frames
+        return final, invalid, {**frames, "actions": actions} if record_actions else frames
 
     return jax.jit(rollout)
 
