@@ -7,7 +7,16 @@ Programs (random actions, fresh-episode auto-reset, as ``--suite=mapping``):
 
 * ``env``: the environment alone (``wrap_for_training``);
 * ``mapped``: the same rollout through :class:`MappingWrapper` (segmenter, M2D, M3D);
-* ``map2d``: M2D updates alone on the first frames, threaded through a scan.
+* ``map2d``: M2D updates alone on the first frames, threaded through a scan;
+* ``fbe``: the mapped rollout with the FBE agent acting (``--agent-option KEY=VALUE``, e.g.
+  ``replan_every=4``).
+
+Each program's device time is also summed per part, by the source file of each op
+(:data:`PARTS`: segmenter, M2D write, M3D fusion and neighbours, frontiers, geodesic, local
+policy, the agent's other rules, the env), with the bytes its ops write per env step (each op's
+output size times its launches in the trace) and the rate that gives: reads come on top, so a
+part that writes at a large share of the card's bandwidth is bound by memory traffic, one far
+below it by arithmetic or by launches.
 
 Each is compiled, timed (median call), then traced for ``--trace-calls`` calls with
 ``jax.profiler``; the trace is read back with ``jax.profiler.ProfileData`` (no TensorBoard
@@ -107,10 +116,41 @@ def large_copies(hlo_text: str, min_bytes: float) -> list[str]:
     return found
 
 
-def device_op_times(trace_dir: str) -> dict[str, float]:
+_DTYPE_BYTES = {"u8": 1, "s8": 1, "pred": 1, "bf16": 2, "f16": 2, "u16": 2, "s16": 2, "f32": 4, "s32": 4, "u32": 4,
+                "f64": 8, "s64": 8, "u64": 8}
+# Source file of an op -> the part of the step it belongs to (anything else: the env).
+PARTS = {"segmenter.py": "segmenter", "map2d.py": "M2D write", "projection.py": "M2D write",
+         "cloud.py": "M3D fusion and neighbours", "neighbours.py": "M3D fusion and neighbours",
+         "frontiers.py": "frontiers", "geodesic.py": "geodesic", "local_policy.py": "local policy",
+         "modular.py": "agent's other rules"}
+
+
+def op_output_bytes(hlo_text: str) -> dict[str, int]:
+    """HLO op name -> bytes of its output (the first array shape after ``=``; tuples: the first)."""
+    out = {}
+    for line in hlo_text.splitlines():
+        m = _INSTRUCTION.match(line)
+        if not m:
+            continue
+        shape = re.search(r"(\w+)\[([\d,]*)\]", m.group(2))
+        if shape and shape.group(1) in _DTYPE_BYTES:
+            n = 1
+            for d in filter(None, shape.group(2).split(",")):
+                n *= int(d)
+            out[m.group(1)] = n * _DTYPE_BYTES[shape.group(1)]
+    return out
+
+
+def part_of(source: str) -> str:
+    """The :data:`PARTS` entry of an op's 'file:line' source, else 'env and the rest'."""
+    return PARTS.get(source.split(":", 1)[0], "env and the rest")
+
+
+def device_op_times(trace_dir: str, counts: "collections.Counter | None" = None) -> dict[str, float]:
     """Nanoseconds per HLO op summed over a ``jax.profiler`` trace's device events (GPU: the
-    'XLA Ops' line, else the streams' kernels by their ``hlo_op``; CPU: the thunks). Loops and
-    calls are left out: their time is that of the ops inside them."""
+    'XLA Ops' line, else the streams' kernels by their ``hlo_op``; CPU: the thunks); ``counts``,
+    if given, receives each op's number of events. Loops and calls are left out: their time is
+    that of the ops inside them."""
     from jax.profiler import ProfileData
 
     (path,) = glob.glob(os.path.join(trace_dir, "**", "*.xplane.pb"), recursive=True)
@@ -129,6 +169,8 @@ def device_op_times(trace_dir: str) -> dict[str, float]:
                 op = str(stats.get("hlo_op", ev.name))
                 if ("hlo_op" in stats or line.name == "XLA Ops") and not op.startswith(_CONTAINERS):
                     totals[op] += ev.duration_ns
+                    if counts is not None:
+                        counts[op] += 1
     return dict(totals)
 
 
@@ -147,7 +189,8 @@ def profile(name: str, jitted, args, *, steps: int, thread: bool, trace_calls: i
             outs = jax.block_until_ready(t.compiled(*args))
             if thread:
                 args = (outs,) + tuple(args[1:])
-    times = device_op_times(trace_dir)
+    launches = collections.Counter()
+    times = device_op_times(trace_dir, launches)
     total_ns = max(sum(times.values()), 1)
     per_step_us = 1e6 * t.seconds / steps
     print(f"\n## {name}: {per_step_us:.2f} us per env step timed ({t.steps_per_s:,.0f} steps/s, compile "
@@ -159,6 +202,17 @@ def profile(name: str, jitted, args, *, steps: int, thread: bool, trace_calls: i
         print(f"{ns / 1e3 / trace_calls / steps:9.3f} {100 * ns / total_ns:5.1f}%  {op[:48]}  ({sources.get(op, '?')})")
     for line in large_copies(hlo, 64e6):
         print(f"  large copy: {line}")
+    out_bytes = op_output_bytes(hlo)
+    parts_ns, parts_bytes = collections.Counter(), collections.Counter()
+    for op, ns in times.items():
+        part = part_of(sources.get(op, "?"))
+        parts_ns[part] += ns
+        parts_bytes[part] += out_bytes.get(op, 0) * launches[op]
+    print(f"# {name} by part: {'us/step':>9} {'share':>6} {'written/step':>13} {'written GB/s':>12}")
+    for part, ns in sorted(parts_ns.items(), key=lambda kv: -kv[1]):
+        written = parts_bytes[part] / trace_calls / steps
+        print(f"#   {part:28s} {ns / 1e3 / trace_calls / steps:9.3f} {100 * ns / total_ns:5.1f}% "
+              f"{written:11,.0f} B {parts_bytes[part] / max(ns, 1):10.1f}", flush=True)
     return per_step_us
 
 
@@ -170,7 +224,9 @@ def main(argv=None) -> int:
     p.add_argument("--scenes", type=int, default=5)
     p.add_argument("--map-size", type=int, default=None)
     p.add_argument("--segmenter", default="noisy")
-    p.add_argument("--programs", default="env,mapped,map2d")
+    p.add_argument("--programs", default="env,mapped,map2d,fbe")
+    p.add_argument("--agent-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of the fbe program's agent (a Python literal value); repeatable")
     p.add_argument("--trace-calls", type=int, default=2)
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--out", default=os.environ.get("OUT", "."), help="folder for the optimised HLO texts")
@@ -217,6 +273,24 @@ def main(argv=None) -> int:
         m2 = jax.jit(jax.vmap(lambda _: map2d_lib.init_map2d(map_cfg)))(jax.numpy.arange(batch))
         us["map2d"] = profile("map2d", bench_common.map2d_updates(obs, env.camera, map_cfg, steps), (m2, probs),
                               thread=True, **common)
+    if "fbe" in programs:
+        import ast
+
+        import ecl_jax.agents.modular  # noqa: F401  (registers fbe)
+        from ecl_jax.agents import get_agent
+        from ecl_jax.sim.evaluate import agent_view
+
+        options = {k: ast.literal_eval(v) for k, _, v in (o.partition("=") for o in args.agent_option)}
+        agent = get_agent("fbe", mapper, **options)
+
+        def policy(carry, state, key):
+            return jax.vmap(agent.act)(carry, agent_view(state), jax.random.split(key, batch))
+
+        fstate = (jax.jit(mapped.reset)(keys), jax.vmap(agent.init)(keys))
+        us["fbe"] = profile("fbe", bench_common.make_rollout(mapped.step, batch, steps, first_action=1, policy=policy,
+                                                             donate=True),
+                            (fstate, jax.random.PRNGKey(1)), thread=True, **common)
+        del fstate
     print("\n# summary (us per env step): " + ", ".join(f"{k} {v:.2f}" for k, v in us.items()))
     return 0
 
