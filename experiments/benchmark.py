@@ -291,6 +291,9 @@ def _agent_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--agent-reference-option", type=parse_agent_option, action="append", default=None,
                    metavar="KEY=VALUE", help="also time the agent with this setting changed, in the same run "
                    "(e.g. verify_goal_pixels=0: without the check before STOP); repeatable")
+    g.add_argument("--agent-variant", action="append", default=[], metavar="NAME:KEY=VALUE[,KEY=VALUE]",
+                   help="also time the agent with these settings under NAME, in the same run; repeatable")
+    g.add_argument("--agent-preset", default="easy", help="house preset (HouseConfig.preset): easy or hard")
 
 
 def parse_agent_option(text: str) -> tuple[str, object]:
@@ -306,7 +309,16 @@ def agent_suite(args) -> list[dict]:
     reference = None if args.agent_reference_option is None else dict(args.agent_reference_option)
     return benchmark_agent.run(parse_ints(args.agent_batches), parse_res(args.agent_res), args.agent_steps,
                                args.agent_scenes, args.agent_name, args.agent_segmenter, min_time=args.min_time,
-                               options=dict(args.agent_option), reference_options=reference)
+                               options=dict(args.agent_option), reference_options=reference,
+                               variants=dict(parse_agent_variant(v) for v in args.agent_variant), preset=args.agent_preset)
+
+
+def parse_agent_variant(text: str) -> tuple[str, dict]:
+    """``NAME:KEY=VALUE[,KEY=VALUE]`` -> (NAME, {KEY: VALUE}) (values as --agent-option's)."""
+    name, _, rest = text.partition(":")
+    if not name:
+        raise ValueError(f"--agent-variant={text!r}: needs NAME:KEY=VALUE[,KEY=VALUE]")
+    return name, dict(parse_agent_option(item) for item in filter(None, rest.split(",")))
 
 
 def _scatter_flags(p: argparse.ArgumentParser) -> None:

@@ -44,19 +44,23 @@ def planner_call(window: int, batch: int, cell: float = 0.1):
 
 def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name: str = "fbe",
         segmenter: str = "noisy", min_time: float = 0.0, options: "dict | None" = None,
-        reference_options: "dict | None" = None, segmenter_checkpoint: "str | None" = None) -> list[dict]:
+        reference_options: "dict | None" = None, segmenter_checkpoint: "str | None" = None,
+        variants: "dict[str, dict] | None" = None, preset: str = "easy") -> list[dict]:
     """One row per resolution and batch. The goal's pair is timed and printed first: the
     environment alone, then the agent (each line as soon as it is measured, with its compile
     seconds); then, with ``reference_options``, the agent with ``{**options,
     **reference_options}``; then the environment with mapping under random moves and one
     geodesic solve. ``options``: the agent's settings (``get_agent`` keywords). ``min_time``:
     seconds of timed calls per figure (at least 3 calls). ``segmenter_checkpoint``: the
-    detector of ``segmenter="learned"``."""
+    detector of ``segmenter="learned"``. ``variants``: name -> settings of more agents timed after
+    it the same way (row key ``variant_<name>_steps_per_s``). ``preset``: the houses
+    (``HouseConfig.preset``), with the map size eval_objectnav.py gives them."""
     from brax.envs.wrappers.training import VmapWrapper
 
     import ecl_jax.agents.modular  # noqa: F401
     from ecl_jax.agents import get_agent
-    from ecl_jax.mapping import MappingWrapper
+    from ecl_jax.mapping import MapConfig, MappingWrapper, map_size_for
+    from ecl_jax.scenes.config import HouseConfig
     from ecl_jax.perception.segmenter import make_segmenter
     from ecl_jax.sim.evaluate import agent_view
     from ecl_jax.sim.wrappers import AutoResetWrapper
@@ -64,8 +68,9 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
     rows = []
     options = dict(options or {})
     for (h, w) in resolutions:
-        base = AutoResetWrapper(bench_common.make_env(num_scenes, (h, w)))
-        mapped = MappingWrapper(base, make_segmenter(segmenter, checkpoint=segmenter_checkpoint))
+        base = AutoResetWrapper(bench_common.make_env(num_scenes, (h, w), preset=preset))
+        map_cfg = MapConfig(size=max(map_size_for(HouseConfig.preset(preset), MapConfig().cell_size), MapConfig().size))
+        mapped = MappingWrapper(base, make_segmenter(segmenter, checkpoint=segmenter_checkpoint), map_cfg)
         agent = get_agent(agent_name, mapped, **options)
         reference = None if reference_options is None else get_agent(agent_name, mapped,
                                                                       **{**options, **reference_options})
@@ -97,10 +102,20 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
                                                 jax.random.PRNGKey(1), steps=n, min_time=min_time)
                 print(f"# {label} with {reference_options}: {ref_t.steps_per_s:,.0f} steps/s "
                       f"(compile {ref_t.compile_s:.1f} s)", flush=True)
+            variant_rows = {}
+            for name, settings in (variants or {}).items():
+                other = get_agent(agent_name, mapped, **{**options, **settings})
+                var_t = bench_common.time_steps(rollout(mapped, other), (map_state, jax.vmap(other.init)(keys)),
+                                                jax.random.PRNGKey(1), steps=n, min_time=min_time)
+                variant_rows[f"variant_{name}_steps_per_s"] = var_t.steps_per_s
+                variant_rows[f"variant_{name}_options"] = format_options(settings)
+                print(f"# {label} variant {name} ({format_options(settings)}): {var_t.steps_per_s:,.0f} steps/s "
+                      f"(compile {var_t.compile_s:.1f} s)", flush=True)
             map_t = bench_common.time_steps(rollout(mapped), map_state, jax.random.PRNGKey(1), steps=n,
                                             min_time=min_time)
             plan_ms = 1e3 * bench_common.time_call(planner_call(agent_cfg_window(), batch), min_time=min_time)
-            row = {"batch": batch, "res": f"{h}x{w}", "agent": agent_name, "segmenter": segmenter,
+            row = {"batch": batch, "res": f"{h}x{w}", "agent": agent_name, "segmenter": segmenter, "preset": preset,
+                   "map_size": map_cfg.size, **variant_rows,
                    "agent_steps_per_s": agent_t.steps_per_s,
                    **({} if ref_t is None else {"reference_options": format_options(reference_options),
                                                 "reference_agent_steps_per_s": ref_t.steps_per_s}),

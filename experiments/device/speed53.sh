@@ -1,0 +1,85 @@
+#!/usr/bin/env bash
+# Mapping and planning speed (issue 53) on the GPU machine, in one device call of about 8 minutes:
+#   1. agent_easy: experiments/benchmark.py --suite=agent at RES=128x128, BATCH=1024 on easy houses:
+#      the env alone, env + both maps, FBE with today's planner, and the variants reference (the first
+#      planner: checks every 16 sweeps, no compact solves, a solve every step) and kept4 / kept8
+#      (replan_every=4 / 8: kept plans while exploring);
+#   2. actions: experiments/analysis/compare_actions.py on the 500 easy val episodes
+#      (docs/results/baselines/val_episodes.npz, its fingerprint renewed by regenerate_episodes.py
+#      when only that changed) at RES, batches of 500, noisy segmenter: the episodes and steps whose
+#      actions differ from the reference, SR/SPL of each;
+#   3. profile: experiments/benchmarks/profile_mapping.py (env, mapped, fbe with replan_every=4), the
+#      per-part shares and the bytes each part writes;
+#   4. agent_hard: step 1 on hard houses (48 m maps), if the time is left.
+# Every step's JSON and log land in $OUT/speed53.tar.gz (re-packed after each step); the table goes
+# to stdout and $OUT/speed53.md.
+# Usage, from the project root on that machine:  bash experiments/device/speed53.sh
+# Toy size on a CPU (a few minutes):
+#   JAX_PLATFORMS=cpu NO_WHEELS=1 RES=16x16 BATCH=2 STEPS=2 SCENES=1 EPISODES=2 EVAL_BATCH=2 MAX_STEPS=8 \
+#     OUT=/tmp/speed53 bash experiments/device/speed53.sh
+set -uo pipefail
+out=${OUT:-speed53_out}
+work=/tmp/speed53
+source experiments/device/setup.sh
+PY=${PY:-python3}
+RES=${RES:-128x128}
+BATCH=${BATCH:-1024}
+STEPS=${STEPS:-16}
+SCENES=${SCENES:-25}
+REFERENCE="reference:plan_check_every=16,compact_planning=False,replan_every=1"
+pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.log' -o -name '*.md' \) -size -4M -print0 \
+  | tar -czf "$out/speed53.tar.gz" --null -T -); }
+step() {  # NAME TIMEOUT COMMAND...: one step, its log in $work/NAME.log
+  local name=$1 limit=$2; shift 2
+  echo "=== $name (timeout ${limit}s) ===" | tee "$work/$name.log"
+  local start; start=$(date +%s)
+  timeout "$limit" "$@" 2>&1 | grep -v -e 'Failed to import' -e 'scene/s]' | tee -a "$work/$name.log"
+  echo "=== $name: rc ${PIPESTATUS[0]}, $(( $(date +%s) - start ))s ===" | tee -a "$work/$name.log"
+  pack
+}
+agent_suite() {  # NAME TIMEOUT PRESET
+  step "$1" "$2" $PY experiments/benchmark.py --suite=agent --agent-res="$RES" --agent-batches="$BATCH" \
+    --agent-steps="$STEPS" --agent-scenes="$SCENES" --agent-preset="$3" --agent-variant="$REFERENCE" \
+    --agent-variant=kept4:replan_every=4 --agent-variant=kept8:replan_every=8 --json="$work/$1.json"
+}
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$work/gpu.log" 2>&1 || true
+agent_suite agent_easy "${EASY_TIMEOUT:-200}" easy
+episodes=$work/val_episodes.npz
+cp docs/results/baselines/val_episodes.npz "$episodes"
+$PY experiments/analysis/regenerate_episodes.py --file="$episodes" --split=val --seed=0 --min-start-distance=1.0 \
+  2>&1 | grep -v -e 'Failed to import' -e 'scene/s]' | tee "$work/episodes.log"
+step actions "${ACTIONS_TIMEOUT:-170}" $PY experiments/analysis/compare_actions.py --agent=fbe --segmenter=noisy \
+  --episodes="${EPISODES:-500}" --episode-file="$episodes" --res="$RES" --batch="${EVAL_BATCH:-500}" \
+  ${MAX_STEPS:+--max-steps=$MAX_STEPS} --variant="$REFERENCE" --variant=today --variant=kept4:replan_every=4 \
+  --out="$work/actions"
+step profile "${PROFILE_TIMEOUT:-120}" $PY experiments/benchmarks/profile_mapping.py --batch="$BATCH" --res="$RES" \
+  --steps="${PROFILE_STEPS:-8}" --scenes="${PROFILE_SCENES:-5}" --programs=env,mapped,fbe --agent-option=replan_every=4 \
+  --top=12 --out="$work/hlo"
+agent_suite agent_hard "${HARD_TIMEOUT:-150}" hard
+$PY - "$work" <<'EOF' | tee "$work/speed53.md"
+import json, os, sys
+work = sys.argv[1]
+print("| houses | batch, res | env alone | env + maps (mapping adds) | FBE today | FBE reference | FBE kept4 | FBE kept8 | one full solve |")
+print("|---|---|---|---|---|---|---|---|---|")
+for name in ("agent_easy", "agent_hard"):
+    path = os.path.join(work, f"{name}.json")
+    if not os.path.exists(path):
+        print(f"| {name[6:]} | not measured (see {name}.log) |||||||")
+        continue
+    for r in json.load(open(path))["rows"]:
+        v = lambda k: f"{r[k]:,.0f}" if k in r else "-"
+        print(f"| {r.get('preset', name[6:])} ({r.get('map_size', '?')} cells) | {r['batch']}, {r['res']} | {v('env_steps_per_s')} | "
+              f"{v('env_mapping_steps_per_s')} ({100 * r['mapping_overhead']:.0f}%) | {v('agent_steps_per_s')} | "
+              f"{v('variant_reference_steps_per_s')} | {v('variant_kept4_steps_per_s')} | {v('variant_kept8_steps_per_s')} | "
+              f"{r['geodesic_ms_per_batch_call']:.1f} ms |")
+path = os.path.join(work, "actions", "compare.json")
+if os.path.exists(path):
+    print("\nActions against the reference (500 easy val episodes unless told):")
+    for pair, res in json.load(open(path))["report"].items():
+        print(f"- {pair}: {res['same']} of {res['episodes']} episodes the same step for step, "
+              f"{res['steps_differing']} of {res['steps_compared']} steps differ")
+EOF
+grep -h -e '^reference (' -e '^today (' -e '^kept4 (' "$work/actions.log" 2>/dev/null
+grep -h -A12 -e '^# .* by part' "$work/profile.log" 2>/dev/null | grep '^#'
+pack
+ls -la "$out"
