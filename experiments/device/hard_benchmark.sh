@@ -5,6 +5,7 @@
 #   PARTS="speed pool" bash experiments/device/hard_benchmark.sh                    # about 6 min
 #   PARTS=eval AGENTS="fbe_paper random_sample_paper" bash experiments/device/hard_benchmark.sh   # about 5 min
 #   PARTS=eval AGENTS="fbe random_sample" bash experiments/device/hard_benchmark.sh               # about 5 min
+#   PARTS=easy bash experiments/device/hard_benchmark.sh      # the easy split's rows beside them, about 4 min
 # then, here, over the run directories of both eval calls (tarballs unpacked side by side):
 #   python experiments/compare.py runs/fbe_paper_persistent runs/fbe_paper_oracle runs/random_sample_paper_persistent ...
 # Parts: speed (experiments/benchmark.py --suite=env --env-presets=easy,hard at 128x128, batch
@@ -12,7 +13,8 @@
 # WORKERS=16 processes, then stacked on the card), eval (VAL_SCENES=20 hard val scenes, an episode
 # file of EPISODES=2000, then eval_objectnav.py for each of AGENTS x SEGMENTERS (default oracle
 # persistent) at RES=128x128 in batches of BATCH=1000, PARALLEL=2 runs at a time on the card, and
-# compare.py over this call's runs). Everything lands in $OUT/hard_benchmark.tar.gz (re-packed
+# compare.py over this call's runs), easy (the default val houses and the 500 episodes of
+# docs/results/baselines/val_episodes.npz for each AGENT:SEGMENTER of EASY_RUNS). Everything lands in $OUT/hard_benchmark.tar.gz (re-packed
 # after each step, so a cut-off call still returns what ran); the tables also go to stdout.
 # Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 POOL_SCENES=2 WORKERS=2 VAL_SCENES=2 EPISODES=4 BATCH=4 \
 #   RES=16x16 MAX_STEPS=20 SPEED_ARGS="--env-batches=4 --env-res=16x16 --env-steps=2 --env-scenes=2 --min-time=0" \
@@ -22,7 +24,7 @@ out=${OUT:-hard_out}
 work=/tmp/hard_benchmark
 source experiments/device/setup.sh
 PY=${PY:-python3}
-pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.log' -o -name '*.md' -o -name 'episodes.npz' \) \
+pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.log' -o -name '*.md' -o -name 'episodes.npz' -o -name 'episodes_*.npz' \) \
   -size -4M -print0 | tar -czf "$out/hard_benchmark.tar.gz" --null -T -); }
 step() {  # NAME TIMEOUT COMMAND...: one step, its log in $work/NAME.log
   local name=$1 limit=$2; shift 2
@@ -70,7 +72,28 @@ for part in ${PARTS:-speed pool eval}; do
       for name in "${runs[@]}"; do [ -f "$name/episodes.npz" ] && done_runs+=("$name"); done
       [ ${#done_runs[@]} -gt 0 ] && step compare 120 $PY experiments/compare.py "${done_runs[@]}" --json="$work/compare.json"
       ;;
-    *) echo "unknown part $part (speed, pool, eval)"; exit 2 ;;
+    easy)  # the easy split's 500 saved episodes with the agents and segmenters of EASY_RUNS
+      scenes=$work/easy_val
+      [ -f "$scenes/pool.json" ] || step easy_val 240 $PY experiments/make_scenes.py --split=val --out="$scenes" --no-previews
+      runs=()
+      pids=()
+      for name in ${EASY_RUNS:-fbe_paper:oracle fbe_paper:noisy fbe_paper:persistent random_sample_paper:oracle \
+                  random_sample_paper:noisy random_sample_paper:persistent fbe:persistent random_sample:persistent}; do
+        agent=${name%%:*}; seg=${name##*:}
+        runs+=("$work/easy_runs/${agent}_${seg}")
+        timeout "${RUN_TIMEOUT:-480}" $PY experiments/eval_objectnav.py --agent="$agent" --segmenter="$seg" \
+          --scenes="$scenes" --episodes="${EASY_EPISODES:-500}" --episode-file=docs/results/baselines/val_episodes.npz \
+          --res="${RES:-128x128}" --batch="${EASY_BATCH:-500}" --max-steps="${MAX_STEPS:-500}" --no-video --plots=0 \
+          --out="$work/easy_runs/${agent}_${seg}" > "$work/easy_${agent}_${seg}.log" 2>&1 &
+        pids+=($!)
+        if [ ${#pids[@]} -ge "${PARALLEL:-2}" ]; then wait "${pids[@]}"; pids=(); pack; fi
+      done
+      [ ${#pids[@]} -gt 0 ] && wait "${pids[@]}"
+      done_runs=()
+      for name in "${runs[@]}"; do [ -f "$name/episodes.npz" ] && done_runs+=("$name"); done
+      [ ${#done_runs[@]} -gt 0 ] && step easy_compare 120 $PY experiments/compare.py "${done_runs[@]}" --json="$work/easy_compare.json"
+      ;;
+    *) echo "unknown part $part (speed, pool, eval, easy)"; exit 2 ;;
   esac
 done
 pack
