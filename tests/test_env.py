@@ -367,10 +367,10 @@ def test_trajectory_plots_mark_the_goal_objects_and_have_one_legend(room_env, tm
     plt.close(fig)
 
 
-def test_paper_baselines_resolve_to_the_first_rules_the_readme_lists(room_env):
-    """``fbe_paper`` and ``random_sample_paper``: every option the README names as giving the rule
-    before one the modular agents gained takes that value; every other setting is today's default
-    (the first rows' pool, window, radii and thresholds)."""
+def test_paper_baselines_resolve_to_the_documented_first_rules(room_env):
+    """``fbe_paper`` and ``random_sample_paper``: every option the table of the first rule set
+    (docs/notes/modular_agent_rules.md) lists takes its first value there; every other setting
+    is today's default (the first rows' pool, window, radii and thresholds)."""
     import ast
     import dataclasses
     import os
@@ -381,16 +381,12 @@ def test_paper_baselines_resolve_to_the_first_rules_the_readme_lists(room_env):
     from ecl_jax.mapping import MappingWrapper
     from ecl_jax.perception.segmenter import make_segmenter
 
-    with open(os.path.join(os.path.dirname(os.path.dirname(__file__)), "README.md")) as f:
-        readme = f.read()
-    section = readme[readme.index("Each rule the modular agents gained"):]
-    section = section[:section.index("\n\n", section.index("\n- "))]  # the list of options
-    earlier = {}
-    for key, text in re.findall(r"`(\w+)=([^`]+)`:", section):
-        try:
-            earlier[key] = ast.literal_eval(text)
-        except ValueError:
-            earlier[key] = text
+    note = os.path.join(os.path.dirname(os.path.dirname(__file__)), "docs", "notes", "modular_agent_rules.md")
+    with open(note) as f:
+        text = f.read()
+    table = text[text.index("## The first rule set"):]
+    table = table[:table.index("\n\n", table.index("| option |"))]
+    earlier = {key: ast.literal_eval(value) for key, value in re.findall(r"^\| `(\w+)` \| `([^`]+)` \|", table, re.M)}
     assert {"approach_shape", "verify_goal_pixels", "spin_at_frontier", "goal_votes", "remember_stalls"} <= set(earlier)
     mapped = MappingWrapper(room_env, make_segmenter("oracle"))
     defaults = dataclasses.asdict(ModularConfig())
