@@ -11,7 +11,7 @@ import pytest
 import skfmm
 from scipy import ndimage
 
-from ecl_jax.planning.frontiers import box_sum, cluster_frontiers, disc_any, frontier_cells, select_goals
+from ecl_jax.planning.frontiers import Frontiers, box_sum, cluster_frontiers, disc_any, frontier_cells, select_goals
 from ecl_jax.geodesic import geodesic_distance
 from ecl_jax.planning.local_policy import LocalPolicyConfig, mark_collision, steer
 from ecl_jax.sim import motion
@@ -677,10 +677,11 @@ def test_clustering_scores_and_selection_rules():
     np.testing.assert_allclose(np.asarray(fr.score)[valid],
                                np.asarray(fr.gain)[valid] - 0.2 * np.asarray(fr.distance)[valid], rtol=1e-6)
     agent = jnp.asarray([30, 30])
-    # Plenty of frontiers between 0.2 m and half the map: the best 4 by score, none masked.
+    # Plenty of frontiers between 0.2 m and half the farthest one's distance: the best 4 by score.
     choice = select_goals(fr, agent, free.shape, CELL, num_goals=4, d_thre=0.2)
     assert not bool(choice.global_mode) and np.all(np.asarray(choice.mask))
-    ok = valid & (np.asarray(fr.distance) > 0.2) & (np.asarray(fr.distance) < 64 * CELL / 2)
+    d_max = np.asarray(fr.distance)[valid].max()
+    ok = valid & (np.asarray(fr.distance) > 0.2) & (np.asarray(fr.distance) < d_max / 2)
     best = np.sort(np.asarray(fr.score)[ok])[::-1][:4]
     chosen = {tuple(c) for c in np.asarray(choice.cell)}
     expected = {tuple(np.asarray(fr.cell)[k]) for k in np.nonzero(ok)[0] if np.asarray(fr.score)[k] >= best[-1]}
@@ -695,6 +696,72 @@ def test_clustering_scores_and_selection_rules():
     assert bool(none.global_mode) and np.all(np.asarray(none.mask))
     guides = np.asarray(none.cell)
     assert guides[0][1] > 30 and guides[1][0] > 30 and guides[2][1] < 30 and guides[3][0] < 30
+
+
+def _frontier_set(distance, score):
+    """Hand-built clusters: cell (k, k), the given distances and scores, all valid."""
+    n = len(distance)
+    return Frontiers(cell=jnp.stack([jnp.arange(n), jnp.arange(n)], -1).astype(jnp.int32),
+                     valid=jnp.ones(n, bool), distance=jnp.asarray(distance, jnp.float32),
+                     gain=jnp.asarray(score, jnp.float32), score=jnp.asarray(score, jnp.float32))
+
+
+def test_only_the_closer_half_of_the_frontiers_qualifies():
+    # d_max is the farthest frontier's 10 m: the 6 m and 8 m ones lie beyond d_max / 2 = 5 m,
+    # the 1.5 m one inside d_thre = 2 m, so of the six only the 3 m and 4.5 m ones qualify,
+    # however well the others score.
+    fr = _frontier_set([1.5, 3.0, 4.5, 6.0, 8.0, 10.0], [100.0, 1.0, 2.0, 50.0, 60.0, 70.0])
+    choice = select_goals(fr, jnp.asarray([5, 5]), (16, 16), 1.0, num_goals=4, d_thre=2.0)
+    assert not bool(choice.global_mode)
+    np.testing.assert_array_equal(np.asarray(choice.mask), [True, True, False, False])
+    np.testing.assert_array_equal(np.asarray(choice.cell)[:2], [[2, 2], [1, 1]])   # best score first
+    # A d_max fixed at 100 m lets every frontier past d_thre in: the best four of them.
+    wide = select_goals(fr, jnp.asarray([5, 5]), (16, 16), 1.0, num_goals=4, d_thre=2.0, d_max=100.0)
+    np.testing.assert_array_equal(np.asarray(wide.cell)[:, 0], [5, 4, 3, 2])
+    # No frontier in the closer half past d_thre: global mode, four guides at guide_distance.
+    far = _frontier_set([1.0, 9.0, 10.0], [1.0, 2.0, 3.0])
+    guides = select_goals(far, jnp.asarray([8, 8]), (16, 16), 1.0, num_goals=4, d_thre=2.0, guide_distance=3.0)
+    assert bool(guides.global_mode) and np.all(np.asarray(guides.mask))
+    np.testing.assert_array_equal(np.asarray(guides.cell), [[8, 11], [11, 8], [8, 5], [5, 8]])
+
+
+def test_guid_f_and_guid_g_switches():
+    fr = _frontier_set([3.0, 4.0, 10.0], [5.0, 6.0, 7.0])
+    agent = jnp.asarray([8, 8])
+    # Without Guid-F the explorer only ever gets the compass guides.
+    no_f = select_goals(fr, agent, (16, 16), 1.0, num_goals=4, d_thre=2.0, use_frontiers=False, guide_distance=2.0)
+    assert bool(no_f.global_mode) and np.all(np.asarray(no_f.mask))
+    np.testing.assert_array_equal(np.asarray(no_f.cell)[0], [8, 10])
+    # Without Guid-G and no frontier qualifying: the best of all frontiers, whatever their distance.
+    no_g = select_goals(fr, agent, (16, 16), 1.0, num_goals=4, d_thre=20.0, use_guides=False)
+    np.testing.assert_array_equal(np.asarray(no_g.mask), [True, True, True, False])
+    np.testing.assert_array_equal(np.asarray(no_g.cell)[:3, 0], [2, 1, 0])
+    # ... and with no frontier at all, the agent's own cell in slot 0 and the rest masked.
+    empty = fr.replace(valid=jnp.zeros(3, bool), score=jnp.full(3, -jnp.inf))
+    stay = select_goals(empty, agent, (16, 16), 1.0, num_goals=4, use_guides=False)
+    np.testing.assert_array_equal(np.asarray(stay.mask), [True, False, False, False])
+    np.testing.assert_array_equal(np.asarray(stay.cell)[0], [8, 8])
+
+
+def test_gain_counts_only_navigable_unexplored_cells():
+    # A 16x16 map explored on its left half; the frontier column 7 looks at unexplored cells,
+    # half of which (rows 0-7) are known obstacles' inflation, so not navigable.
+    explored = np.zeros((16, 16), bool)
+    explored[:, :8] = True
+    free = explored.copy()
+    navigable = np.ones((16, 16), bool)
+    navigable[:8, 8:] = False
+    source = np.zeros_like(free)
+    source[8, 2] = True
+    dist = geodesic_distance(jnp.asarray(free), jnp.asarray(source), 1.0)
+    every = cluster_frontiers(jnp.asarray(free), jnp.asarray(explored), dist, 1.0, block=16, gain_radius=2.0)
+    walkable = cluster_frontiers(jnp.asarray(free), jnp.asarray(explored), dist, 1.0, block=16, gain_radius=2.0,
+                                 navigable=jnp.asarray(navigable))
+    i, j = np.asarray(walkable.cell)[0]
+    window = (slice(max(i - 2, 0), i + 3), slice(max(j - 2, 0), j + 3))
+    assert float(every.gain[0]) == np.sum(~explored[window])
+    assert float(walkable.gain[0]) == np.sum(~explored[window] & navigable[window])
+    assert float(walkable.gain[0]) < float(every.gain[0])
 
 
 def _simulate(free, start_rc, yaw, goal_rc, steps=200):

@@ -14,10 +14,15 @@ are clustered on a fixed grid of ``block`` x ``block`` cells (fixed shapes under
 ``jit``): each block holding frontier cells is one cluster, represented by its
 frontier cell nearest (geodesically) to the agent. Information gain U(f) counts
 the unexplored cells within ``gain_radius`` of that cell per axis (a square window,
-:func:`box_sum`), in square metres.
+:func:`box_sum`), in square metres; given ``navigable`` only the unexplored cells that
+may be walked (no mapped obstacle within the agent's radius), as the paper's U counts
+unexplored *navigable* cells.
 Score(f) = U(f) - alpha d_g(p, f) (paper Section III-D). Local mode keeps the
-best N_E clusters with d_thre < d_g < d_max / 2, masking the rest (Eq. 6 masks
-their logits); with none valid, global mode offers N_E compass guides instead.
+best N_E clusters with d_thre < d_g < d_max / 2, d_max the geodesic distance of the
+farthest frontier (so only the closer half of the frontiers qualifies), masking the
+rest (Eq. 6 masks their logits); with none valid, global mode offers N_E compass guides
+instead. The Table VII ablations turn either kind of goal off (Guid-F: no frontier
+candidates, Guid-G: no compass guides).
 """
 
 from __future__ import annotations
@@ -87,13 +92,15 @@ class Frontiers:
 
 
 def cluster_frontiers(free, explored, distance, cell_size: float, block: int = 16, gain_radius: float = 2.0,
-                      alpha: float = 0.2) -> Frontiers:
-    """Clusters frontier cells per block and scores them (see module docstring)."""
+                      alpha: float = 0.2, navigable: "jax.Array | None" = None) -> Frontiers:
+    """Clusters frontier cells per block and scores them (see module docstring).
+    ``navigable`` (H, W) bool: the cells U(f) may count (None: every unexplored cell)."""
     h, w = free.shape
     if h % block or w % block:
         raise ValueError(f"block={block}: the planning grid {h}x{w} must be a multiple of it")
     frontier = frontier_cells(free, explored) & jnp.isfinite(distance)
-    unexplored_area = box_sum(~explored, int(round(gain_radius / cell_size))) * cell_size**2
+    gain_cells = ~explored if navigable is None else ~explored & navigable
+    unexplored_area = box_sum(gain_cells, int(round(gain_radius / cell_size))) * cell_size**2
     nb_i, nb_j = h // block, w // block
     d = jnp.where(frontier, distance, jnp.inf).reshape(nb_i, block, nb_j, block).transpose(0, 2, 1, 3)
     d = d.reshape(nb_i * nb_j, block * block)
@@ -119,26 +126,52 @@ class ExplorerChoices:
 
 
 def select_goals(frontiers: Frontiers, agent_cell: jax.Array, grid_shape, cell_size: float, num_goals: int = 4,
-                 d_thre: float = 2.0, d_max: "float | None" = None) -> ExplorerChoices:
+                 d_thre: float = 2.0, d_max: "float | None" = None, guide_distance: "float | None" = None,
+                 use_frontiers: bool = True, use_guides: bool = True) -> ExplorerChoices:
     """The paper's selection rule: best ``num_goals`` frontiers with d_thre < d_g < d_max / 2.
 
-    ``d_max`` defaults to the planning grid's side in metres. With fewer valid
-    frontiers the remaining slots are masked; with none, global mode returns
-    ``num_goals`` compass guides (+x, +y, -x, -y of the map frame at d_max / 2,
-    clipped to the grid), all valid.
+    ``d_max`` defaults to the geodesic distance of the farthest valid frontier (the paper's
+    d_g^max), so only the closer half of the frontiers qualifies; a number fixes it. With
+    fewer qualifying frontiers the remaining slots are masked; with none, global mode
+    returns ``num_goals`` compass guides (+x, +y, -x, -y of the map frame for four) at
+    ``guide_distance`` m (default: half the grid's side), clipped to the grid, all valid.
+
+    Table VII's switches: ``use_frontiers=False`` (no Guid-F) always gives the guides;
+    ``use_guides=False`` (no Guid-G) replaces them, when no frontier qualifies, by the
+    best ``num_goals`` of all valid frontiers whatever their distance, and when there is
+    no frontier at all by the agent's own cell in slot 0 (the agent turns where it is),
+    the other slots masked.
     """
     h, w = grid_shape
-    d_max = float(max(h, w) * cell_size) if d_max is None else d_max
+    valid_distance = jnp.where(frontiers.valid, frontiers.distance, 0.0)
+    d_max = jnp.max(valid_distance) if d_max is None else jnp.asarray(d_max, jnp.float32)
+    guide_distance = float(max(h, w) * cell_size) / 2 if guide_distance is None else guide_distance
     ok = frontiers.valid & (frontiers.distance > d_thre) & (frontiers.distance < d_max / 2)
-    score = jnp.where(ok, frontiers.score, -jnp.inf)
-    top_score, top = jax.lax.top_k(score, num_goals)
-    local_cell = frontiers.cell[top]
-    local_mask = jnp.isfinite(top_score)
+    if not use_frontiers:
+        ok = jnp.zeros_like(ok)
+    local_cell, local_mask = _best(frontiers, ok, num_goals)
     any_local = jnp.any(local_mask)
-    reach = d_max / 2 / cell_size
-    angles = jnp.arange(num_goals) * (2 * jnp.pi / num_goals)
-    compass = agent_cell[None, :] + jnp.stack([jnp.sin(angles), jnp.cos(angles)], -1) * reach
-    compass = jnp.clip(jnp.round(compass), 0, jnp.asarray([h - 1, w - 1])).astype(jnp.int32)
-    return ExplorerChoices(cell=jnp.where(any_local, local_cell, compass),
-                           mask=jnp.where(any_local, local_mask, jnp.ones(num_goals, bool)),
+    if use_guides:
+        reach = guide_distance / cell_size
+        angles = jnp.arange(num_goals) * (2 * jnp.pi / num_goals)
+        compass = agent_cell[None, :] + jnp.stack([jnp.sin(angles), jnp.cos(angles)], -1) * reach
+        other_cell = jnp.clip(jnp.round(compass), 0, jnp.asarray([h - 1, w - 1])).astype(jnp.int32)
+        other_mask = jnp.ones(num_goals, bool)
+    else:
+        any_cell, any_mask = _best(frontiers, frontiers.valid, num_goals)
+        here = jnp.broadcast_to(jnp.asarray(agent_cell, jnp.int32), (num_goals, 2))
+        none = ~jnp.any(any_mask)
+        other_cell = jnp.where(none, here, any_cell)
+        other_mask = jnp.where(none, jnp.arange(num_goals) == 0, any_mask)
+    return ExplorerChoices(cell=jnp.where(any_local, local_cell, other_cell),
+                           mask=jnp.where(any_local, local_mask, other_mask),
                            global_mode=~any_local)
+
+
+def _best(frontiers: Frontiers, ok: jax.Array, num_goals: int):
+    """The ``num_goals`` best-scored clusters among ``ok``: (cell (N_E, 2), mask (N_E,));
+    fewer clusters than ``num_goals`` leave the last slots masked."""
+    pad = max(num_goals - ok.shape[0], 0)
+    score = jnp.pad(jnp.where(ok, frontiers.score, -jnp.inf), (0, pad), constant_values=-jnp.inf)
+    top_score, top = jax.lax.top_k(score, num_goals)
+    return frontiers.cell[jnp.minimum(top, ok.shape[0] - 1)], jnp.isfinite(top_score)
