@@ -16,7 +16,7 @@ LAYERS = {
     "sim": 3, "perception": 3,
     "mapping": 4, "planning": 4, "rl": 4,
     "agents": 5, "pretrain": 5,
-    "recognition": 6,
+    "recognition": 6, "explorer": 6,
     "cli": 7,
 }
 

@@ -369,3 +369,32 @@ def test_lazy_reset_empties_the_map_and_stale_cells_never_return():
     assert int(m.epoch) == 1
     left = np.asarray(m.grid)[:, : cfg.size // 2 - 10]
     assert left.sum() == 0  # the sweep zeroed the first episode's cells before epoch 1 returned
+
+
+def test_observation_counts_and_novelty_against_numpy():
+    """n_i counts the frames that explored each cell (numpy's field-of-view reference), the
+    novelty is sum_i A_i / sqrt(n_i), a frame seen again lowers it (R_n < 0) and a reset,
+    lazy as the rest of the map, empties both."""
+    cam = Camera(height=12, width=16, max_depth=2.0)
+    cfg = MapConfig(size=96, cell_size=0.1, explored_range=2.0, count_observations=True)
+    depth = np.full(cam.shape, 1.5, np.float32)
+    probs = oracle({"semantic": np.full(cam.shape, class_id("tv"), np.int32), "depth": depth})
+    update = jax.jit(lambda m, pose: update_map2d(m, depth, probs, pose, cam, cfg))
+    poses = np.asarray([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.5, 0.2, 1.0], [-1.0, 0.5, 3.0], [0.0, 0.0, 0.0]],
+                       np.float32)
+    m, counts, novelty = init_map2d(cfg), np.zeros((cfg.size, cfg.size)), []
+    assert init_map2d(MAP).counts.shape == (0, 0)          # off by default: nothing carried
+    for pose in poses:
+        m = update(m, jnp.asarray(pose))
+        counts += _np_explored(depth, pose.astype(np.float64), cam, cfg)
+        np.testing.assert_array_equal(np.asarray(m.observations), counts)
+        want = cfg.cell_size ** 2 * np.sum(np.where(counts > 0, 1.0 / np.sqrt(np.maximum(counts, 1)), 0.0))
+        np.testing.assert_allclose(float(m.novelty), want, rtol=1e-5)
+        novelty.append(float(m.novelty))
+    gains = np.diff(novelty)
+    assert gains[0] < 0 and gains[1] > 0 and gains[3] < 0    # the same view again: R_n < 0; new cells: > 0
+    cleared = reset_map2d(m, jnp.asarray(True))
+    assert float(cleared.novelty) == 0.0 and int(jnp.sum(cleared.observations)) == 0
+    again = update(cleared, jnp.asarray(poses[0]))
+    np.testing.assert_array_equal(np.asarray(again.observations),
+                                  _np_explored(depth, poses[0].astype(np.float64), cam, cfg))

@@ -330,9 +330,15 @@ def _random_goal(key: jax.Array, traversable: jax.Array, goal: jax.Array, age: j
     drawn = jnp.stack(pick).astype(jnp.int32) + corner
     goal = jnp.where(redraw, drawn, goal)
     age = jnp.where(redraw, 0, age + 1)
+    return goal, age, _goal_in_window(goal, corner, win)
+
+
+def _goal_in_window(goal: jax.Array, corner: jax.Array, win: int) -> jax.Array:
+    """(win, win) bool: the pooled cell ``goal`` in the window at ``corner``, clipped to it (a
+    goal beyond the window pulls the agent towards its edge on that side)."""
     g = goal - corner
     rows, cols = jnp.arange(win)[:, None], jnp.arange(win)[None, :]
-    return goal, age, (rows == jnp.clip(g[0], 0, win - 1)) & (cols == jnp.clip(g[1], 0, win - 1))
+    return (rows == jnp.clip(g[0], 0, win - 1)) & (cols == jnp.clip(g[1], 0, win - 1))
 
 
 def _redraw_unreachable(field: jax.Array, window_rc: jax.Array, seen_object: jax.Array, age: jax.Array,
@@ -450,10 +456,15 @@ def _face_and_stop(action: jax.Array, at_object: jax.Array, facing: jax.Array, e
     return jnp.where(at_object, final, action).astype(jnp.int32)
 
 
+MODES = ("fbe", "random", "goal")
+
+
 def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) -> Agent:
-    """``mode`` 'fbe' (nearest frontier) or 'random' (Random Sample)."""
-    if mode not in ("fbe", "random"):
-        raise ValueError(f"mode={mode!r}: must be 'fbe' or 'random'")
+    """``mode`` 'fbe' (nearest frontier), 'random' (Random Sample) or 'goal': the exploration
+    goal is the carry's ``goal`` (a pooled-map cell), set from outside, e.g. by a learned
+    explorer's decision (:func:`set_goal`); it spins on reaching it as FBE does at a frontier."""
+    if mode not in MODES:
+        raise ValueError(f"mode={mode!r}: must be one of {MODES}")
     cfg = config or ModularConfig()
     map_cfg = env.map_cfg
     cell = map_cfg.cell_size * cfg.pool
@@ -490,7 +501,10 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             raise ValueError(f"ModularConfig.{' and '.join(labels_needed)} needs obs['labels'] "
                              "(the agent's segmentation of the current frame, from MappingWrapper)")
         pose = obs["pose"]
-        carry = jax.tree.map(lambda fresh, old: jnp.where(obs["steps"] == 0, fresh, old), init(key), carry)
+        fresh = init(key)
+        if mode == "goal":  # the goal set for the episode's first steps stays
+            fresh = fresh.replace(goal=carry.goal, age=carry.age)
+        carry = jax.tree.map(lambda new, old: jnp.where(obs["steps"] == 0, new, old), fresh, carry)
         agent_rc, corner, window_rc = _planning_window(pose, cell, map_cfg.size, cfg.pool, win)
         crop = lambda grid: _crop(grid, corner, win)
         blocked_win = crop(carry.blocked)
@@ -528,6 +542,9 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         if mode == "fbe":
             explore_goal = frontier_cells(traversable & explored, explored)
             carry_goal, age = carry.goal, carry.age
+        elif mode == "goal":
+            explore_goal = _goal_in_window(carry.goal, corner, win)
+            carry_goal, age = carry.goal, carry.age + 1
         else:
             carry_goal, age, explore_goal = _random_goal(key, traversable, carry.goal, carry.age, agent_rc, corner,
                                                          cell, cfg.resample_every)
@@ -550,7 +567,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         if cfg.squeeze_steps:
             squeeze, tight = _squeeze_countdown(stalled, carry.squeeze, carry.tight, cfg.squeeze_steps,
                                                 cfg.squeeze_tight)
-        if mode == "fbe" and cfg.spin_at_frontier:
+        if mode in ("fbe", "goal") and cfg.spin_at_frontier:
             action = _spin_at_frontier(action, reached, seen_object)
 
         faced, error = _nearest_goal_cell(target, window_rc, pose[2])
@@ -575,6 +592,13 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))
+
+
+def set_goal(carry: ModularState, map_cell: jax.Array, pool: int) -> ModularState:
+    """A 'goal'-mode carry heading for the 2-D map cell ``map_cell`` (2,) (5 cm cells) from now
+    on (``pool``: the agent's ``ModularConfig.pool``)."""
+    return carry.replace(goal=(jnp.asarray(map_cell, jnp.int32) // pool).astype(jnp.int32),
+                         age=jnp.zeros((), jnp.int32))
 
 
 @register_agent("fbe")

@@ -1,7 +1,11 @@
 """A small registry of agents, so evaluation takes an agent by name.
 
 An agent is a pair of pure functions over one environment (batch them with
-``vmap``): ``init(key) -> carry`` and ``act(carry, obs, key) -> (carry, action)``.
+``vmap``): ``init(key) -> carry`` and ``act(carry, obs, key) -> (carry, action)``; an agent
+that decides less often than it acts (a learned explorer picking a goal every u steps) also
+has ``plan(carry, obs, key) -> carry``, which the evaluation loop calls before ``act`` at
+every ``plan_every``-th step of the episode (the whole batch at once: the branch is not
+traced per environment, so the planning costs nothing on the other steps).
 Learned agents close over their parameters in the factory. ``settings`` holds every option
 the factory resolved, defaults included, so that a saved evaluation says which rule ran.
 """
@@ -23,6 +27,8 @@ class Agent:
     init: Callable[[jax.Array], Any]
     act: Callable[[Any, dict, jax.Array], tuple[Any, jax.Array]]
     settings: Mapping[str, Any] = dataclasses.field(default_factory=dict, compare=False)
+    plan: "Callable[[Any, dict, jax.Array], Any] | None" = None
+    plan_every: int = 0
 
 
 _REGISTRY: dict[str, Callable[..., Agent]] = {}

@@ -45,7 +45,9 @@ class MapConfig:
     per pixel (the most probable) are written to the class channels. The agent's
     trajectory is drawn with ``trajectory_samples`` points per step; ``max_step`` bounds
     the agent's move between two updates (trajectory points farther than that behind it
-    may fall outside the update's window and are dropped).
+    may fall outside the update's window and are dropped). ``count_observations`` keeps
+    per-cell observation counts and the novelty sum of the explorer's reward R_n
+    (:class:`~ecl_jax.mapping.map2d.Map2D` ``counts``, ``novelty``; S^2 bytes more).
     """
 
     size: int = covering_size(HouseConfig().max_extent, 0.05)
@@ -57,10 +59,14 @@ class MapConfig:
     trajectory_samples: int = 8
     max_step: float = 1.0
     num_classes: int = NUM_OBJECT_CLASSES
+    count_observations: bool = False
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
             raise ValueError(f"MapConfig.{field}={getattr(self, field)!r}: {allowed}")
+
+        if not isinstance(self.count_observations, bool):
+            fail("count_observations", "must be True or False")
 
         if not isinstance(self.size, int) or not 16 <= self.size <= 8192:
             fail("size", "must be an integer number of cells in [16, 8192]")

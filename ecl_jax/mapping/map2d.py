@@ -29,6 +29,13 @@ and stamped first) and (b) a band of rows that sweeps the map every
 until its epoch number comes round again (255 episodes take at least 255 updates).
 Memory: S^2 (K + 2) bytes, 14.1 MB for the default S = 912, K = 15.
 
+**Observation counts** (``MapConfig.count_observations``, for the explorer's novelty
+reward R_n): ``m.counts`` (S, S) uint8, per cell the number of updates that explored it
+this episode (saturating at 255), and ``m.novelty`` () the paper's
+r^n = sum_i A_i / sqrt(n_i) over the explored cells (A_i the cell's area, m^2), kept
+up to date from the view window alone (only its cells change). Without the option
+``counts`` is (0, 0) and ``novelty`` stays 0.
+
 Per update, from depth, pose and class probabilities:
 
 * **obstacle**: pixels that hit something (depth below ``max_depth``) with a height in
@@ -77,6 +84,8 @@ class Map2D:
     sweep: jax.Array  # () int32, first row of the next sweep band
     pose: jax.Array  # (3,) float32
     steps: jax.Array  # () int32
+    counts: jax.Array  # (S, S) uint8 raw observation counts, or (0, 0) without count_observations
+    novelty: jax.Array  # () float32 sum_i A_i / sqrt(n_i) over the explored cells, m^2
 
     @property
     def grid(self) -> jax.Array:
@@ -88,13 +97,21 @@ class Map2D:
         """(S, S) uint8: 255 on the trajectory of the current episode."""
         return jnp.where(_fresh(self.stamp, self.epoch), self.trail, jnp.uint8(0))
 
+    @property
+    def observations(self) -> jax.Array:
+        """(S, S) uint8: n_i, the updates that explored each cell this episode (with
+        ``MapConfig.count_observations``)."""
+        return jnp.where(_fresh(self.stamp, self.epoch), self.counts, jnp.uint8(0))
+
 
 def init_map2d(cfg: MapConfig) -> Map2D:
     """An empty map (everything unexplored, no classes, agent at the start)."""
     s = cfg.size
+    counts = (s, s) if cfg.count_observations else (0, 0)
     return Map2D(cells=jnp.zeros((s, s, cfg.num_channels), jnp.uint8), trail=jnp.zeros((s, s), jnp.uint8),
                  stamp=jnp.zeros((s, s), jnp.uint8), epoch=jnp.ones((), jnp.int32), sweep=jnp.zeros((), jnp.int32),
-                 pose=jnp.zeros((3,), jnp.float32), steps=jnp.zeros((), jnp.int32))
+                 pose=jnp.zeros((3,), jnp.float32), steps=jnp.zeros((), jnp.int32),
+                 counts=jnp.zeros(counts, jnp.uint8), novelty=jnp.zeros((), jnp.float32))
 
 
 def reset_map2d(m: Map2D, reset: jax.Array) -> Map2D:
@@ -102,7 +119,8 @@ def reset_map2d(m: Map2D, reset: jax.Array) -> Map2D:
     epoch advances (see the module docstring)."""
     return m.replace(epoch=jnp.where(reset, m.epoch % MAX_EPOCH + 1, m.epoch),
                      pose=jnp.where(reset, jnp.zeros_like(m.pose), m.pose),
-                     steps=jnp.where(reset, jnp.zeros_like(m.steps), m.steps))
+                     steps=jnp.where(reset, jnp.zeros_like(m.steps), m.steps),
+                     novelty=jnp.where(reset, jnp.zeros_like(m.novelty), m.novelty))
 
 
 def to_cell(xy: jax.Array, cfg: MapConfig) -> jax.Array:
@@ -199,6 +217,10 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
         (r0, 0, 0))
     trail = jax.lax.dynamic_update_slice(
         m.trail, jnp.where(ok, jax.lax.dynamic_slice(m.trail, (r0, 0), (rows, s)), jnp.uint8(0)), (r0, 0))
+    counts = m.counts
+    if cfg.count_observations:
+        counts = jax.lax.dynamic_update_slice(
+            m.counts, jnp.where(ok, jax.lax.dynamic_slice(m.counts, (r0, 0), (rows, s)), jnp.uint8(0)), (r0, 0))
     stamp = jax.lax.dynamic_update_slice(m.stamp, jnp.full((rows, s), epoch), (r0, 0))
     sweep = jnp.where(m.sweep + rows < s, m.sweep + rows, 0)
 
@@ -214,6 +236,12 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
 
     explored = _explored(start, n, d, pose, camera, cfg)
     win = win.at[..., EXPLORED].max(jnp.where(explored, jnp.uint8(255), jnp.uint8(0)))
+    novelty = m.novelty
+    if cfg.count_observations:
+        old = jnp.where(wok, jax.lax.dynamic_slice(counts, (start[0], start[1]), (n, n)), jnp.uint8(0))
+        new = jnp.minimum(old.astype(jnp.int32) + explored, 255).astype(jnp.uint8)
+        novelty = novelty + cfg.cell_size ** 2 * jnp.sum(novelty_terms(new) - novelty_terms(old))
+        counts = jax.lax.dynamic_update_slice(counts, new, (start[0], start[1]))
 
     win = _write_pixels(win, start, d, probs, pose, camera, cfg)
 
@@ -228,7 +256,15 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
     cells = jax.lax.dynamic_update_slice(cells, win, (start[0], start[1], 0))
     trail = jax.lax.dynamic_update_slice(trail, wtr, (start[0], start[1]))
     stamp = jax.lax.dynamic_update_slice(stamp, jnp.full((n, n), epoch), (start[0], start[1]))
-    return Map2D(cells=cells, trail=trail, stamp=stamp, epoch=m.epoch, sweep=sweep, pose=pose, steps=m.steps + 1)
+    return Map2D(cells=cells, trail=trail, stamp=stamp, epoch=m.epoch, sweep=sweep, pose=pose, steps=m.steps + 1,
+                 counts=counts, novelty=novelty)
+
+
+def novelty_terms(counts: jax.Array) -> jax.Array:
+    """1 / sqrt(n_i) of observation counts ``counts`` (any shape, integers), 0 where n_i = 0:
+    the per-cell terms of the novelty r^n = sum_i A_i / sqrt(n_i) (per unit area)."""
+    n = counts.astype(jnp.float32)
+    return jnp.where(n > 0, jax.lax.rsqrt(jnp.maximum(n, 1.0)), 0.0)
 
 
 def _pixel_writes(n: int, start: jax.Array, depth: jax.Array, probs: jax.Array, pose: jax.Array, camera: Camera,

@@ -19,7 +19,8 @@ def compute_gae(truncation: jnp.ndarray, termination: jnp.ndarray, rewards: jnp.
       rewards: ``[T, B]`` rewards ``r_t``.
       values: ``[T, B]`` ``V(s_t)``.
       bootstrap_value: ``[B]`` ``V(s_T)``.
-      lambda_: GAE lambda; discount: gamma.
+      lambda_: GAE lambda; discount: gamma, or ``[T, B]`` the discount of each step's next
+        value (gamma^k for a semi-MDP step that lasted k env steps).
 
     Returns:
       ``(returns, advantages)``, both ``[T, B]``, gradient-stopped: ``returns = A + V`` are the
@@ -29,15 +30,16 @@ def compute_gae(truncation: jnp.ndarray, termination: jnp.ndarray, rewards: jnp.
     """
     truncation_mask = 1.0 - truncation.astype(values.dtype)
     not_done = 1.0 - termination.astype(values.dtype)
+    discounts = jnp.broadcast_to(jnp.asarray(discount, values.dtype), values.shape)
     next_values = jnp.concatenate([values[1:], bootstrap_value[None]], axis=0)
-    deltas = (rewards + discount * not_done * next_values - values) * truncation_mask
+    deltas = (rewards + discounts * not_done * next_values - values) * truncation_mask
 
     def backward(acc, inputs):
-        delta, nd, tm = inputs
-        acc = delta + discount * lambda_ * nd * tm * acc
+        delta, nd, tm, gamma = inputs
+        acc = delta + gamma * lambda_ * nd * tm * acc
         return acc, acc
 
     _, advantages = jax.lax.scan(backward, jnp.zeros_like(bootstrap_value),
-                                 (deltas, not_done, truncation_mask), reverse=True)
+                                 (deltas, not_done, truncation_mask, discounts), reverse=True)
     returns = advantages + values
     return jax.lax.stop_gradient(returns), jax.lax.stop_gradient(advantages)

@@ -12,7 +12,11 @@ Environment: brax style, written for one instance: ``env.reset(key) -> State`` a
 ``state.info["action_mask"]`` (``[A]`` bool per env) when present. With
 ``ppo.autoreset="fresh"`` the trainer replaces finished envs by ``env.reset`` with a new key
 (envs must keep the pytree structure of their state); with ``"env"`` the env (e.g. brax's
-``AutoResetWrapper``) does it. ``state.info["truncation"]`` marks time-limit ends.
+``AutoResetWrapper``) does it. ``state.info["truncation"]`` marks time-limit ends. A semi-MDP env (one step = one decision
+that lasts several env steps, e.g. the explorer's) puts the env steps a decision took in
+``state.info["elapsed_steps"]``: the next state's value is then discounted by
+``ppo.discount ** k`` (GAE's lambda stays per decision), and the env's reward should be the
+decision's rewards summed with the per-step discount.
 
 Network: see ``ecl_jax.models.recurrent`` for the protocol (``initialize_carry`` and
 ``apply(params, carry, obs, reset) -> (carry, (logits, value, aux))``).
@@ -62,7 +66,9 @@ class Transition:
     value: ``V(s_t)``. reward: environment reward (unscaled). done: 1.0 where the episode ended
     at this step. truncation: 1.0 where it ended by a time limit. action_mask: ``[T, B, A]``
     bool, valid actions at ``s_t``. reset: bool, the recurrent carry was reset before step
-    ``t`` (``obs`` opens an episode). aux: the network's aux output at step ``t``.
+    ``t`` (``obs`` opens an episode). aux: the network's aux output at step ``t``. discount:
+    gamma^k, the discount of the next state's value (k = 1 but in a semi-MDP env, see the
+    module docstring).
     """
 
     obs: Any
@@ -75,6 +81,7 @@ class Transition:
     action_mask: jnp.ndarray
     reset: jnp.ndarray
     aux: Any
+    discount: Optional[jnp.ndarray] = None
 
 
 @flax.struct.dataclass
@@ -259,6 +266,9 @@ class Trainer:
             done = next_state.done.astype(jnp.float32)
             truncation = next_state.info.get("truncation", jnp.zeros_like(done))
             truncation = truncation.astype(jnp.float32) * done
+            elapsed = next_state.info.get("elapsed_steps")
+            discount = (jnp.full_like(done, cfg.discount) if elapsed is None
+                        else jnp.power(cfg.discount, elapsed.astype(jnp.float32)))
             if cfg.autoreset == "fresh":
                 fresh = jax.vmap(self.env.reset)(keys[:, 1])
                 new_env_state = _select(done.astype(bool), fresh, next_state)
@@ -286,7 +296,7 @@ class Trainer:
                 obs=env_state.obs, action=action, log_prob=losses.log_prob(logits, action),
                 value=value, reward=next_state.reward.astype(jnp.float32), done=done,
                 truncation=truncation, action_mask=mask.astype(bool), reset=actor.reset,
-                aux=aux)
+                aux=aux, discount=discount)
             return new_actor, (transition, finished)
 
         keys = jax.random.split(key, cfg.rollout_length)
@@ -409,7 +419,7 @@ class Trainer:
         rewards, terms = self._rewards(params, traj)
         termination = traj.done * (1.0 - traj.truncation)
         returns, advantages = compute_gae(traj.truncation, termination, rewards, traj.value,
-                                          bootstrap, cfg.gae_lambda, cfg.discount)
+                                          bootstrap, cfg.gae_lambda, traj.discount)
         data = {"rollout": traj, "returns": returns, "advantages": advantages,
                 "carry0": actor0.carry}
         params, opt_state, metrics = self._optimise(params, state.opt_state, data, k_shuffle,

@@ -62,7 +62,12 @@ def make_rollout(env, agent, num_steps: int, record: bool = False):
         def body(loop):
             t, key, state, carry, finished, final, invalid, frames = loop
             key, sub = jax.random.split(key)
-            carry_next, action = jax.vmap(agent.act)(carry, agent_view(state), jax.random.split(sub, batch))
+            view = agent_view(state)
+            if getattr(agent, "plan", None) is not None:  # every episode of the batch starts at t = 0: t is its step
+                plan_keys = jax.random.split(jax.random.fold_in(sub, 1), batch)
+                carry = jax.lax.cond(t % agent.plan_every == 0, lambda c: jax.vmap(agent.plan)(c, view, plan_keys),
+                                     lambda c: c, carry)
+            carry_next, action = jax.vmap(agent.act)(carry, view, jax.random.split(sub, batch))
             new = step(state, action)
             keep = lambda old, nxt: jnp.where(finished.reshape(finished.shape + (1,) * (nxt.ndim - 1)), old, nxt)
             state_next = jax.tree.map(keep, state, new)
