@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# The dual-thinking explorer on the GPU machine (issue 54): PPO training on hard train houses with
+# both maps (env frames/s measured), then the explorer agent on hard val with the persistent
+# segmenter against fbe_paper and fbe, paired (compare.py, 95% bootstrap intervals).
+# Usage, from the project root on that machine (each part fits one device call of 10 minutes):
+#   PARTS=train bash experiments/device/explorer.sh     # scenes (about 2 min) + TRAIN_SECONDS=420 of training
+#   PARTS=eval bash experiments/device/explorer.sh      # val scenes, episodes, three agents, compare
+# Parts: train (TRAIN_SCENES=25 hard train houses by make_scenes.py with WORKERS=16 processes, then
+# train_explorer.py in $work/explorer with ENVS=128 envs, ROLLOUT=16 decisions an update, UPDATES=200
+# at most, stopped by timeout after TRAIN_SECONDS; the checkpoint every CKPT=5 updates is what eval
+# uses; TRAIN_ARGS adds --config.x=v overrides), eval (VAL_SCENES=20 hard val houses, EPISODES=1000,
+# eval_objectnav.py for fbe_paper, fbe and explorer with the persistent segmenter at RES=128x128 in
+# batches of BATCH=500, then compare.py with fbe_paper first). Env frames/s of training:
+# decisions/s (perf/steps_per_sec) x env steps per decision (episode/steps / episode/length), median
+# over the updates after the first (which compiles), in $work/train_speed.json. Everything lands in
+# $OUT/explorer.tar.gz (re-packed after each step); the tables also go to stdout.
+# Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 TRAIN_SCENES=1 VAL_SCENES=1 WORKERS=1 EPISODES=2 BATCH=2 \
+#   RES=16x16 MAX_STEPS=12 ENVS=4 ROLLOUT=2 UPDATES=2 CKPT=1 TRAIN_SECONDS=900 TRAIN_ARGS="--preset=tiny" \
+#   OUT=/tmp/ex_out bash experiments/device/explorer.sh
+set -uo pipefail
+out=${OUT:-explorer_out}
+work=${WORK:-/tmp/explorer_device}
+source experiments/device/setup.sh
+PY=${PY:-python3}
+pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name 'episodes.npz' \) \
+  -not -path '*/checkpoints/*' -size -4M -print0 | tar -czf "$out/explorer.tar.gz" --null -T -); }
+step() {  # NAME TIMEOUT COMMAND...: one step, its log in $work/NAME.log
+  local name=$1 limit=$2; shift 2
+  echo "=== $name (timeout ${limit}s) ===" | tee "$work/$name.log"
+  local start; start=$(date +%s)
+  timeout "$limit" "$@" 2>&1 | grep -v -e 'Failed to import' -e 'it/s]' -e 'scene/s]' -e 'update/s]' | tee -a "$work/$name.log"
+  echo "=== $name: rc ${PIPESTATUS[0]}, $(( $(date +%s) - start ))s ===" | tee -a "$work/$name.log"
+  pack
+}
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$work/gpu.log" 2>&1 || true
+res=${RES:-128x128}
+for part in ${PARTS:-train eval}; do
+  case $part in
+    train)
+      [ -f "$work/hard_train/pool.json" ] || step hard_train 300 $PY experiments/make_scenes.py --preset=hard \
+        --split=train --num="${TRAIN_SCENES:-25}" --out="$work/hard_train" --no-previews --workers="${WORKERS:-16}"
+      step train "${TRAIN_SECONDS:-420}" $PY experiments/train_explorer.py --workdir="$work/explorer" ${TRAIN_ARGS:-} \
+        --config.env.scenes="$work/hard_train" --config.env.height="${res%x*}" --config.env.width="${res#*x}" \
+        --config.env.max_steps="${MAX_STEPS:-500}" --config.ppo.num_envs="${ENVS:-128}" \
+        --config.ppo.rollout_length="${ROLLOUT:-16}" --config.ppo.num_updates="${UPDATES:-200}" \
+        --config.run.checkpoint_every="${CKPT:-5}" --config.run.progress_bar=False
+      $PY - "$work/explorer/metrics.jsonl" "$work/train_speed.json" <<'PYEOF' | tee "$work/train_speed.log"
+import json, statistics, sys
+rows = [json.loads(line) for line in open(sys.argv[1])]
+frames = [r["perf/steps_per_sec"] * r["episode/steps"] / r["episode/length"] for r in rows[1:]
+          if r.get("episode/length") and "perf/steps_per_sec" in r]
+last = rows[-1] if rows else {}
+out = {"updates": len(rows), "env_frames_per_s_median": statistics.median(frames) if frames else None,
+       "decisions_per_s_median": statistics.median([r["perf/steps_per_sec"] for r in rows[1:]]) if len(rows) > 1 else None,
+       **{k: last.get(k) for k in ("episode/success", "episode/spl", "episode/coverage", "episode/reward/progress",
+                                    "episode/reward/novelty", "episode/reward/slack", "env_steps")}}
+json.dump(out, open(sys.argv[2], "w"), indent=1)
+print(json.dumps(out, indent=1))
+PYEOF
+      pack ;;
+    eval)
+      scenes=$work/hard_val
+      episodes=$scenes/episodes_${EPISODES:-1000}.npz
+      [ -f "$scenes/pool.json" ] || step hard_val 240 $PY experiments/make_scenes.py --preset=hard --split=val \
+        --num="${VAL_SCENES:-20}" --out="$scenes" --no-previews --workers="${WORKERS:-16}"
+      runs=()
+      for agent in ${AGENTS:-fbe_paper fbe explorer}; do
+        name=${agent}_persistent
+        option=()
+        [ "$agent" = explorer ] && option=(--agent-option=checkpoint="$work/explorer")
+        step "$name" "${RUN_TIMEOUT:-240}" $PY experiments/eval_objectnav.py --agent="$agent" "${option[@]}" \
+          --segmenter=persistent --scenes="$scenes" --episodes="${EPISODES:-1000}" --episode-file="$episodes" \
+          --res="$res" --batch="${BATCH:-500}" --max-steps="${MAX_STEPS:-500}" --no-video --plots=0 \
+          --out="$work/runs/$name" --overwrite
+        [ -f "$work/runs/$name/episodes.npz" ] && runs+=("$work/runs/$name")
+      done
+      [ ${#runs[@]} -gt 1 ] && step compare 120 $PY experiments/compare.py "${runs[@]}" --json="$work/compare.json"
+      ;;
+    *) echo "unknown part $part (train, eval)"; exit 2 ;;
+  esac
+done
+pack
+ls -la "$out"
