@@ -94,7 +94,7 @@ def test_the_explorer_learns_to_pick_the_candidate_that_leads_to_the_goal():
     from ecl_jax.rl.ppo import Trainer
 
     cfg = default_config()
-    cfg.ppo.update(num_envs=16, rollout_length=8, num_updates=30, num_epochs=2, num_minibatches=2, lr=3e-3,
+    cfg.ppo.update(num_envs=16, rollout_length=8, num_updates=20, num_epochs=2, num_minibatches=2, lr=5e-3,
                    ent_coef=0.01)
     env = Corridor(length=12, decide_every=3, max_steps=24)
     trainer = Trainer(cfg, env, ExplorerNetwork(4, TINY_NET))
