@@ -578,19 +578,14 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             raise ValueError(f"ModularConfig.{' and '.join(labels_needed)} needs obs['labels'] "
                              "(the agent's segmentation of the current frame, from MappingWrapper)")
         pose = obs["pose"]
-<<<<<<< HEAD
         start, fresh = obs["steps"] == 0, init(key)
+        if mode == "goal":  # the goal set for the episode's first steps stays
+            fresh = fresh.replace(goal=carry.goal, age=carry.age)
         maps = ("blocked", "rejected", "votes", "stalls")  # the (Sp, Sp) ones: selected only when some env starts
         restarted = _restart_where(start, tuple(getattr(fresh, k) for k in maps), tuple(getattr(carry, k) for k in maps))
         kept = {k: getattr(carry, k) for k in ("plan", "plan_traversable")}  # never read at a start: it replans
         carry = jax.tree.map(lambda f, o: jnp.where(start, f, o), fresh.replace(**kept), carry).replace(
             **dict(zip(maps, restarted)))
-=======
-        fresh = init(key)
-        if mode == "goal":  # the goal set for the episode's first steps stays
-            fresh = fresh.replace(goal=carry.goal, age=carry.age)
-        carry = jax.tree.map(lambda new, old: jnp.where(obs["steps"] == 0, new, old), fresh, carry)
->>>>>>> explorer54
         agent_rc, corner, window_rc = _planning_window(pose, cell, map_cfg.size, cfg.pool, win)
         crop = lambda grid: _crop(grid, corner, win)
         blocked_win = crop(carry.blocked)
