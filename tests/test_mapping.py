@@ -225,8 +225,16 @@ def test_max_fusion_on_constructed_collisions():
         key = tuple(np.floor(np.asarray(out.xyz[i]) / v).astype(int))
         mean, pmax, count = ref[key]
         np.testing.assert_allclose(np.asarray(out.xyz[i]), mean, atol=1e-6)
-        np.testing.assert_allclose(np.asarray(out.probs[i]), pmax / pmax.sum(), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(out.probs[i]), pmax, atol=1e-6)   # per-class maxima
         assert int(out.count[i]) == count
+    # Two frames of one voxel, one voting chair 0.9 and one couch 0.9: both keep 0.9 (a
+    # renormalised 0.45 would fail every eta >= 0.5 of the discriminator).
+    chair, couch = OBJECT_CATEGORIES.index("chair"), OBJECT_CATEGORIES.index("couch")
+    votes = np.zeros((2, C), np.float32)
+    votes[0, chair], votes[0, couch], votes[1, couch], votes[1, chair] = 0.9, 0.05, 0.9, 0.05
+    two = fuse(FramePoints(xyz=jnp.full((2, 3), 0.51), probs=jnp.asarray(votes), valid=jnp.ones(2, bool)), v)
+    assert int(two.num_valid) == 1
+    np.testing.assert_allclose(np.asarray(two.probs[0]), votes.max(0), atol=1e-6)
 
 
 def _match(points: np.ndarray, reference: np.ndarray) -> list[int]:

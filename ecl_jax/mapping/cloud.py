@@ -11,8 +11,11 @@ Pieces (one environment; ``vmap`` batches them; all shapes fixed, with masks):
   :func:`push_frame` overwrites the oldest one. ``Q = P h`` points.
 * :func:`fuse` max-fuses points that fall in the same ``voxel_size`` cube: one point
   per occupied voxel at the mean position of its members, with the element-wise
-  maximum of their class probabilities renormalised to sum to 1. Output is sorted
-  by voxel key, valid points first.
+  maximum of their class probabilities (the paper's max fusion). The fused value of
+  class c is the strongest evidence any member frame gave for c, each class on its own
+  scale: the values need not sum to 1 (two frames voting chair 0.9 and couch 0.9 leave
+  0.9 for both), so a threshold such as the discriminator's eta reads each class's own
+  confidence. Output is sorted by voxel key, valid points first.
 * :func:`local_cloud` fuses the last ``n`` frames of a window (``n = l + 1`` for the
   contrastive loss; all ``h`` for the discriminator's map).
 
@@ -60,8 +63,9 @@ class CloudWindow:
 
 @struct.dataclass
 class PointCloud:
-    """A fused cloud of Q slots: ``xyz`` (Q, 3) m, ``probs`` (Q, C) summing to 1 on valid
-    points (0 elsewhere), ``valid`` (Q,) bool (valid points first), ``count`` (Q,) int32
+    """A fused cloud of Q slots: ``xyz`` (Q, 3) m, ``probs`` (Q, C) in [0, 1], per class
+    the largest probability any fused point gave it (not renormalised; 0 on invalid
+    slots), ``valid`` (Q,) bool (valid points first), ``count`` (Q,) int32
     raw points fused into each."""
 
     xyz: jax.Array
@@ -153,9 +157,7 @@ def fuse(points: FramePoints, voxel_size: float) -> PointCloud:
     total = jax.ops.segment_sum(xs, seg, q, indices_are_sorted=True)
     pmax = jax.ops.segment_max(ps, seg, q, indices_are_sorted=True)
     valid = count > 0
-    pmax = jnp.where(valid[:, None], pmax, 0.0)
-    norm = jnp.sum(pmax, axis=-1, keepdims=True)
-    probs = jnp.where(norm > 0, pmax / jnp.where(norm > 0, norm, 1.0), 0.0)
+    probs = jnp.where(valid[:, None], pmax, 0.0)  # per-class maxima, not renormalised
     xyz = total / jnp.maximum(count, 1)[:, None].astype(jnp.float32)
     return PointCloud(xyz=xyz, probs=probs, valid=valid, count=count)
 
