@@ -37,6 +37,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import ecl_jax.agents.modular  # noqa: F401  (registers fbe, random_sample)
+import ecl_jax.discriminator.agent  # noqa: F401  (registers ecl)
 import ecl_jax.explorer.agent  # noqa: F401  (registers explorer)
 from ecl_jax import cli
 from ecl_jax.files import atomic_path

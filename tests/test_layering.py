@@ -17,7 +17,8 @@ LAYERS = {
     "mapping": 4, "planning": 4, "rl": 4,
     "agents": 5, "pretrain": 5,
     "recognition": 6, "explorer": 6,
-    "cli": 7,
+    "discriminator": 7,
+    "cli": 8,
 }
 
 

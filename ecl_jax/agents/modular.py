@@ -459,10 +459,14 @@ def _face_and_stop(action: jax.Array, at_object: jax.Array, facing: jax.Array, e
 MODES = ("fbe", "random", "goal")
 
 
-def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) -> Agent:
+def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None, *, keep_rejected: bool = False,
+                       seek_goal: bool = True) -> Agent:
     """``mode`` 'fbe' (nearest frontier), 'random' (Random Sample) or 'goal': the exploration
     goal is the carry's ``goal`` (a pooled-map cell), set from outside, e.g. by a learned
-    explorer's decision (:func:`set_goal`); it spins on reaching it as FBE does at a frontier."""
+    explorer's decision (:func:`set_goal`); it spins on reaching it as FBE does at a frontier.
+    ``keep_rejected``: the carry's ``rejected`` mask exists and excludes goal cells even with
+    the check before STOP off, so a caller (the discriminator) can reject cells there.
+    ``seek_goal`` False: no cell of the map counts as a goal cell (the agent only explores)."""
     if mode not in MODES:
         raise ValueError(f"mode={mode!r}: must be one of {MODES}")
     cfg = config or ModularConfig()
@@ -476,7 +480,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
     approach = max(1, int(round(cfg.approach_radius / cell)))
     reach = int(math.ceil(local.forward_step / cell)) + 1  # cells the local policy reads around the agent
     stop_angle = jnp.deg2rad(cfg.stop_half_angle_deg)
-    rejected_shape = (size, size) if cfg.verify_goal_pixels else (0, 0)
+    rejected_shape = (size, size) if cfg.verify_goal_pixels or keep_rejected else (0, 0)
     votes_shape = (size, size) if cfg.goal_votes else (0, 0)
     remember_stalls = cfg.remember_stalls and cfg.squeeze_steps > 0  # only squeezes plan past the marks
     stalls_shape = (size, size) if remember_stalls else (0, 0)
@@ -522,9 +526,11 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None) ->
             votes_win = _count_votes(crop(carry.votes), obs, pose, corner, win, cfg.pool, camera, map_cfg)
             votes = _paste(carry.votes, votes_win, corner)
             target = target & (votes_win >= cfg.goal_votes)
-        if cfg.verify_goal_pixels:
+        if cfg.verify_goal_pixels or keep_rejected:
             rejected_win = crop(carry.rejected)
             target = target & ~rejected_win
+        if not seek_goal:
+            target = jnp.zeros_like(target)
 
         traversable = _traversable_cells(obstacle, blocked_win, inflate)
         if remember_stalls:

@@ -25,11 +25,13 @@ class ExplorerCarry:
     core: jax.Array
 
 
-def make_explorer_agent(env, network, params, cfg, explorer, modular, greedy: bool = True) -> Agent:
+def make_explorer_agent(env, network, params, cfg, explorer, modular, greedy: bool = True,
+                        local: "Agent | None" = None) -> Agent:
     """``env`` a MappingWrapper env; ``network``, ``params`` a trained explorer's; ``explorer``
     its :class:`ExplorerConfig`; ``modular`` the local policy's ModularConfig. ``greedy``: the
-    most probable candidate, else a sample."""
-    local = make_modular_agent(env, "goal", modular)
+    most probable candidate, else a sample. ``local``: the 'goal'-mode modular agent to use
+    (default: ``make_modular_agent(env, 'goal', modular)``)."""
+    local = local or make_modular_agent(env, "goal", modular)
     map_cfg = env.map_cfg
     explorer.check_map(map_cfg.size)
 

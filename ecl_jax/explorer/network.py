@@ -56,6 +56,19 @@ def masked_logits(logits: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.where(mask, logits, MASK_VALUE)
 
 
+def encoder_features(owner: nn.Module, name: str, default: nn.Module, *inputs):
+    """Features of ``owner``'s encoder ``name`` ('f_theta' or 'f_phi'): the pretrained one of
+    ``owner.pretrained`` (its variables a parameter of ``owner`` initialised from the
+    checkpoint, frozen with ``owner.config.freeze_pretrained``), else ``default``'s."""
+    if owner.pretrained is None:
+        return default(*inputs)
+    module, variables = owner.pretrained[name]
+    params = owner.param(name, lambda _: jax.tree.map(jnp.asarray, variables["params"]))
+    if owner.config.freeze_pretrained:
+        params = jax.lax.stop_gradient(params)
+    return module.apply({"params": params}, *inputs)
+
+
 class ExplorerNetwork(nn.Module):
     """``apply(params, carry [B, core], obs, reset [B]) -> (carry, (logits [B, N_E], value [B],
     aux))``; ``obs`` as :func:`ecl_jax.explorer.env.explorer_view` gives it, batched. The
@@ -70,15 +83,7 @@ class ExplorerNetwork(nn.Module):
         return GRUCore(self.config.core_size, parent=None).initialize_carry(batch_size)
 
     def _encoder(self, name: str, default: nn.Module, *inputs):
-        """A pretrained encoder's features (its variables a parameter initialised from the
-        checkpoint, frozen or not), else ``default``'s."""
-        if self.pretrained is None:
-            return default(*inputs)
-        module, variables = self.pretrained[name]
-        params = self.param(name, lambda _: jax.tree.map(jnp.asarray, variables["params"]))
-        if self.config.freeze_pretrained:
-            params = jax.lax.stop_gradient(params)
-        return module.apply({"params": params}, *inputs)
+        return encoder_features(self, name, default, *inputs)
 
     @nn.compact
     def __call__(self, carry, obs: Any, reset):

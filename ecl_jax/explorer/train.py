@@ -95,8 +95,17 @@ def map_config(house_cfg, explorer: ExplorerConfig, map_size: int = 0, count: bo
 
 
 def build_env(cfg):
-    """(ExplorerEnv, house config) of a config: the scenes, episodes, segmenter and maps."""
+    """The ExplorerEnv of a config: the scenes, episodes, segmenter and maps."""
     from ecl_jax.explorer.env import ExplorerEnv
+
+    ex = explorer_config(cfg)
+    mapper = build_mapping_env(cfg, count=ex.use_novelty)
+    return ExplorerEnv(mapper, ex, cfg.ppo.discount, modular_rules(cfg.rules), visual=network_config(cfg).visual)
+
+
+def build_mapping_env(cfg, count: bool):
+    """The MappingWrapper over the ObjectNavEnv of a config's ``env`` group (maps counting
+    observations with ``count``)."""
     from ecl_jax.mapping import MappingWrapper
     from ecl_jax.perception.segmenter import make_segmenter, segmenter_reads
     from ecl_jax.render import RenderConfig
@@ -121,10 +130,8 @@ def build_env(cfg):
     segment = make_segmenter(e.segmenter)
     privileged = any(name in PRIVILEGED_OBS for name in segmenter_reads(segment))
     env_cfg = EnvConfig(height=e.height, width=e.width, max_steps=e.max_steps, privileged_obs=privileged)
-    ex = explorer_config(cfg)
     base = ObjectNavEnv(pool, episodes, env_cfg, render_config=RenderConfig(texture_cell=house_cfg.texture_cell))
-    mapper = MappingWrapper(base, segment, map_config(house_cfg, ex, e.map_size, count=ex.use_novelty))
-    return ExplorerEnv(mapper, ex, cfg.ppo.discount, modular_rules(cfg.rules), visual=network_config(cfg).visual)
+    return MappingWrapper(base, segment, map_config(house_cfg, explorer_config(cfg), e.map_size, count=count))
 
 
 def build_network(cfg, num_goals: int):
@@ -158,11 +165,17 @@ def load_explorer(run_dir: str):
     ``<run_dir>/checkpoints`` (a :func:`train` workdir). A run with pretrained encoders needs
     their directory still there, for the modules' architecture (the weights are in the
     checkpoint)."""
+    update, cfg, params = read_run(run_dir, default_config())
+    return cfg, build_network(cfg, explorer_config(cfg).num_goals), params, update
+
+
+def read_run(run_dir: str, base):
+    """``(update, config, params)`` of the latest checkpoint under ``<run_dir>/checkpoints``:
+    the config is ``base`` with the checkpoint's saved values of its fields."""
     from ecl_jax.rl.checkpoint import read_latest
 
     update, saved, state = read_latest(os.path.join(os.fspath(run_dir), "checkpoints"))
-    base = default_config()
     fields = rl_configs.flatten(base.to_dict())
     cfg = rl_configs.override_config(base, {k: tuple(v) if isinstance(fields[k], tuple) else v
                                             for k, v in rl_configs.flatten(saved["trainer"]).items() if k in fields})
-    return cfg, build_network(cfg, explorer_config(cfg).num_goals), state["params"], update
+    return update, cfg, state["params"]

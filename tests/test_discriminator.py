@@ -1,0 +1,164 @@
+"""The coarse-to-fine discriminator: eta's levels and the 4-of-8 rule on hand-built clouds
+against a numpy reference, zeroing only the rejected points and cells, the reward table, and
+the ecl agent never stopping on a rejected proposal (a hand-built map and cloud)."""
+
+from __future__ import annotations
+
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ecl_jax.agents.modular import PAPER_RULES, ModularConfig
+from ecl_jax.discriminator import (DiscriminatorConfig, decision_reward, level_accepts, points_in_cells,
+                                   proposal_points, recognise, reject_disc, threshold, zero_points, zero_semantics)
+from ecl_jax.mapping import CloudConfig, MapConfig, init_map2d
+from ecl_jax.mapping import map2d as map2d_lib
+from ecl_jax.mapping.cloud import PointCloud
+from ecl_jax.scenes.classes import OBJECT_CATEGORIES
+from ecl_jax.sim import motion
+from ecl_jax.sim.env import EnvConfig
+
+C = len(OBJECT_CATEGORIES)
+GOAL = OBJECT_CATEGORIES.index("chair")
+
+
+def _cloud(xyz, p_goal, other=0.1, slots=48):
+    """A fused cloud of ``slots`` slots: the given points valid, goal probability ``p_goal``,
+    every other class ``other``."""
+    n = len(xyz)
+    probs = np.zeros((slots, C), np.float32)
+    probs[:n] = other
+    probs[:n, GOAL] = p_goal
+    pts = np.zeros((slots, 3), np.float32)
+    pts[:n] = xyz
+    valid = np.arange(slots) < n
+    return PointCloud(xyz=jnp.asarray(pts), probs=jnp.asarray(probs), valid=jnp.asarray(valid),
+                      count=jnp.asarray(valid.astype(np.int32)))
+
+
+def _reference(xyz, p, candidates, eta, k=8, agree=4):
+    """numpy: candidate i confirmed when p_i > eta and >= agree of its k nearest others > eta."""
+    d = np.linalg.norm(xyz[:, None] - xyz[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    out = np.zeros(len(xyz), bool)
+    for i in np.flatnonzero(candidates):
+        nearest = np.argsort(d[i], kind="stable")[:k]
+        out[i] = p[i] > eta and np.sum(p[nearest] > eta) >= agree
+    return out
+
+
+def test_eta_levels_and_the_four_of_eight_rule():
+    np.testing.assert_allclose(np.asarray(threshold(jnp.arange(14))), 0.5 + np.arange(14) * 0.5 / 14, rtol=1e-6)
+    assert float(threshold(0)) == 0.5 and float(threshold(13)) == pytest.approx(0.5 + 13 / 28)
+    # A point at the origin, 8 neighbours at 0.1 m (4 of them 0.8, 4 of them 0.3), a 9th at
+    # 0.2 m with 0.95 (not among the 8 nearest) and a far cluster.
+    ring = [(0.1 * np.cos(a), 0.1 * np.sin(a), 0.0) for a in np.arange(8) * np.pi / 4]
+    xyz = np.array([(0.0, 0.0, 0.0), *ring, (0.2, 0.2, 0.0), *[(3.0 + 0.05 * i, 0.0, 0.0) for i in range(6)]],
+                   np.float32)
+    p = np.array([0.8] + [0.8, 0.3] * 4 + [0.95] + [0.7] * 6, np.float32)
+    cloud = _cloud(xyz, p)
+    candidates = np.zeros(48, bool)
+    candidates[:len(xyz)] = True
+    fn = jax.jit(recognise, static_argnames=("k", "min_agree", "max_points"))
+    for eta in (0.5, 0.69, 0.75, 0.79, 0.81):
+        got = np.asarray(fn(cloud, jnp.asarray(candidates), jnp.int32(GOAL), eta))[:len(xyz)]
+        np.testing.assert_array_equal(got, _reference(xyz, p, candidates[:len(xyz)], eta))
+    centre = np.asarray(fn(cloud, jnp.asarray(candidates), jnp.int32(GOAL), 0.75))[0]
+    assert centre                                             # exactly 4 of 8 agree: confirmed
+    p3 = p.copy()
+    p3[1] = 0.3                                               # 3 of 8: not confirmed
+    assert not bool(fn(_cloud(xyz, p3), jnp.asarray(candidates), jnp.int32(GOAL), 0.75)[0])
+    # Every level at once; ``reach`` keeps the far cluster (confirmed up to 0.7) out.
+    accepts, share = jax.jit(level_accepts, static_argnames=("reach", "num_levels", "low", "k", "min_agree",
+                                                             "max_points"))(
+        cloud, jnp.asarray(candidates), jnp.int32(GOAL), jnp.zeros(2), reach=0.5)
+    etas = 0.5 + np.arange(14) * 0.5 / 14
+    near = np.linalg.norm(xyz[:, :2], axis=-1) <= 0.5
+    want = [bool(np.any(_reference(xyz, p, candidates[:len(xyz)], e) & near)) for e in etas]
+    np.testing.assert_array_equal(np.asarray(accepts), want)
+    assert want[:6] == [True] * 6 and not any(want[9:])
+    np.testing.assert_allclose(np.asarray(share),
+                               [_reference(xyz, p, candidates[:len(xyz)], e).mean() for e in etas], rtol=1e-6)
+
+
+def test_zeroing_only_the_rejected_points_and_cells():
+    map_cfg = MapConfig(size=96)
+    m2 = init_map2d(map_cfg)
+    rng = np.random.default_rng(0)
+    cells = rng.integers(0, 256, (96, 96, map_cfg.num_channels), dtype=np.uint8)
+    m2 = m2.replace(cells=jnp.asarray(cells), stamp=jnp.ones((96, 96), jnp.uint8))
+    pool, cell = 2, map_cfg.cell_size * 2
+    rejected = reject_disc(jnp.zeros((48, 48), bool), jnp.asarray([0.5, -0.3]), 0.4, cell)
+    rows, cols = np.mgrid[:48, :48]
+    centre_x, centre_y = (cols - 24 + 0.5) * cell, (rows - 24 + 0.5) * cell
+    want = (centre_x - 0.5) ** 2 + (centre_y + 0.3) ** 2 <= 0.16
+    np.testing.assert_array_equal(np.asarray(rejected), want)
+    zeroed = np.asarray(zero_semantics(m2, rejected, pool).cells)
+    full = np.repeat(np.repeat(want, 2, 0), 2, 1)
+    assert (zeroed[full][:, map2d_lib.FIRST_CLASS:] == 0).all()
+    np.testing.assert_array_equal(zeroed[full][:, :map2d_lib.FIRST_CLASS], cells[full][:, :map2d_lib.FIRST_CLASS])
+    np.testing.assert_array_equal(zeroed[~full], cells[~full])
+    # Points: those in rejected cells lose their class probabilities, the others keep them.
+    xyz = np.array([(0.5, -0.3, 0.4), (0.6, -0.2, 0.1), (-1.0, 1.0, 0.5), (0.5, 0.3, 0.5)], np.float32)
+    cloud = _cloud(xyz, 0.9, slots=8)
+    inside = np.asarray(points_in_cells(cloud, rejected, map_cfg, pool))
+    np.testing.assert_array_equal(inside, [True, True, False, False, False, False, False, False])
+    out = zero_points(cloud, jnp.asarray(inside))
+    np.testing.assert_array_equal(np.asarray(out.probs)[inside], 0.0)
+    np.testing.assert_array_equal(np.asarray(out.probs)[~inside], np.asarray(cloud.probs)[~inside])
+    assert np.asarray(proposal_points(out, jnp.int32(GOAL), jnp.zeros(2), 5.0)).tolist()[:4] == [False, False, True, True]
+
+
+def test_the_reward_table():
+    """R_D: -10 rejecting the true target (within d_s by geodesic distance), +5 rejecting a
+    false one, +15 success, 0 for anything else (an accepted wrong object, no decision)."""
+    cases = [  # (rejected, success, geodesic distance to the goal, R_D)
+        (True, False, 0.6, -10.0), (True, False, 0.999, -10.0), (True, False, 1.0, 5.0), (True, False, 4.0, 5.0),
+        (True, False, np.inf, 5.0), (False, True, 0.4, 15.0), (False, False, 3.0, 0.0), (False, False, 0.5, 0.0)]
+    rejected, success, distance, want = (np.array(c) for c in zip(*cases))
+    got = jax.vmap(decision_reward)(jnp.asarray(rejected), jnp.asarray(success), jnp.asarray(distance, jnp.float32))
+    np.testing.assert_array_equal(np.asarray(got), want)
+    with pytest.raises(ValueError, match="DiscriminatorConfig.min_agree=9: must be at most neighbours=8"):
+        DiscriminatorConfig(min_agree=9)
+    with pytest.raises(ValueError, match="DiscriminatorConfig.eta_low=1.0: must be a number in"):
+        DiscriminatorConfig(eta_low=1.0)
+
+
+def _arrival(p_goal):
+    """An agent at the origin facing +x, a mapped chair 0.3 m ahead (the local policy's STOP
+    spot) and its 9 M3D points with goal probability ``p_goal``."""
+    map_cfg = MapConfig(size=96)
+    m2 = init_map2d(map_cfg)
+    cells = np.zeros((96, 96, map_cfg.num_channels), np.uint8)
+    cells[28:68, 28:68, map2d_lib.EXPLORED] = 255
+    i, j = map2d_lib.to_cell(np.array([0.35, 0.0]), map_cfg)
+    cells[int(i) - 1:int(i) + 1, int(j):int(j) + 2, map2d_lib.FIRST_CLASS + GOAL] = 255
+    cells[int(i) - 1:int(i) + 1, int(j):int(j) + 2, map2d_lib.OBSTACLE] = 255
+    m2 = m2.replace(cells=jnp.asarray(cells), stamp=jnp.ones((96, 96), jnp.uint8))
+    xyz = [(0.35 + 0.03 * a, 0.03 * b, 0.5) for a in (-1, 0, 1) for b in (-1, 0, 1)]
+    cloud = _cloud(np.array(xyz, np.float32), p_goal, slots=32)
+    return {"pose": jnp.zeros(3), "goal": jnp.int32(GOAL), "map2d": m2, "cloud": cloud, "steps": jnp.int32(3)}
+
+
+def test_the_ecl_agent_never_stops_on_a_rejected_proposal():
+    from ecl_jax.discriminator.agent import make_ecl_agent
+
+    env = types.SimpleNamespace(map_cfg=MapConfig(size=96), cloud_cfg=CloudConfig(points_per_frame=2, window=16),
+                                unwrapped=types.SimpleNamespace(config=EnvConfig()))
+    agent = make_ecl_agent(env, DiscriminatorConfig(), ModularConfig(**PAPER_RULES), level=4)
+    act = jax.jit(agent.act)
+    carry = agent.init(jax.random.PRNGKey(0))
+    _, action = act(carry, _arrival(0.9), jax.random.PRNGKey(1))
+    assert int(action) == motion.STOP                   # confirmed at eta_4 = 0.64: STOP
+    weak = _arrival(0.6)                                 # the goal class leads, but below eta_4 everywhere
+    for step in range(4):
+        carry, action = act(carry, weak, jax.random.PRNGKey(step))
+        assert int(action) != motion.STOP
+    assert int(carry.rejections) == 1                    # rejected once; its cells no longer lure the agent
+    assert bool(carry.inner.rejected.any())
+    # Accepted at a lower level on the same points; and without Recog-3D every arrival is accepted.
+    low = make_ecl_agent(env, DiscriminatorConfig(), ModularConfig(**PAPER_RULES), level=0)
+    assert int(jax.jit(low.act)(low.init(jax.random.PRNGKey(0)), weak, jax.random.PRNGKey(1))[1]) == motion.STOP
