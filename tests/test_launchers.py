@@ -71,6 +71,7 @@ def test_bad_flags_values_and_files_give_one_line_and_status_2(tmp_path, capsys)
     import probe_encoder
     import render
     import results_table
+    import train_objectnav
 
     out = tmp_path / "new" / "out"
     missing = tmp_path / "missing"
@@ -91,6 +92,10 @@ def test_bad_flags_values_and_files_give_one_line_and_status_2(tmp_path, capsys)
         (export_maps, [f"--out={out}", "--map-size=0"], "argument --map-size: '0': must be an integer >= 1"),
         (import_mesh, [f"--mesh={missing}.glb", f"--out={out}"], "does not exist"),
         (benchmark, ["--suite=nope"], "argument --suite: invalid choice: 'nope'"),
+        (train_objectnav, [f"--workdir={out}", "--preset=tiny", "--config.discriminator.min_agree=9"],
+         "DiscriminatorConfig.min_agree=9: must be at most neighbours=8"),
+        (train_objectnav, [f"--workdir={out}", "--preset=tiny", f"--explorer-run={missing}"],
+         "has no checkpoints/ (a train_explorer.py workdir)"),
     ]
     for module, argv, expected in cases:
         assert expected in _fails(capsys, module, argv), (module.__name__, argv)

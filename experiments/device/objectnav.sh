@@ -1,0 +1,109 @@
+#!/usr/bin/env bash
+# The full ECL ObjectNav agent on the GPU machine (issue 55): the explorer and the discriminator's
+# threshold policy trained by PPO on hard train houses (env frames/s of each), then ecl against
+# fbe_paper and fbe on hard val with the persistent segmenter, and Table VII's evaluation-only
+# ablations of ecl (Recog-3D, Proposal-2D, Guid-F, Guid-G removed in turn), paired by compare.py.
+# Usage, from the project root on that machine (each part fits one device call of 10 minutes):
+#   PARTS=train bash experiments/device/objectnav.sh    # scenes (about 2 min), explorer, discriminator
+#   PARTS=eval bash experiments/device/objectnav.sh     # val scenes, episodes, fbe_paper, fbe, ecl, compare
+#   PARTS=ablate bash experiments/device/objectnav.sh   # the four ablation rows of ecl, compare with all
+# Parts: train (TRAIN_SCENES=25 hard train houses by make_scenes.py with WORKERS=16 processes; the
+# explorer by train_explorer.py in $work/explorer for EXPLORER_SECONDS=150, unless EXPLORER_RUN names
+# a finished one (e.g. explorer.sh's /tmp/explorer_device/explorer); the discriminator by
+# train_objectnav.py in $work/objectnav for DISC_SECONDS=240, both with ENVS=128 envs, ROLLOUT=8
+# decisions an update, UPDATES=200 at most, a checkpoint every CKPT=5 updates, stopped by timeout;
+# TRAIN_ARGS adds flags to both (e.g. --preset=tiny), DISC_ARGS to the discriminator's alone (e.g.
+# --pretrained=DIR for ECL's encoders)), eval (VAL_SCENES=20 hard val houses, EPISODES=500,
+# eval_objectnav.py with the persistent segmenter at RES=128x128 in batches of BATCH=250, then
+# compare.py with fbe_paper first), ablate (ecl with use_recog3d, use_proposal2d, use_frontiers,
+# use_guides off in turn; R_d and R_n need retraining the explorer, train_explorer.py). Env
+# frames/s of training: decisions/s x env steps per decision, median over the updates after the
+# first, in $work/train_speed.json. Everything lands in $OUT/objectnav.tar.gz (re-packed after each
+# step); the tables also go to stdout.
+# Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 TRAIN_SCENES=1 VAL_SCENES=1 WORKERS=1 EPISODES=2 BATCH=2 \
+#   RES=16x16 MAX_STEPS=12 ENVS=4 ROLLOUT=2 UPDATES=2 CKPT=1 EXPLORER_SECONDS=900 DISC_SECONDS=900 \
+#   TRAIN_ARGS="--preset=tiny" OUT=/tmp/on_out PARTS="train eval ablate" bash experiments/device/objectnav.sh
+set -uo pipefail
+out=${OUT:-objectnav_out}
+work=${WORK:-/tmp/objectnav_device}
+source experiments/device/setup.sh
+PY=${PY:-python3}
+pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name 'episodes.npz' \) \
+  -not -path '*/checkpoints/*' -size -4M -print0 | tar -czf "$out/objectnav.tar.gz" --null -T -); }
+step() {  # NAME TIMEOUT COMMAND...: one step, its log in $work/NAME.log
+  local name=$1 limit=$2; shift 2
+  echo "=== $name (timeout ${limit}s) ===" | tee "$work/$name.log"
+  local start; start=$(date +%s)
+  timeout "$limit" "$@" 2>&1 | grep -v -e 'Failed to import' -e 'it/s]' -e 'scene/s]' -e 'update/s]' | tee -a "$work/$name.log"
+  echo "=== $name: rc ${PIPESTATUS[0]}, $(( $(date +%s) - start ))s ===" | tee -a "$work/$name.log"
+  pack
+}
+speed() {  # the env frames/s of the runs named, from their metrics.jsonl
+  $PY - "$work/train_speed.json" "$@" <<'PYEOF' | tee "$work/train_speed.log"
+import json, os, statistics, sys
+out = {}
+for run in sys.argv[2:]:
+    path = os.path.join(run, "metrics.jsonl")
+    rows = [json.loads(line) for line in open(path)] if os.path.exists(path) else []
+    frames = [r["perf/steps_per_sec"] * r["episode/steps"] / r["episode/length"] for r in rows[1:]
+              if r.get("episode/length") and "perf/steps_per_sec" in r]
+    last = rows[-1] if rows else {}
+    out[os.path.basename(run)] = {"updates": len(rows), "env_frames_per_s_median": statistics.median(frames) if frames else None,
+        **{k: last.get(k) for k in ("episode/success", "episode/spl", "episode/accepts", "episode/rejects_true",
+                                    "episode/rejects_false", "episode/coverage", "env_steps") if k in last}}
+json.dump(out, open(sys.argv[1], "w"), indent=1)
+print(json.dumps(out, indent=1))
+PYEOF
+}
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$work/gpu.log" 2>&1 || true
+res=${RES:-128x128}
+explorer_run=${EXPLORER_RUN:-$work/explorer}
+common=(--config.env.scenes="$work/hard_train" --config.env.height="${res%x*}" --config.env.width="${res#*x}"
+        --config.env.max_steps="${MAX_STEPS:-500}" --config.ppo.num_envs="${ENVS:-128}"
+        --config.ppo.rollout_length="${ROLLOUT:-8}" --config.ppo.num_updates="${UPDATES:-200}"
+        --config.run.checkpoint_every="${CKPT:-5}" --config.run.progress_bar=False)
+evaluate() {  # NAME AGENT OPTIONS...: one agent on the val episodes, its run added to $work/runs
+  local name=$1 agent=$2; shift 2
+  local scenes=$work/hard_val
+  step "$name" "${RUN_TIMEOUT:-240}" $PY experiments/eval_objectnav.py --agent="$agent" "$@" \
+    --segmenter=persistent --scenes="$scenes" --episodes="${EPISODES:-500}" --episode-file="$scenes/episodes_${EPISODES:-500}.npz" \
+    --res="$res" --batch="${BATCH:-250}" --max-steps="${MAX_STEPS:-500}" --no-video --plots=0 \
+    --out="$work/runs/$name" --overwrite
+}
+compare() {
+  local runs=()
+  for name in fbe_paper fbe ecl ecl_no_recog3d ecl_no_proposal2d ecl_no_guid_f ecl_no_guid_g; do
+    [ -f "$work/runs/$name/episodes.npz" ] && runs+=("$work/runs/$name")
+  done
+  [ ${#runs[@]} -gt 1 ] && step compare 120 $PY experiments/compare.py "${runs[@]}" --json="$work/compare.json"
+}
+ecl=(--agent-option=checkpoint="$work/objectnav")
+for part in ${PARTS:-train eval ablate}; do
+  case $part in
+    train)
+      [ -f "$work/hard_train/pool.json" ] || step hard_train 300 $PY experiments/make_scenes.py --preset=hard \
+        --split=train --num="${TRAIN_SCENES:-25}" --out="$work/hard_train" --no-previews --workers="${WORKERS:-16}"
+      [ -n "${EXPLORER_RUN:-}" ] || step train_explorer "${EXPLORER_SECONDS:-150}" $PY experiments/train_explorer.py \
+        --workdir="$explorer_run" ${TRAIN_ARGS:-} "${common[@]}"
+      step train_objectnav "${DISC_SECONDS:-240}" $PY experiments/train_objectnav.py --workdir="$work/objectnav" \
+        --explorer-run="$explorer_run" ${TRAIN_ARGS:-} ${DISC_ARGS:-} "${common[@]}"
+      speed "$explorer_run" "$work/objectnav"
+      pack ;;
+    eval)
+      [ -f "$work/hard_val/pool.json" ] || step hard_val 240 $PY experiments/make_scenes.py --preset=hard --split=val \
+        --num="${VAL_SCENES:-20}" --out="$work/hard_val" --no-previews --workers="${WORKERS:-16}"
+      evaluate fbe_paper fbe_paper
+      evaluate fbe fbe
+      evaluate ecl ecl "${ecl[@]}"
+      compare ;;
+    ablate)
+      evaluate ecl_no_recog3d ecl "${ecl[@]}" --agent-option=use_recog3d=False
+      evaluate ecl_no_proposal2d ecl "${ecl[@]}" --agent-option=use_proposal2d=False
+      evaluate ecl_no_guid_f ecl "${ecl[@]}" --agent-option=use_frontiers=False
+      evaluate ecl_no_guid_g ecl "${ecl[@]}" --agent-option=use_guides=False
+      compare ;;
+    *) echo "unknown part $part (train, eval, ablate)"; exit 2 ;;
+  esac
+done
+pack
+ls -la "$out"
