@@ -3,11 +3,11 @@
     python experiments/make_scenes.py --split=val --num=5 --seed=0 --out=scenes/val
     python experiments/make_scenes.py --preset=hard --split=val --num=20 --out=scenes/hard_val --workers=16
 
-``--preset`` picks a named ``HouseConfig`` (``easy``, the default, or ``hard``: ObjectNav-Hard,
-``ecl_jax.scenes.config.PRESETS``) and ``--config`` overrides its fields. The directory keeps
-the config and the preset's name (``pool.json``); what reads it takes the scenes' defaults
-from there (``eval_objectnav.py``: the world-fixed texture and the episodes' start distances).
-``--workers`` builds the houses and their navigable grids in that many processes (the
+--preset picks a named HouseConfig (easy, the default, or hard: ObjectNav-Hard,
+ecl_jax.scenes.config.PRESETS) and --config overrides its fields. The directory keeps
+the config and the preset's name (pool.json); what reads it takes the scenes' defaults
+from there (eval_objectnav.py: the world-fixed texture and the episodes' start distances).
+--workers builds the houses and their navigable grids in that many processes (the
 distance fields are then solved in this one, on its default device).
 """
 

@@ -91,7 +91,7 @@ def test_agent_suite_prints_the_agent_beside_env_alone_first(tmp_path, capsys):
                        f"--agent-steps={TOY['steps']}", f"--agent-scenes={TOY['scenes']}",
                        "--agent-option=verify_max_depth=2.5", "--agent-reference-option=verify_goal_pixels=0")
     (row,) = result["rows"]
-    assert list(row) == ["batch", "res", "agent", "segmenter", "agent_steps_per_s", "reference_options",
+    assert list(row) == ["batch", "res", "agent", "segmenter", "preset", "map_size", "agent_steps_per_s", "reference_options",
                          "reference_agent_steps_per_s", "env_mapping_steps_per_s", "env_steps_per_s",
                          "mapping_overhead", "geodesic_ms_per_batch_call"]
     assert row["reference_options"] == "verify_goal_pixels=0"

@@ -63,9 +63,19 @@ def _modular_config_fields() -> set[str]:
     return {node.target.id for node in config.body if isinstance(node, ast.AnnAssign)}
 
 
+def _agent_keyword_options() -> set[str]:
+    """The keyword parameters of the learned agents' registry functions (``explorer``, ``ecl``)."""
+    options = set()
+    for path, name in (("explorer/agent.py", "explorer_agent"), ("discriminator/agent.py", "ecl_agent")):
+        tree = ast.parse((REPO / "ecl_jax" / path).read_text())
+        function = next(node for node in ast.walk(tree) if isinstance(node, ast.FunctionDef) and node.name == name)
+        options |= {arg.arg for arg in function.args.args[1:]}
+    return options
+
+
 def test_every_agent_option_in_the_documents_is_a_config_field():
-    fields = _modular_config_fields()
-    assert {"approach_shape", "verify_goal_pixels", "remember_stalls"} <= fields
+    fields = _modular_config_fields() | _agent_keyword_options()
+    assert {"approach_shape", "verify_goal_pixels", "remember_stalls", "checkpoint", "use_recog3d"} <= fields
     unknown = sorted({f"{document.relative_to(REPO)}: {key}" for document in DOCUMENTS
                       for key in AGENT_OPTION.findall(document.read_text()) if key not in fields})
     assert not unknown, unknown
