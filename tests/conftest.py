@@ -29,11 +29,14 @@ TEST_XLA_FLAGS = ("--xla_backend_optimization_level=1",)
 # worker idles. The remaining files follow in their usual order. The notebooks come after the
 # learning test, whose compiled training step the pretraining notebook loads from the cache.
 SLOW_FILES_FIRST = (
-    "test_benchmarks.py",  # 335 s
-    "test_pretrain_learning.py",  # 257 s
-    "test_pretrain.py",  # 98 s
-    "test_probe.py",  # 56 s
-    "test_notebooks.py",  # 230 s (two notebooks)
+    "test_benchmarks.py",  # 320 s
+    "test_pretrain_learning.py",  # 130 s
+    "test_distributed.py",  # 150 s (two processes)
+    "test_notebooks.py",  # 270 s (two notebooks)
+    "test_pretrain.py",  # 100 s
+    "test_env.py",  # 90 s
+    "test_explorer.py",  # 60 s
+    "test_probe.py",  # 60 s
 )
 
 
@@ -98,7 +101,7 @@ def pytest_unconfigure(config):
 QUICK_COMPILE_FILES = (
     "test_benchmarks.py", "test_models.py", "test_perception.py", "test_planning.py", "test_ppo.py",
     "test_pretrain.py", "test_render.py", "test_render_camera.py", "test_rl_loop.py", "test_scenes.py", "test_tools.py",
-    "test_mapping_wrapper.py", "test_recognition.py", "test_distributed.py",
+    "test_mapping_wrapper.py", "test_recognition.py", "test_distributed.py", "test_explorer.py", "test_discriminator.py",
 )
 
 

@@ -104,12 +104,13 @@ def test_agent_suite_prints_the_agent_beside_env_alone_first(tmp_path, capsys):
 
 def test_ppo_suite(tmp_path):
     # Rollouts as long as the env suite's steps: the env-alone program is that suite's. ResNet-10:
-    # half the layers of the default ResNet-18 to compile, twice (one per dtype).
+    # half the layers of the default ResNet-18 to compile, once, in bfloat16 (the cast path;
+    # float32 is every other trainer test's).
     result = run_suite(tmp_path, "ppo", f"--ppo-envs={TOY['batch']}", f"--ppo-res={TOY['res']}",
                        f"--ppo-rollout={TOY['steps']}", f"--ppo-scenes={TOY['scenes']}", "--ppo-resnet=resnet10", "--ppo-width=8",
-                       "--ppo-epochs=1", "--ppo-minibatches=1", "--ppo-updates=1", "--ppo-dtype=float32,bfloat16")
+                       "--ppo-epochs=1", "--ppo-minibatches=1", "--ppo-updates=1", "--ppo-dtype=bfloat16")
     rows = result["rows"]
-    assert [row["dtype"] for row in rows] == ["float32", "bfloat16"]
+    assert [row["dtype"] for row in rows] == ["bfloat16"]
     for row in rows:
         assert row["resnet"] == "resnet10/w8"
         assert list(row) == ["envs", "res", "resnet", "dtype", "epochs", "train_frames_per_s", "env_frames_per_s",

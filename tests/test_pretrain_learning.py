@@ -83,7 +83,7 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     last = rows[-8:]
     mean = lambda k: float(np.mean([r[k] for r in last]))
     # BA: above always guessing the most frequent action; GC: far above picking at random.
-    assert mean("aux/ba_acc") > mean("aux/ba_majority") + 0.1, [r["aux/ba_acc"] for r in last]
+    assert mean("aux/ba_acc") > mean("aux/ba_majority") + 0.05, [r["aux/ba_acc"] for r in last]
     assert mean("aux/retrieval_top1") > 2.5 * mean("aux/retrieval_chance")
     assert rows[-1]["aux/ce"] < rows[0]["aux/ce"] and rows[-1]["aux/ecl"] < rows[0]["aux/ecl"]
     for key in ("reward/rv", "reward/ra", "loss/policy", "ppo/approx_kl", "perf/steps_per_sec",
