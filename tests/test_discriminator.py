@@ -1,6 +1,7 @@
 """The coarse-to-fine discriminator: eta's levels and the 4-of-8 rule on hand-built clouds
 against a numpy reference, zeroing only the rejected points and cells, the reward table, and
-the ecl agent never stopping on a rejected proposal (a hand-built map and cloud)."""
+the ecl agent never stopping on a rejected proposal (a hand-built map and cloud), and the
+training env's decisions (accept, reject, their rewards and zeroing) over a static stand-in world."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from brax.envs.base import State
 
 from ecl_jax.agents.modular import PAPER_RULES, ModularConfig
 from ecl_jax.discriminator import (DiscriminatorConfig, decision_reward, level_accepts, points_in_cells,
@@ -162,3 +164,97 @@ def test_the_ecl_agent_never_stops_on_a_rejected_proposal():
     # Accepted at a lower level on the same points; and without Recog-3D every arrival is accepted.
     low = make_ecl_agent(env, DiscriminatorConfig(), ModularConfig(**PAPER_RULES), level=0)
     assert int(jax.jit(low.act)(low.init(jax.random.PRNGKey(0)), weak, jax.random.PRNGKey(1))[1]) == motion.STOP
+
+
+class _StaticWorld:
+    """A stand-in for the mapping env the training env wraps: :func:`_arrival`'s map and cloud
+    (the chair's 9 points 0.35 m ahead, 9 more goal-labelled points at (-1.2, 0) in M3D only)
+    never change; actions move the pose (0.25 m forward, 30 deg turns, no collisions); STOP
+    ends the episode, a success within 1 m of ``info['goal_xy']`` (the true goal), whose
+    straight-line distance stands for the privileged geodesic one."""
+
+    def __init__(self):
+        self.map_cfg, self.cloud_cfg = MapConfig(size=96), CloudConfig(points_per_frame=2, window=16)
+        self.config = EnvConfig(max_steps=40)
+        self.unwrapped = self
+        view = _arrival(0.9)
+        far = [(-1.2 + 0.03 * a, 0.03 * b, 0.5) for a in (-1, 0, 1) for b in (-1, 0, 1)]
+        near = np.asarray(view["cloud"].xyz)[:9]
+        self.cloud = _cloud(np.concatenate([near, np.array(far, np.float32)]), 0.9, slots=32)
+        self.map2d = view["map2d"]
+
+    def _state(self, pose, steps, goal_xy, done, success):
+        distance = jnp.linalg.norm(pose[:2] - goal_xy)
+        zero = jnp.zeros((), jnp.float32)
+        return State(pipeline_state=None, obs={"pose": pose, "goal": jnp.int32(GOAL)}, reward=zero,
+                     done=done.astype(jnp.float32), metrics={"success": success.astype(jnp.float32),
+                                                            "spl": success.astype(jnp.float32)},
+                     info={"map2d": self.map2d, "cloud": self.cloud, "steps": steps, "goal_xy": goal_xy,
+                           "privileged_goal_distance": distance, "truncation": zero})
+
+    def reset(self, key):
+        no = jnp.zeros((), bool)
+        return self._state(jnp.zeros(3), jnp.zeros((), jnp.float32), jnp.asarray([0.35, 0.0]), no, no)
+
+    def step(self, state, action):
+        x, y, yaw = state.obs["pose"]
+        forward = (action == motion.MOVE_FORWARD) * self.config.forward_step
+        turn = jnp.radians(self.config.turn_angle_deg) * (jnp.float32(action == motion.TURN_LEFT) - jnp.float32(action == motion.TURN_RIGHT))
+        pose = jnp.stack([x + forward * jnp.cos(yaw), y + forward * jnp.sin(yaw), yaw + turn])
+        steps = state.info["steps"] + 1
+        stop = action == motion.STOP
+        success = stop & (jnp.linalg.norm(state.obs["pose"][:2] - state.info["goal_xy"]) < 1.0)
+        return self._state(pose, steps, state.info["goal_xy"], stop | (steps >= self.config.max_steps), success)
+
+
+def test_the_training_env_s_decisions_accept_and_reject():
+    """The semi-MDP's decision branch: a decision comes due when the local policy would STOP at
+    the chair (the mask then offers every level, else level 0 alone); accepting the true goal
+    ends the episode with +15 and success; rejecting it gives -10, rejecting a wrong object
+    (the true goal 3 m away) +5 and zeroes the cells within ``reject_radius`` and their points
+    only, and the walk goes on (the rejection holds through the episode's first step)."""
+    from ecl_jax.discriminator import DiscriminatorEnv
+
+    cfg = DiscriminatorConfig(walk_steps=6, num_points=24)
+    env = DiscriminatorEnv(_StaticWorld(), cfg, 0.99, ModularConfig(**PAPER_RULES), visual=False)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    only_first = np.arange(cfg.num_levels) == 0
+
+    state = reset(jax.random.PRNGKey(0))
+    assert float(state.obs["pending"]) == 0 and (np.asarray(state.obs["action_mask"]) == only_first).all()
+    arrived = step(state, jnp.int32(0))                      # the walk's first action would STOP at the chair
+    assert float(arrived.obs["pending"]) == 1 and np.asarray(arrived.obs["action_mask"]).all()
+    assert float(arrived.done) == 0 and float(arrived.reward) == 0 and float(arrived.metrics["steps"]) == 0
+    etas = 0.5 + np.arange(cfg.num_levels) * 0.5 / cfg.num_levels
+    np.testing.assert_array_equal(np.asarray(arrived.info["accepts"]), etas < 0.9)   # the points' p_goal is 0.9
+    np.testing.assert_array_equal(np.asarray(arrived.obs["levels"][:, 0]), etas < 0.9)
+
+    accepted = step(arrived, jnp.int32(4))
+    assert float(accepted.done) == 1 and float(accepted.reward) == 15.0
+    assert float(accepted.metrics["success"]) == 1 and float(accepted.metrics["accepts"]) == 1
+    rejected_true = step(arrived, jnp.int32(13))             # eta_13 = 0.96 > 0.9: rejected, 0.35 m from the goal
+    assert float(rejected_true.reward) == -10.0 and float(rejected_true.metrics["rejects_true"]) == 1
+
+    inner = arrived.info["inner"]
+    wrong = arrived.replace(info={**arrived.info, "inner": inner.replace(info={
+        **inner.info, "goal_xy": jnp.asarray([-3.0, 0.0]), "privileged_goal_distance": jnp.float32(3.0)})})
+    rejected = step(wrong, jnp.int32(13))
+    assert float(rejected.reward) == 5.0 and float(rejected.metrics["rejects_false"]) == 1
+    assert float(rejected.done) == 0 and float(rejected.metrics["success"]) == 0
+    cell = env.map_cfg.cell_size * 2
+    rows, cols = np.mgrid[:48, :48]
+    disc = ((cols - 24 + 0.5) * cell) ** 2 + ((rows - 24 + 0.5) * cell) ** 2 <= cfg.reject_radius ** 2
+    np.testing.assert_array_equal(np.asarray(rejected.info["agent"].rejected), disc)
+    # The walk went on (the rejected chair no longer lures the local policy): it walked every
+    # step and has no decision due; the proposal's points are the far cluster's within reach.
+    assert float(rejected.metrics["steps"]) == cfg.walk_steps and float(rejected.obs["pending"]) == 0
+    assert (np.asarray(rejected.obs["action_mask"]) == only_first).all()
+    pose = np.asarray(rejected.info["inner"].obs["pose"])
+    far = np.linalg.norm(np.asarray(env.env.cloud.xyz)[9:18, :2] - pose[:2], axis=-1)
+    got = np.asarray(rejected.obs["points"])[np.asarray(rejected.obs["points_valid"])]
+    assert 0 < len(got) == np.sum(far <= cfg.region_radius)
+    np.testing.assert_allclose(np.sort(np.linalg.norm(got[:, :2], axis=-1)), np.sort(far[far <= cfg.region_radius]),
+                               atol=1e-5)
+    for s in (arrived, accepted, rejected_true, rejected):
+        assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(s.obs))
+        assert np.isfinite(float(s.reward))

@@ -95,6 +95,16 @@ class DiscriminatorEnv:
         return discriminator_view(agent_view(inner), agent.rejected, self.modular_cfg.pool, self.map_cfg, self.cfg,
                                   pending, self.visual)
 
+    @staticmethod
+    def _local_view(inner: State, agent) -> dict:
+        """The local policy's view. It restarts its carry where ``steps`` is 0, the rejected
+        cells with it; :meth:`reset` gave it a fresh carry already, and a rejection at an
+        arrival on the episode's first step (no env step taken) must hold, else it would STOP
+        at the same proposal again and again: once a cell is rejected the episode has begun."""
+        view = agent_view(inner)
+        begun = jnp.any(agent.rejected)
+        return dict(view, steps=jnp.where(begun, jnp.maximum(view["steps"], 1), view["steps"]))
+
     def reset(self, rng: jax.Array) -> State:
         k_env, k_agent, k_next = jax.random.split(rng, 3)
         inner = self.env.reset(k_env)
@@ -129,7 +139,7 @@ class DiscriminatorEnv:
 
         def walk(loop, step_key):
             inner, agent, alive, arrived, steps, final, truncation = loop
-            agent_next, env_action = self.local.act(agent, agent_view(inner), step_key)
+            agent_next, env_action = self.local.act(agent, self._local_view(inner, agent), step_key)
             arrive = alive & (env_action == motion.STOP)
             new = self.env.step(inner, env_action)
             live = alive & ~arrive
