@@ -22,18 +22,9 @@
 set -uo pipefail
 out=${OUT:-hard_out}
 work=/tmp/hard_benchmark
+pack_name=hard_benchmark pack_files=(-name '*.json' -o -name '*.log' -o -name '*.md' -o -name 'episodes.npz' -o -name 'episodes_*.npz')  # pack and step: setup.sh
 source experiments/device/setup.sh
 PY=${PY:-python3}
-pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.log' -o -name '*.md' -o -name 'episodes.npz' -o -name 'episodes_*.npz' \) \
-  -size -4M -print0 | tar -czf "$out/hard_benchmark.tar.gz" --null -T -); }
-step() {  # NAME TIMEOUT COMMAND...: one step, its log in $work/NAME.log
-  local name=$1 limit=$2; shift 2
-  echo "=== $name (timeout ${limit}s) ===" | tee "$work/$name.log"
-  local start; start=$(date +%s)
-  timeout "$limit" "$@" 2>&1 | grep -v -e 'Failed to import' -e 'it/s]' -e 'scene/s]' | tee -a "$work/$name.log"
-  echo "=== $name: rc ${PIPESTATUS[0]}, $(( $(date +%s) - start ))s ===" | tee -a "$work/$name.log"
-  pack
-}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$work/gpu.log" 2>&1 || true
 for part in ${PARTS:-speed pool eval}; do
   case $part in

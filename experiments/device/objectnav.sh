@@ -26,18 +26,9 @@
 set -uo pipefail
 out=${OUT:-objectnav_out}
 work=${WORK:-/tmp/objectnav_device}
+pack_name=objectnav pack_files=(-name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name 'episodes.npz')  # pack and step: setup.sh
 source experiments/device/setup.sh
 PY=${PY:-python3}
-pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name 'episodes.npz' \) \
-  -not -path '*/checkpoints/*' -size -4M -print0 | tar -czf "$out/objectnav.tar.gz" --null -T -); }
-step() {  # NAME TIMEOUT COMMAND...: one step, its log in $work/NAME.log
-  local name=$1 limit=$2; shift 2
-  echo "=== $name (timeout ${limit}s) ===" | tee "$work/$name.log"
-  local start; start=$(date +%s)
-  timeout "$limit" "$@" 2>&1 | grep -v -e 'Failed to import' -e 'it/s]' -e 'scene/s]' -e 'update/s]' | tee -a "$work/$name.log"
-  echo "=== $name: rc ${PIPESTATUS[0]}, $(( $(date +%s) - start ))s ===" | tee -a "$work/$name.log"
-  pack
-}
 speed() {  # the env frames/s of the runs named, from their metrics.jsonl
   $PY - "$work/train_speed.json" "$@" <<'PYEOF' | tee "$work/train_speed.log"
 import json, os, statistics, sys
