@@ -105,6 +105,15 @@ def assert_same_config(config: Mapping[str, Any], what: str = "config") -> None:
                      "(every process needs the same command line):\n  " + "\n  ".join(lines))
 
 
+def any_across_processes(flag: bool) -> bool:
+    """True on every process if ``flag`` is True on any (a collective; ``flag`` itself in a
+    single-process run). For a decision every process must take the same way, such as
+    whether a run's checkpoint folder exists while process 0 may be creating it."""
+    if jax.process_count() == 1:
+        return bool(flag)
+    return bool(np.any(np.asarray(multihost_utils.process_allgather(np.int32(bool(flag))))))
+
+
 def assert_same_across_processes(value: int, what: str, hint: str = "") -> None:
     """Raise ``ValueError`` on every process unless all processes pass the same int ``value``
     (a collective; nothing happens in a single-process run). The message lists each process's

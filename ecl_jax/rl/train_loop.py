@@ -31,7 +31,7 @@ import numpy as np
 import optax
 
 from ecl_jax.rl.checkpoint import Checkpointer
-from ecl_jax.rl.distributed import assert_same_config, is_main_process
+from ecl_jax.rl.distributed import any_across_processes, assert_same_config, is_main_process
 from ecl_jax.rl.logger import MetricLogger
 from ecl_jax.rl.ppo import TrainState, Trainer
 
@@ -66,7 +66,9 @@ def check_resume(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
     ``ValueError`` lists the differences, or says that the checkpoint is already past
     ``ppo.num_updates``. Reads configs only (cheap: call it before building anything)."""
     directory = os.path.join(os.fspath(workdir), "checkpoints")
-    if not os.path.isdir(directory):
+    # Every process takes the same branch (the Checkpointer below runs collectives): one that
+    # looks after process 0 has created the folder would otherwise take the other.
+    if not any_across_processes(os.path.isdir(directory)):
         return None
     ckpt = Checkpointer(directory, config, extra_config, max_to_keep=config.run.max_to_keep)
     try:
