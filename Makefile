@@ -22,8 +22,8 @@ demo: $(VENV)/.installed
 		--episodes=20 --res=64x64 --batch=20 --segmenter=oracle --out=$(OUT)/eval/fbe --overwrite
 
 # Two workers (CI has 2 cores), each taking whole test files so that module fixtures compile
-# once, the slowest files first (tests/conftest.py): 11.6 min on 2 cores, against 13.2 with
-# xdist's default order and 15.6 serially.
+# once, the slowest files first (tests/conftest.py): about 15 min on the 2 cores of the
+# development machine.
 test: $(VENV)/.installed
 	$(PY) -m pytest -q -p no:cacheprovider -n 2 --dist loadfile --no-loadscope-reorder
 
