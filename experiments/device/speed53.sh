@@ -20,6 +20,7 @@
 set -uo pipefail
 out=${OUT:-speed53_out}
 work=/tmp/speed53
+pack_name=speed53 pack_files=(-name '*.json' -o -name '*.log' -o -name '*.md')  # pack and step: setup.sh
 source experiments/device/setup.sh
 PY=${PY:-python3}
 RES=${RES:-128x128}
@@ -27,16 +28,6 @@ BATCH=${BATCH:-1024}
 STEPS=${STEPS:-16}
 SCENES=${SCENES:-25}
 REFERENCE="reference:plan_check_every=16,compact_planning=False,replan_every=1"
-pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.log' -o -name '*.md' \) -size -4M -print0 \
-  | tar -czf "$out/speed53.tar.gz" --null -T -); }
-step() {  # NAME TIMEOUT COMMAND...: one step, its log in $work/NAME.log
-  local name=$1 limit=$2; shift 2
-  echo "=== $name (timeout ${limit}s) ===" | tee "$work/$name.log"
-  local start; start=$(date +%s)
-  timeout "$limit" "$@" 2>&1 | grep -v -e 'Failed to import' -e 'scene/s]' | tee -a "$work/$name.log"
-  echo "=== $name: rc ${PIPESTATUS[0]}, $(( $(date +%s) - start ))s ===" | tee -a "$work/$name.log"
-  pack
-}
 agent_suite() {  # NAME TIMEOUT PRESET
   step "$1" "$2" $PY experiments/benchmark.py --suite=agent --agent-res="$RES" --agent-batches="$BATCH" \
     --agent-steps="$STEPS" --agent-scenes="$SCENES" --agent-preset="$3" --agent-variant="$REFERENCE" \
