@@ -4,20 +4,35 @@ path over straight line, and the share of goals outside the start's room.
     python experiments/analysis/episode_stats.py --scenes=scenes/hard_val --episodes=2000 \
         --episode-file=scenes/hard_val/episodes_2000.npz
 
-Loads the episode file if it exists, else draws the set (seed ``--episode-seed``, the scenes'
-start distances unless given) and writes it there, so ``eval_objectnav.py --episode-file``
+Loads the episode file if it exists, else draws the set (seed --episode-seed, the scenes'
+start distances unless given) and writes it there, so eval_objectnav.py --episode-file
 plays the same episodes. The straight line runs from the start to the nearest cell of the
-goal's success region (``ecl_jax.sim.episodes.episode_statistics``).
+goal's success region (ecl_jax.sim.episodes.episode_statistics).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import sys
 
 import numpy as np
+
+from ecl_jax import cli
+from ecl_jax.files import write_json
+
+
+def build_parser():
+    parser = cli.parser(__doc__)
+    parser.add_argument("--scenes", required=True, help="scene directory from make_scenes.py")
+    parser.add_argument("--episodes", type=cli.positive_int, default=2000, help="episodes to draw")
+    parser.add_argument("--episode-file", default=None, help="load (or, if missing, save) the episode set here")
+    parser.add_argument("--episode-seed", type=cli.nonnegative_int, default=0, help="seed the set is drawn from")
+    parser.add_argument("--min-start-distance", type=cli.nonnegative_float, default=None,
+                        help="least geodesic start-to-goal distance (m; default: the scenes' HouseConfig)")
+    parser.add_argument("--max-start-distance", type=cli.nonnegative_float, default=None,
+                        help="largest geodesic start-to-goal distance (m; default: the scenes' HouseConfig)")
+    parser.add_argument("--json", default=None, help="also write the summary to this JSON file")
+    return parser
 
 
 def main(argv=None) -> int:
@@ -25,15 +40,7 @@ def main(argv=None) -> int:
     from ecl_jax.scenes.io import load_pool
     from ecl_jax.sim.episodes import episode_statistics, generate_episodes, load_episodes, save_episodes
 
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenes", required=True, help="scene directory from make_scenes.py")
-    parser.add_argument("--episodes", type=int, default=2000)
-    parser.add_argument("--episode-file", default=None, help="load (or, if missing, save) the episode set here")
-    parser.add_argument("--episode-seed", type=int, default=0)
-    parser.add_argument("--min-start-distance", type=float, default=None)
-    parser.add_argument("--max-start-distance", type=float, default=None)
-    parser.add_argument("--json", default=None, help="also write the summary to this JSON file")
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     pool, houses, cfg, meta = load_pool(args.scenes)
     if args.episode_file and os.path.exists(args.episode_file):
         episodes = load_episodes(args.episode_file, pool)
@@ -57,10 +64,9 @@ def main(argv=None) -> int:
           f"{stats['shortest_path'].min():.2f}-{stats['shortest_path'].max():.2f} m; goals "
           + ", ".join(f"{name} {n}" for name, n in zip(GOAL_CATEGORIES, goals)))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(s, f, indent=1)
+        write_json(cli.output_file(args.json), s)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.run(main))

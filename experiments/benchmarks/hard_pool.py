@@ -3,22 +3,23 @@
     python experiments/benchmarks/hard_pool.py --scenes=1000 --workers=16 --json=pool.json
     python experiments/benchmarks/hard_pool.py --scenes=2 --workers=2          # CPU smoke run
 
-Generates the scenes of the train split with ``HouseConfig.preset(--preset)`` (``--workers``
+Generates the scenes of the train split with HouseConfig.preset(--preset) (--workers
 processes build the houses and their navigable grids; the distance fields are solved on the
-default device), stacks them with ``make_pool`` and prints the seconds of each stage, the
+default device), stacks them with make_pool and prints the seconds of each stage, the
 pool's bytes by part (mjx model, geometry, navigation) and the device's bytes in use before and
-after (``memory_stats``, where the device has them).
+after (memory_stats, where the device has them).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
 
 import jax
 import numpy as np
+
+from ecl_jax import cli
+from ecl_jax.files import write_json
 
 
 def tree_bytes(tree) -> int:
@@ -30,17 +31,23 @@ def device_bytes() -> "int | None":
     return None if not stats else int(stats.get("bytes_in_use", 0))
 
 
+def build_parser():
+    from ecl_jax.scenes.config import PRESETS
+
+    parser = cli.parser(__doc__)
+    parser.add_argument("--scenes", type=cli.positive_int, default=1000, help="train houses in the pool")
+    parser.add_argument("--workers", type=cli.positive_int, default=16, help="processes that build the houses")
+    parser.add_argument("--preset", default="hard", choices=sorted(PRESETS), help="house preset")
+    parser.add_argument("--json", default=None, help="also write the row to this JSON file")
+    return parser
+
+
 def main(argv=None) -> int:
     from ecl_jax.scenes.build import generate_split
     from ecl_jax.scenes.config import HouseConfig
     from ecl_jax.scenes.pool import make_pool
 
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenes", type=int, default=1000)
-    parser.add_argument("--workers", type=int, default=16)
-    parser.add_argument("--preset", default="hard")
-    parser.add_argument("--json", default=None)
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     cfg = HouseConfig.preset(args.preset)
     before = device_bytes()
     start = time.perf_counter()
@@ -64,10 +71,9 @@ def main(argv=None) -> int:
           + (f"; device bytes in use {before / 2**30:.2f} -> {row['device_bytes_after'] / 2**30:.2f} GiB"
              if before is not None else ""), flush=True)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(row, f, indent=1)
+        write_json(cli.output_file(args.json), row)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.run(main))
