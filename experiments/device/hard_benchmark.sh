@@ -12,7 +12,7 @@
 # 4096), pool (experiments/benchmarks/hard_pool.py: POOL_SCENES=1000 hard train houses built with
 # WORKERS=16 processes, then stacked on the card), eval (VAL_SCENES=20 hard val scenes, an episode
 # file of EPISODES=2000, then eval_objectnav.py for each of AGENTS x SEGMENTERS (default oracle
-# persistent) at RES=128x128 in batches of BATCH=1000, PARALLEL=2 runs at a time on the card, and
+# persistent), or for each AGENT:SEGMENTER of EVAL_RUNS when it is set, at RES=128x128 in batches of BATCH=1000, PARALLEL=2 runs at a time on the card, and
 # compare.py over this call's runs), easy (the default val houses and the 500 episodes of
 # docs/results/baselines/val_episodes.npz for each AGENT:SEGMENTER of EASY_RUNS). Everything lands in $OUT/hard_benchmark.tar.gz (re-packed
 # after each step, so a cut-off call still returns what ran); the tables also go to stdout.
@@ -43,8 +43,14 @@ for part in ${PARTS:-speed pool eval}; do
         --episodes="${EPISODES:-2000}" --episode-file="$episodes" --json="$work/episode_stats.json"
       runs=()
       pids=()
-      for agent in ${AGENTS:-fbe_paper random_sample_paper fbe random_sample}; do
-        for seg in ${SEGMENTERS:-oracle persistent}; do
+      eval_runs=${EVAL_RUNS:-}
+      if [ -z "$eval_runs" ]; then
+        for agent in ${AGENTS:-fbe_paper random_sample_paper fbe random_sample}; do
+          for seg in ${SEGMENTERS:-oracle persistent}; do eval_runs+=" $agent:$seg"; done
+        done
+      fi
+      for run in $eval_runs; do
+          agent=${run%%:*}; seg=${run##*:}
           name=${agent}_${seg}
           runs+=("$work/runs/$name")
           timeout "${RUN_TIMEOUT:-480}" $PY experiments/eval_objectnav.py --agent="$agent" --segmenter="$seg" \
@@ -53,7 +59,6 @@ for part in ${PARTS:-speed pool eval}; do
             > "$work/$name.log" 2>&1 &
           pids+=($!)
           if [ ${#pids[@]} -ge "${PARALLEL:-2}" ]; then wait "${pids[@]}"; pids=(); pack; fi
-        done
       done
       [ ${#pids[@]} -gt 0 ] && wait "${pids[@]}"
       for name in "${runs[@]}"; do
