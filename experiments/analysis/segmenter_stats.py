@@ -3,12 +3,16 @@
     python experiments/analysis/segmenter_stats.py --segmenter=noisy --houses=2 --frames=64 --res=64x64
     python experiments/analysis/segmenter_stats.py --config='{"error_far": 0.6}'     # NoisySegmenterConfig overrides
     python experiments/analysis/segmenter_stats.py --segmenter=persistent --preset=hard --houses=2
+    python experiments/analysis/segmenter_stats.py --segmenter=learned --checkpoint=runs/recog/ecl --preset=hard
 
 Prints, per depth bin, the error rate of object pixels (with the configured rate at the
 bin centre), the share of missed objects and of spurious labels on background and the pixel
 accuracy, then each label's recall at 1, 2 and 4 m and the confusion matrix of (true label,
 argmax label). ``--preset`` picks the houses (``HouseConfig.preset``: easy or hard);
-``--config`` overrides the noisy segmenter's rates, which the persistent one shares.
+``--config`` overrides the noisy segmenter's rates, which the persistent one shares; the learned
+one reads the RGB frames (textured as the preset's houses are) through ``--checkpoint``, a
+fine-tuning run's output (``experiments/finetune_recognition.py``). ``--json`` writes the
+pixel accuracy and per-label recall at 1, 2 and 4 m.
 """
 
 from __future__ import annotations
@@ -30,15 +34,16 @@ def render_frames(num_houses: int, frames: int, height: int, width: int, seed: i
     from ecl_jax.scenes.config import HouseConfig
     from ecl_jax.scenes.generator import generate_house
     from ecl_jax.scenes.pool import make_pool
+    from ecl_jax.render.raycast import RenderConfig
 
     cfg = HouseConfig.preset(preset)
     camera = Camera(height=height, width=width)
     pool = make_pool([generate_house(seed + k, cfg) for k in range(num_houses)], cfg)
-    render = jax.jit(jax.vmap(make_renderer(camera, pool.geometry.geom_type)))
+    render = jax.jit(jax.vmap(make_renderer(camera, pool.geometry.geom_type, RenderConfig(texture_cell=cfg.texture_cell))))
     bearing = np.arctan(camera.pixel_tangents()[0][0])
     rng = np.random.default_rng(seed)
     nav = pool.navigation
-    out = {"semantic": [], "depth": [], "instance": [], "ray_yaw": [], "world_pose": [], "scene": []}
+    out = {"semantic": [], "depth": [], "rgb": [], "instance": [], "ray_yaw": [], "world_pose": [], "scene": []}
     for s in range(num_houses):
         rows, cols = np.nonzero(np.asarray(nav.navigable[s]))
         pick = rng.integers(0, rows.size, frames)
@@ -49,6 +54,7 @@ def render_frames(num_houses: int, frames: int, height: int, width: int, seed: i
         frame = render(geometry, jnp.asarray(poses))
         out["semantic"].append(np.asarray(frame.semantic))
         out["depth"].append(np.asarray(frame.depth))
+        out["rgb"].append(np.asarray(frame.rgb))
         out["instance"].append(np.asarray(frame.instance))
         out["ray_yaw"].append((poses[:, 2:3] + bearing[None]).astype(np.float32))
         out["world_pose"].append(poses)
@@ -61,7 +67,9 @@ def main(argv=None) -> int:
                                     measure, merge_stats)
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--segmenter", default="noisy", help="oracle, noisy or persistent")
+    parser.add_argument("--segmenter", default="noisy", help="oracle, noisy, persistent or learned")
+    parser.add_argument("--checkpoint", default=None, help="the learned segmenter's fine-tuning run (or its detector/)")
+    parser.add_argument("--json", default=None, help="also write accuracy and recall at 1, 2 and 4 m here")
     parser.add_argument("--config", default=None, help="JSON object of NoisySegmenterConfig overrides")
     parser.add_argument("--preset", default="easy", help="house preset (HouseConfig.preset): easy or hard")
     parser.add_argument("--houses", type=int, default=2)
@@ -80,14 +88,31 @@ def main(argv=None) -> int:
     if args.segmenter == "persistent":  # its draws ignore the key: one detector seed per repeat
         stats = merge_stats([measure(make_segmenter("persistent", PersistentSegmenterConfig(noise=cfg, seed=r)), frames,
                                      key) for r in range(args.repeats)])
+    elif args.segmenter == "learned":  # deterministic: one pass
+        stats = measure(make_segmenter("learned", checkpoint=args.checkpoint), frames, key)
     else:
         stats = measure(make_segmenter(args.segmenter, cfg), frames, key, repeats=args.repeats)
     print(f"{args.segmenter} segmenter on {len(frames['semantic'])} frames {h}x{w} x {args.repeats} "
           f"{'detector seeds' if args.segmenter == 'persistent' else 'keys'} "
           f"({args.houses} {args.preset} houses from seed {args.seed})")
     print(format_stats(stats, cfg))
+    if args.json:
+        from ecl_jax.files import write_json
+        write_json(args.json, summary(stats, vars(args)))
     return 0
 
+
+def summary(stats: dict, args: dict) -> dict:
+    """Pixel accuracy overall and per depth bin, and each label's recall at 1, 2 and 4 m
+    (:func:`~ecl_jax.perception.segmenter.recall_at`), JSON-ready (NaN: no pixels, as None)."""
+    from ecl_jax.perception.segmenter import label_names, recall_at
+    conf = np.asarray(stats["confusion"], np.float64)
+    names = label_names()
+    recall = {f"{d:g} m": {name: (None if np.isnan(v) else float(v)) for name, v in zip(names, values)}
+              for d, values in recall_at(stats).items()}
+    return {"args": args, "pixel_accuracy": float(np.trace(conf) / conf.sum()),
+            "pixel_accuracy_by_bin": [float(v) for v in np.asarray(stats["pixel_accuracy"])],
+            "bins_m": [float(v) for v in np.asarray(stats["bins"])], "recall": recall}
 
 if __name__ == "__main__":
     sys.exit(main())
