@@ -16,10 +16,19 @@ $(VENV)/.installed: pyproject.toml
 .PHONY: install demo test clean
 install: $(VENV)/.installed
 
+# The demo: 2 hard val houses, and the paper's agent (`ecl` from the small checkpoints in demo/,
+# trained at toy size: RESULTS.md section 4) beside `fbe_paper` on the same 4 episodes (one episode
+# file), with the persistent segmenter, then their paired table (compare.py); each run writes its
+# results, episode_0.gif and trajectories.png. About 3 minutes on 2 CPU cores.
+DEMO_SCENES := $(OUT)/scenes/hard_val
+DEMO_EVAL := --split=val --scenes=$(DEMO_SCENES) --episodes=4 --episode-file=$(DEMO_SCENES)/episodes_4.npz \
+	--res=64x64 --batch=4 --max-steps=250 --segmenter=persistent --overwrite
 demo: $(VENV)/.installed
-	$(PY) experiments/make_scenes.py --split=val --num=5 --seed=0 --out=$(OUT)/scenes/val --overwrite
-	$(PY) experiments/eval_objectnav.py --agent=fbe --split=val --scenes=$(OUT)/scenes/val \
-		--episodes=20 --res=64x64 --batch=20 --segmenter=oracle --out=$(OUT)/eval/fbe --overwrite
+	$(PY) experiments/make_scenes.py --preset=hard --split=val --num=2 --seed=0 --out=$(DEMO_SCENES) --no-previews --overwrite
+	$(PY) experiments/eval_objectnav.py --agent=fbe_paper $(DEMO_EVAL) --out=$(OUT)/eval/fbe_paper
+	$(PY) experiments/eval_objectnav.py --agent=ecl --agent-option=checkpoint=demo/ecl_objectnav \
+		--agent-option=explorer=demo/ecl_explorer $(DEMO_EVAL) --out=$(OUT)/eval/ecl
+	$(PY) experiments/compare.py $(OUT)/eval/fbe_paper $(OUT)/eval/ecl
 
 # Two workers (CI has 2 cores), each taking whole test files so that module fixtures compile
 # once, the slowest files first (tests/conftest.py): about 15 min on the 2 cores of the
