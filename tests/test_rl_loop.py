@@ -92,6 +92,36 @@ def test_mismatched_checkpoint_fails_loudly(tmp_path):
         Checkpointer(ckpt_dir, cfg, extra_config={"env": {"length": 3}}).restore(2, target)
 
 
+def test_zero_size_arrays_round_trip(tmp_path):
+    """A state holding zero-size arrays (a map without observation counts, batched too), which
+    orbax will not write, restores bitwise into its template; read_latest gives None there, and
+    a template wanting values at such a path is refused."""
+    from ecl_jax.mapping import MapConfig, init_map2d
+
+    cfg = tiny_config()
+    m = init_map2d(MapConfig(size=16, count_observations=False))
+    m = m.replace(cells=jax.random.randint(jax.random.key(1), m.cells.shape, 0, 255).astype(m.cells.dtype))
+    state = {"map": m, "batched": jnp.zeros((4, 0, 0), jnp.uint8), "key": jax.random.key(3), "w": jnp.arange(5.0)}
+    assert m.counts.shape == (0, 0)
+    ckpt = Checkpointer(tmp_path / "checkpoints", cfg)
+    ckpt.save(1, state)
+    ckpt.wait()
+    template = jax.tree.map(jnp.zeros_like, keys_to_data(state))
+    template["key"] = jax.random.key(0)
+    restored = ckpt.restore(1, template)
+    assert jax.tree.structure(restored) == jax.tree.structure(state)
+    for x, y in zip(_leaves(restored), _leaves(state)):
+        assert x.shape == y.shape and x.dtype == y.dtype
+        np.testing.assert_array_equal(x, y)
+    _, _, saved = read_latest(tmp_path / "checkpoints")
+    assert saved["batched"] is None and saved["map"]["counts"] is None
+    np.testing.assert_array_equal(saved["map"]["cells"], m.cells)
+    counted = dict(template, map=template["map"].replace(counts=jnp.zeros((16, 16), jnp.uint8)))
+    with pytest.raises(ValueError, match="map/counts: missing from checkpoint"):
+        ckpt.restore(1, counted)
+    ckpt.close()
+
+
 def test_nan_stops_run_after_last_good_checkpoint(tmp_path):
     def poisoned(params, batch):
         first = jax.tree.leaves(params)[0]

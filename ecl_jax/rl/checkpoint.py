@@ -14,6 +14,11 @@ and raises ``ValueError`` listing every difference. ``ppo.num_updates`` may be r
 continues to the new count) while the learning rate is constant; a decaying schedule spans
 ``num_updates``, so changing it would change the rate of every later update.
 
+Zero-size arrays (a map's (0, 0) observation counts when nothing counts them, an agent's
+(0, 0) kept plan when it replans every step) hold no values and orbax refuses to write them:
+they are saved as empty nodes and restored from the target, whose own zero-size array is the
+value; :func:`read_latest`, without a target, gives ``None`` in their place.
+
 A checkpoint whose files cannot be read (a truncated or corrupt file) raises
 :class:`UnreadableCheckpointError`; :meth:`Checkpointer.restore_latest` then sets it aside
 (``<update>.corrupt``) with a warning and falls back to the previous one.
@@ -55,6 +60,24 @@ def data_to_keys(data: Any, like: Any) -> Any:
         return d
 
     return jax.tree.map(wrap, data, like)
+
+
+def _is_empty(x: Any) -> bool:
+    return hasattr(x, "shape") and x.size == 0
+
+
+def drop_empty(tree: Any) -> Any:
+    """``tree`` with its zero-size array leaves replaced by ``None`` (an empty node): the tree
+    orbax writes, as it refuses arrays of zero size."""
+    return jax.tree.map(lambda x: None if _is_empty(x) else x, tree)
+
+
+def restore_empty(restored: Any, target: Any) -> Any:
+    """Inverse of :func:`drop_empty` against ``target``: its zero-size leaves, which hold no
+    values, put back where ``restored`` (``drop_empty(target)``'s structure) has ``None``."""
+    leaves, treedef = jax.tree.flatten(target)
+    kept = iter(jax.tree.leaves(restored))
+    return jax.tree.unflatten(treedef, [x if _is_empty(x) else next(kept) for x in leaves])
 
 
 def _path_name(entry: Any) -> str:
@@ -123,7 +146,7 @@ class Checkpointer:
     def save(self, step: int, state: Any) -> None:
         """Write ``state`` as checkpoint ``step`` (asynchronously; see ``wait``)."""
         self.manager.save(step, args=ocp.args.Composite(
-            state=ocp.args.StandardSave(keys_to_data(state)),
+            state=ocp.args.StandardSave(drop_empty(keys_to_data(state))),
             config=ocp.args.JsonSave(self.config_dict)))
 
     def wait(self) -> None:
@@ -171,7 +194,7 @@ class Checkpointer:
         :class:`UnreadableCheckpointError` if its files cannot be read.
         """
         self._check_config(step)
-        target_data = keys_to_data(target)
+        target_data = drop_empty(keys_to_data(target))
         metadata = self._read(step, "state metadata", lambda: self.manager.item_metadata(step)["state"])
         diffs = tree_diff(metadata, target_data)
         if diffs:
@@ -180,7 +203,7 @@ class Checkpointer:
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target_data)
         restored = self._read(step, "state", lambda: self.manager.restore(
             step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))["state"])
-        return data_to_keys(restored, target)
+        return data_to_keys(restore_empty(restored, keys_to_data(target)), target)
 
     def restore_latest(self, target: Any) -> tuple[Optional[int], Any]:
         """``(step, state)`` of the latest checkpoint that reads, restored into ``target``;
@@ -223,7 +246,7 @@ def read_latest(directory: str | os.PathLike) -> tuple[int, dict, Any]:
     """``(step, config, state)`` of the latest checkpoint in ``directory``, read without a
     target (for tools that never build a ``TrainState``): ``config`` as saved (``{"trainer":
     ..., **extra}``), ``state`` as a tree of arrays on the default device (PRNG keys as raw
-    key data).
+    key data; ``None`` where the saved state held a zero-size array).
 
     Raises ``ValueError`` if ``directory`` holds no checkpoint.
     """
