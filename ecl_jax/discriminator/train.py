@@ -57,8 +57,7 @@ def build_env(cfg):
     """The DiscriminatorEnv of a config (scenes, episodes, segmenter and maps as the explorer's)."""
     from ecl_jax.discriminator.env import DiscriminatorEnv
 
-    # Observation counts on though unread: orbax cannot checkpoint the (0, 0) arrays of a map without them.
-    mapper = explorer_train.build_mapping_env(cfg, count=True)
+    mapper = explorer_train.build_mapping_env(cfg, count=False)  # R_n's counts: the explorer's alone
     return DiscriminatorEnv(mapper, discriminator_config(cfg), cfg.ppo.discount,
                             explorer_train.modular_rules(cfg.rules), visual=explorer_train.network_config(cfg).visual)
 
