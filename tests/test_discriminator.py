@@ -1,10 +1,13 @@
 """The coarse-to-fine discriminator: eta's levels and the 4-of-8 rule on hand-built clouds
 against a numpy reference, zeroing only the rejected points and cells, the reward table, and
-the ecl agent never stopping on a rejected proposal (a hand-built map and cloud), and the
-training env's decisions (accept, reject, their rewards and zeroing) over a static stand-in world."""
+the ecl agent never stopping on a rejected proposal (a hand-built map and cloud), the demo's
+checkpoints playing steps of an episode, the training env's decisions (accept, reject, their
+rewards and zeroing) over a static stand-in world, and train_objectnav.py resuming exactly."""
 
 from __future__ import annotations
 
+import os
+import shutil
 import types
 
 import jax
@@ -166,6 +169,53 @@ def test_the_ecl_agent_never_stops_on_a_rejected_proposal():
     assert int(jax.jit(low.act)(low.init(jax.random.PRNGKey(0)), weak, jax.random.PRNGKey(1))[1]) == motion.STOP
 
 
+DEMO = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "demo")
+
+
+def test_the_demo_checkpoint_plays_an_episode():
+    """`make demo`'s checkpoints (the threshold policy in demo/ecl_objectnav, the explorer in
+    demo/ecl_explorer) load into the ecl agent, which plays 8 steps in test_env's room on the
+    CPU: its explorer plans, every action is one of the four, the GRU states stay finite."""
+    from test_env import CFG, tiny_room
+
+    import ecl_jax.discriminator.agent  # noqa: F401  (registers ecl)
+    from ecl_jax.agents import get_agent
+    from ecl_jax.mapping import MappingWrapper
+    from ecl_jax.perception.segmenter import make_segmenter
+    from ecl_jax.scenes.classes import goal_index
+    from ecl_jax.scenes.pool import make_pool
+    from ecl_jax.sim.env import ObjectNavEnv
+    from ecl_jax.sim.episodes import EpisodeSet
+    from ecl_jax.sim.evaluate import agent_view
+
+    pool = make_pool([tiny_room()], CFG)
+    episodes = EpisodeSet(scene=jnp.zeros(1, jnp.int32), start=jnp.asarray([[0.6, 1.5, 0.0]], jnp.float32),
+                          goal=jnp.full(1, goal_index("bed"), jnp.int32), optimal_length=jnp.ones(1, jnp.float32),
+                          pool_fingerprint=pool.fingerprint)
+    env = MappingWrapper(ObjectNavEnv(pool, episodes, EnvConfig(height=8, width=8, max_steps=8)),
+                         make_segmenter("oracle"), MapConfig(size=192))
+    agent = get_agent("ecl", env, checkpoint=os.path.join(DEMO, "ecl_objectnav"),
+                      explorer=os.path.join(DEMO, "ecl_explorer"))
+    assert agent.settings["update"] == 2 and agent.settings["explorer"] and agent.plan_every == 3
+    reset, step = jax.jit(env.reset_to), jax.jit(env.step)
+    plan, act = jax.jit(agent.plan), jax.jit(agent.act)
+    state, carry = reset(0, jax.random.PRNGKey(0)), agent.init(jax.random.PRNGKey(1))
+    goals = []
+    for t in range(8):
+        key = jax.random.PRNGKey(10 + t)
+        if t % agent.plan_every == 0:
+            carry = plan(carry, agent_view(state), key)
+            goals.append(np.asarray(carry.inner.local.goal))
+        carry, action = act(carry, agent_view(state), key)
+        assert 0 <= int(action) < motion.NUM_ACTIONS
+        assert np.isfinite(np.asarray(carry.core)).all() and np.isfinite(np.asarray(carry.inner.core)).all()
+        state = step(state, action)
+        if float(state.done):
+            break
+    cells = 192 // agent.settings["rules.pool"]                # the explorer's goals: cells of the pooled map
+    assert goals and all(((0 <= g) & (g < cells)).all() for g in goals)
+
+
 class _StaticWorld:
     """A stand-in for the mapping env the training env wraps: :func:`_arrival`'s map and cloud
     (the chair's 9 points 0.35 m ahead, 9 more goal-labelled points at (-1.2, 0) in M3D only)
@@ -258,3 +308,34 @@ def test_the_training_env_s_decisions_accept_and_reject():
     for s in (arrived, accepted, rejected_true, rejected):
         assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(s.obs))
         assert np.isfinite(float(s.reward))
+
+
+def test_train_objectnav_resumes_exactly(tmp_path, monkeypatch):
+    """experiments/train_objectnav.py: 2 updates in one go, and the same run resumed from its
+    checkpoint of update 1 to 2, end in the same checkpoint (params, optimiser, keys and actor
+    state, bitwise), whose env state holds zero-size arrays (the local policy's kept plans, the
+    map's counts, both off).
+    The training env is the static stand-in world, so only the trainer compiles."""
+    import train_objectnav
+    from ecl_jax.discriminator import DiscriminatorEnv
+    from ecl_jax.discriminator import train as disc_train
+    from ecl_jax.rl.checkpoint import read_latest
+
+    cfg = DiscriminatorConfig(walk_steps=4, num_points=16, max_points=16)
+    env = DiscriminatorEnv(_StaticWorld(), cfg, 0.99, ModularConfig(**PAPER_RULES), visual=False)
+    monkeypatch.setattr(disc_train, "build_env", lambda _: env)
+    flags = ["--preset=tiny", "--config.ppo.num_envs=2", "--config.ppo.num_minibatches=1",
+             "--config.ppo.num_epochs=1"]
+    assert train_objectnav.main([f"--workdir={tmp_path / 'full'}", *flags]) == 0
+    # The run stopped after update 1: its checkpoint of update 1 alone (the trainer's own stop,
+    # --stop-at-update, is tests/test_rl_loop.py's), resumed to 2.
+    shutil.copytree(tmp_path / "full" / "checkpoints" / "1", tmp_path / "resumed" / "checkpoints" / "1")
+    assert train_objectnav.main([f"--workdir={tmp_path / 'resumed'}", *flags]) == 0
+    (step, _, full), (step_resumed, _, resumed) = (read_latest(tmp_path / run / "checkpoints")
+                                                   for run in ("full", "resumed"))
+    assert step == step_resumed == 2
+    assert None in jax.tree.leaves(full, is_leaf=lambda x: x is None)      # the zero-size arrays' places
+    assert jax.tree.structure(full) == jax.tree.structure(resumed)
+    for x, y in zip(jax.tree.leaves(full), jax.tree.leaves(resumed)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(full["params"]))
