@@ -153,13 +153,24 @@ def test_the_ecl_agent_never_stops_on_a_rejected_proposal():
     agent = make_ecl_agent(env, DiscriminatorConfig(), ModularConfig(**PAPER_RULES), level=4)
     act = jax.jit(agent.act)
     carry = agent.init(jax.random.PRNGKey(0))
-    _, action = act(carry, _arrival(0.9), jax.random.PRNGKey(1))
+    assert not bool(carry.discrimination.arrived)
+    accepted, action = act(carry, _arrival(0.9), jax.random.PRNGKey(1))
     assert int(action) == motion.STOP                   # confirmed at eta_4 = 0.64: STOP
+    etas = 0.5 + np.arange(14) * 0.5 / 14
+    seen = accepted.discrimination                       # what the carry records of the decision
+    assert bool(seen.arrived) and bool(seen.accepted) and not bool(seen.rejected) and int(seen.level) == 4
+    np.testing.assert_allclose(float(seen.eta), 0.5 + 4 * 0.5 / 14, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(seen.accepts), etas < 0.9)
     weak = _arrival(0.6)                                 # the goal class leads, but below eta_4 everywhere
     for step in range(4):
         carry, action = act(carry, weak, jax.random.PRNGKey(step))
         assert int(action) != motion.STOP
+        if step == 0:
+            seen = carry.discrimination
+            assert bool(seen.arrived) and bool(seen.rejected) and not bool(seen.accepted)
+            np.testing.assert_array_equal(np.asarray(seen.accepts), etas < 0.6)
     assert int(carry.rejections) == 1                    # rejected once; its cells no longer lure the agent
+    assert not bool(carry.discrimination.arrived)        # and no proposal is due on the later steps
     assert bool(carry.inner.rejected.any())
     # Accepted at a lower level on the same points; and without Recog-3D every arrival is accepted.
     low = make_ecl_agent(env, DiscriminatorConfig(), ModularConfig(**PAPER_RULES), level=0)

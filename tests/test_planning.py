@@ -715,6 +715,7 @@ def test_only_the_closer_half_of_the_frontiers_qualifies():
     assert not bool(choice.global_mode)
     np.testing.assert_array_equal(np.asarray(choice.mask), [True, True, False, False])
     np.testing.assert_array_equal(np.asarray(choice.cell)[:2], [[2, 2], [1, 1]])   # best score first
+    np.testing.assert_array_equal(np.asarray(choice.score), [2.0, 1.0, -np.inf, -np.inf])   # masked: -inf
     # A d_max fixed at 100 m lets every frontier past d_thre in: the best four of them.
     wide = select_goals(fr, jnp.asarray([5, 5]), (16, 16), 1.0, num_goals=4, d_thre=2.0, d_max=100.0)
     np.testing.assert_array_equal(np.asarray(wide.cell)[:, 0], [5, 4, 3, 2])
@@ -723,6 +724,7 @@ def test_only_the_closer_half_of_the_frontiers_qualifies():
     guides = select_goals(far, jnp.asarray([8, 8]), (16, 16), 1.0, num_goals=4, d_thre=2.0, guide_distance=3.0)
     assert bool(guides.global_mode) and np.all(np.asarray(guides.mask))
     np.testing.assert_array_equal(np.asarray(guides.cell), [[8, 11], [11, 8], [8, 5], [5, 8]])
+    assert np.all(np.asarray(guides.score) == -np.inf)        # a compass guide is no frontier: no score
 
 
 def test_guid_f_and_guid_g_switches():
@@ -736,6 +738,7 @@ def test_guid_f_and_guid_g_switches():
     no_g = select_goals(fr, agent, (16, 16), 1.0, num_goals=4, d_thre=20.0, use_guides=False)
     np.testing.assert_array_equal(np.asarray(no_g.mask), [True, True, True, False])
     np.testing.assert_array_equal(np.asarray(no_g.cell)[:3, 0], [2, 1, 0])
+    np.testing.assert_array_equal(np.asarray(no_g.score), [7.0, 6.0, 5.0, -np.inf])
     # ... and with no frontier at all, the agent's own cell in slot 0 and the rest masked.
     empty = fr.replace(valid=jnp.zeros(3, bool), score=jnp.full(3, -jnp.inf))
     stay = select_goals(empty, agent, (16, 16), 1.0, num_goals=4, use_guides=False)

@@ -36,15 +36,34 @@ from ecl_jax.sim import motion
 
 
 @struct.dataclass
+class Discrimination:
+    """The discriminator at the latest step, kept for inspection (it changes no action):
+    ``arrived`` () bool a proposal was due for Recog-3D (the local policy would STOP, or
+    without Proposal-2D goal points of M3D were within reach); ``level`` () int32 b, the
+    level its policy (or the fixed ``level``) picked, and ``eta`` () float32 its threshold
+    eta_b; ``accepts`` (N_D,) bool Recog-3D's answer at every level; ``accepted`` and
+    ``rejected`` () bool what happened to the due proposal (both False when none was due)."""
+
+    arrived: jax.Array
+    level: jax.Array
+    eta: jax.Array
+    accepts: jax.Array
+    accepted: jax.Array
+    rejected: jax.Array
+
+
+@struct.dataclass
 class ECLCarry:
     """``inner`` the explorer agent's carry (or the modular agent's without an explorer);
     ``core`` (H,) the discriminator's GRU state ((0,) without a network); ``since`` () steps
-    since its last decision; ``rejections`` () proposals rejected this episode."""
+    since its last decision; ``rejections`` () proposals rejected this episode;
+    ``discrimination`` the latest step's :class:`Discrimination`."""
 
     inner: object
     core: jax.Array
     since: jax.Array
     rejections: jax.Array
+    discrimination: Discrimination
 
 
 def make_ecl_agent(env, cfg: DiscriminatorConfig, modular, explorer=None, discriminator=None, level: int = 0,
@@ -73,9 +92,13 @@ def make_ecl_agent(env, cfg: DiscriminatorConfig, modular, explorer=None, discri
     set_local = (lambda c, l: c.replace(local=l)) if explorer is not None else (lambda c, l: l)
     core_size = discriminator[0].config.core_size if discriminator else 0
 
+    no = jnp.zeros((), bool)
+    idle = Discrimination(arrived=no, level=jnp.int32(level), eta=rec.threshold(level, cfg.num_levels, cfg.eta_low),
+                          accepts=jnp.zeros((cfg.num_levels,), bool), accepted=no, rejected=no)
+
     def init(key):
         return ECLCarry(inner=inner.init(key), core=jnp.zeros((core_size,), jnp.float32),
-                        since=jnp.zeros((), jnp.int32), rejections=jnp.zeros((), jnp.int32))
+                        since=jnp.zeros((), jnp.int32), rejections=jnp.zeros((), jnp.int32), discrimination=idle)
 
     def plan(carry: ECLCarry, obs, key):
         return carry.replace(inner=inner.plan(carry.inner, obs, key))
@@ -115,7 +138,12 @@ def make_ecl_agent(env, cfg: DiscriminatorConfig, modular, explorer=None, discri
         rejected = jnp.where(reject, rec.reject_disc(rejected, obs["pose"][:2], cfg.reject_radius, cell), rejected)
         inner_carry = set_local(inner_carry, get_local(inner_carry).replace(rejected=rejected))
         rejections = jnp.where(obs["steps"] == 0, 0, carry.rejections) + reject.astype(jnp.int32)
-        return ECLCarry(inner=inner_carry, core=core, since=since, rejections=rejections), action.astype(jnp.int32)
+        chosen = jnp.asarray(chosen, jnp.int32)
+        discrimination = Discrimination(arrived=arrived, level=chosen,
+                                        eta=rec.threshold(chosen, cfg.num_levels, cfg.eta_low), accepts=accepts,
+                                        accepted=arrived & accept, rejected=reject)
+        return (ECLCarry(inner=inner_carry, core=core, since=since, rejections=rejections,
+                         discrimination=discrimination), action.astype(jnp.int32))
 
     settings = {"greedy": greedy, "level": level if discriminator is None else "policy",
                 "explorer": explorer is not None, **{f"discriminator.{k}": v for k, v in dataclasses.asdict(cfg).items()},

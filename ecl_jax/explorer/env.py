@@ -17,7 +17,9 @@ N_E candidate goals (paper Section III-D):
   ``points`` (P, 3 + C) float32 and ``points_valid`` (P,), P points of the fused cloud (xyz
   in the episode-start frame, then class probabilities, as ECL's F_phi takes them); ``rgb``
   (H, W, 3) uint8; ``goal`` () int32;
-* ``cells`` (N_E, 2) int32: each candidate's 2-D map cell (5 cm cells).
+* ``candidates``: the N_E candidates, an :class:`~ecl_jax.planning.frontiers.ExplorerChoices`
+  in 2-D map cells (5 cm cells): ``cell`` (N_E, 2) int32, ``mask``, ``global_mode`` and each
+  frontier's ``score`` U(f) - alpha d_g.
 
 :class:`ExplorerEnv` is the semi-MDP the PPO trainer drives: one ``step`` is one decision, the
 chosen candidate becomes the goal of the modular agent's local policy (with FBE's goal
@@ -59,8 +61,9 @@ def _pooled_layers(m2: map2d_lib.Map2D, pool: int):
 
 
 def select_candidates(m2: map2d_lib.Map2D, pose: jax.Array, map_cfg, cfg: ExplorerConfig):
-    """The N_E candidates of the map ``m2`` for an agent at ``pose`` (3,): (cells (N_E, 2)
-    int32 map cells, mask (N_E,) bool, features (N_E, 6) float32, global_mode () bool)."""
+    """The N_E candidates of the map ``m2`` for an agent at ``pose`` (3,): (candidates, an
+    :class:`~ecl_jax.planning.frontiers.ExplorerChoices` whose ``cell`` (N_E, 2) int32 are map
+    cells, features (N_E, 6) float32)."""
     cell = map_cfg.cell_size * cfg.select_pool
     obstacle, explored = _pooled_layers(m2, cfg.select_pool)
     size = obstacle.shape[0]
@@ -88,7 +91,7 @@ def select_candidates(m2: map2d_lib.Map2D, pose: jax.Array, map_cfg, cfg: Explor
                           choice.mask.astype(jnp.float32)], -1)
     features = jnp.where(choice.mask[:, None], features, 0.0)
     map_cells = choice.cell * cfg.select_pool + cfg.select_pool // 2
-    return map_cells.astype(jnp.int32), choice.mask, features, choice.global_mode
+    return choice.replace(cell=map_cells.astype(jnp.int32)), features
 
 
 def _sample_points(cloud, num_points: int, key: jax.Array):
@@ -100,18 +103,18 @@ def _sample_points(cloud, num_points: int, key: jax.Array):
 
 
 def explorer_view(view: dict, map_cfg, cfg: ExplorerConfig, key: jax.Array, visual: bool = True):
-    """(obs, cells) of one environment from the agent's view (see the module docstring)."""
+    """(obs, candidates) of one environment from the agent's view (see the module docstring)."""
     m2 = view["map2d"]
-    cells, mask, features, _ = select_candidates(m2, view["pose"], map_cfg, cfg)
+    candidates, features = select_candidates(m2, view["pose"], map_cfg, cfg)
     crop = map2d_lib.egocentric_crop(m2, map_cfg, cfg.map_crop, cfg.map_scale, rotate=False)
     goal_layer = jnp.take(crop, map2d_lib.FIRST_CLASS + view["goal"].astype(jnp.int32), axis=-1)[..., None]
     crop = jnp.round(jnp.concatenate([crop, goal_layer], -1) * 255.0).astype(jnp.uint8)
     points, valid = _sample_points(view["cloud"], cfg.num_points, key)
-    obs = {"map": crop, "candidates": features, "action_mask": mask, "points": points, "points_valid": valid,
-           "goal": view["goal"].astype(jnp.int32)}
+    obs = {"map": crop, "candidates": features, "action_mask": candidates.mask, "points": points,
+           "points_valid": valid, "goal": view["goal"].astype(jnp.int32)}
     if visual:
         obs["rgb"] = view["rgb"]
-    return obs, cells
+    return obs, candidates
 
 
 def explored_area(m2: map2d_lib.Map2D, map_cfg) -> jax.Array:
@@ -161,7 +164,9 @@ class ExplorerEnv:
         self.num_actions = cfg.num_goals
 
     def _observe(self, inner: State, key: jax.Array):
-        return explorer_view(agent_view(inner), self.map_cfg, self.cfg, key, self.visual)
+        """(obs, cells (N_E, 2)) of the candidates."""
+        obs, candidates = explorer_view(agent_view(inner), self.map_cfg, self.cfg, key, self.visual)
+        return obs, candidates.cell
 
     def reset(self, rng: jax.Array) -> State:
         k_env, k_agent, k_view, k_next = jax.random.split(rng, 4)

@@ -118,11 +118,14 @@ def cluster_frontiers(free, explored, distance, cell_size: float, block: int = 1
 @struct.dataclass
 class ExplorerChoices:
     """The explorer's N_E candidate goals. ``cell`` (N_E, 2) int32; ``mask`` (N_E,) bool
-    (invalid actions to be masked, Eq. 6); ``global_mode`` () bool: compass guides."""
+    (invalid actions to be masked, Eq. 6); ``global_mode`` () bool: compass guides;
+    ``score`` (N_E,) float32 each slot's Score(f) = U(f) - alpha d_g, -inf where the slot
+    holds no frontier (masked, or a compass guide)."""
 
     cell: jax.Array
     mask: jax.Array
     global_mode: jax.Array
+    score: jax.Array
 
 
 def select_goals(frontiers: Frontiers, agent_cell: jax.Array, grid_shape, cell_size: float, num_goals: int = 4,
@@ -149,7 +152,7 @@ def select_goals(frontiers: Frontiers, agent_cell: jax.Array, grid_shape, cell_s
     ok = frontiers.valid & (frontiers.distance > d_thre) & (frontiers.distance < d_max / 2)
     if not use_frontiers:
         ok = jnp.zeros_like(ok)
-    local_cell, local_mask = _best(frontiers, ok, num_goals)
+    local_cell, local_mask, local_score = _best(frontiers, ok, num_goals)
     any_local = jnp.any(local_mask)
     if use_guides:
         reach = guide_distance / cell_size
@@ -157,21 +160,24 @@ def select_goals(frontiers: Frontiers, agent_cell: jax.Array, grid_shape, cell_s
         compass = agent_cell[None, :] + jnp.stack([jnp.sin(angles), jnp.cos(angles)], -1) * reach
         other_cell = jnp.clip(jnp.round(compass), 0, jnp.asarray([h - 1, w - 1])).astype(jnp.int32)
         other_mask = jnp.ones(num_goals, bool)
+        other_score = jnp.full(num_goals, -jnp.inf, jnp.float32)
     else:
-        any_cell, any_mask = _best(frontiers, frontiers.valid, num_goals)
+        any_cell, any_mask, any_score = _best(frontiers, frontiers.valid, num_goals)
         here = jnp.broadcast_to(jnp.asarray(agent_cell, jnp.int32), (num_goals, 2))
         none = ~jnp.any(any_mask)
         other_cell = jnp.where(none, here, any_cell)
         other_mask = jnp.where(none, jnp.arange(num_goals) == 0, any_mask)
+        other_score = jnp.where(none, -jnp.inf, any_score)
     return ExplorerChoices(cell=jnp.where(any_local, local_cell, other_cell),
                            mask=jnp.where(any_local, local_mask, other_mask),
-                           global_mode=~any_local)
+                           global_mode=~any_local,
+                           score=jnp.where(any_local, local_score, other_score).astype(jnp.float32))
 
 
 def _best(frontiers: Frontiers, ok: jax.Array, num_goals: int):
-    """The ``num_goals`` best-scored clusters among ``ok``: (cell (N_E, 2), mask (N_E,));
-    fewer clusters than ``num_goals`` leave the last slots masked."""
+    """The ``num_goals`` best-scored clusters among ``ok``: (cell (N_E, 2), mask (N_E,),
+    score (N_E,)); fewer clusters than ``num_goals`` leave the last slots masked (score -inf)."""
     pad = max(num_goals - ok.shape[0], 0)
     score = jnp.pad(jnp.where(ok, frontiers.score, -jnp.inf), (0, pad), constant_values=-jnp.inf)
     top_score, top = jax.lax.top_k(score, num_goals)
-    return frontiers.cell[jnp.minimum(top, ok.shape[0] - 1)], jnp.isfinite(top_score)
+    return frontiers.cell[jnp.minimum(top, ok.shape[0] - 1)], jnp.isfinite(top_score), top_score
