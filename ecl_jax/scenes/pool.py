@@ -117,14 +117,23 @@ def stack_models(models: Sequence[mjx.Model]) -> mjx.Model:
     for k, m in enumerate(models[1:], start=1):
         if jax.tree_util.tree_structure(m) != reference:
             raise ValueError(f"scene {k} does not share the static MJX fields of scene 0: compile every scene with the same layout")
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *models)
+    # Stacked on the host, then put on the device once: jnp.stack would compile a program per
+    # leaf shape (some fifty, seconds on a CPU).
+    device = jax.local_devices()[0]
+    return jax.tree.map(lambda *xs: jax.device_put(np.stack([np.asarray(x) for x in xs]), device), *models)
 
 
 def geometry_from_models(mj_models: Sequence[mujoco.MjModel], houses: Sequence[House], layout) -> tuple[mjx.Model, SceneGeometry]:
-    """Stacked mjx.Model and world-frame geometry from MJX forward kinematics."""
+    """Stacked mjx.Model and world-frame geometry from MuJoCo's forward kinematics (the C
+    library's ``mj_kinematics``, in float64 then rounded to float32: MJX's would trace and compile
+    a program for each geom layout, seconds per pool)."""
     mx = stack_models([_put(m) for m in mj_models])
-    device = jax.local_devices()[0]
-    data = jax.jit(jax.vmap(lambda m: mjx.kinematics(m, mjx.make_data(m, device=device))))(mx)
+    geom_xpos, geom_xmat = [], []
+    for m in mj_models:
+        d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        geom_xpos.append(d.geom_xpos.copy())
+        geom_xmat.append(d.geom_xmat.reshape(-1, 3, 3).copy())
     num_slots = mj_models[0].ngeom
     geom_class = np.zeros((len(houses), num_slots), np.int32)
     geom_instance = np.zeros((len(houses), num_slots), np.int32)
@@ -135,8 +144,8 @@ def geometry_from_models(mj_models: Sequence[mujoco.MjModel], houses: Sequence[H
         geom_instance[s, slots] = house.geom_instance
         geom_enabled[s, slots] = True
     geometry = SceneGeometry(
-        geom_xpos=data.geom_xpos.astype(jnp.float32),
-        geom_xmat=data.geom_xmat.astype(jnp.float32),
+        geom_xpos=jnp.asarray(np.stack(geom_xpos), jnp.float32),
+        geom_xmat=jnp.asarray(np.stack(geom_xmat), jnp.float32),
         geom_size=mx.geom_size.astype(jnp.float32),
         geom_rgba=mx.geom_rgba.astype(jnp.float32),
         geom_class=jnp.asarray(geom_class),

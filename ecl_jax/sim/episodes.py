@@ -88,11 +88,13 @@ def generate_episodes(navigation, num_episodes: int, seed: int, min_start_distan
     if not usable:
         raise ValueError(f"no scene has a goal at least {min_start_distance} m from a navigable start")
     bounds = np.asarray(navigation.bounds)
+    # Each scene's goals and each goal's start cells, found once (not per episode).
+    goals = {s: np.unique(candidates[s][:, 0]) for s in usable}
+    goal_cells = {(s, int(g)): candidates[s][candidates[s][:, 0] == g] for s in usable for g in goals[s]}
     for k in range(num_episodes):
         s = usable[k % len(usable)]
-        goals = np.unique(candidates[s][:, 0])
-        goal = int(rng.choice(goals))
-        cells = candidates[s][candidates[s][:, 0] == goal]
+        goal = int(rng.choice(goals[s]))
+        cells = goal_cells[s, goal]
         while True:
             _, i, j = cells[rng.integers(len(cells))]
             x, y = origin[s, 0] + (j + 0.5) * cell, origin[s, 1] + (i + 0.5) * cell
