@@ -85,11 +85,14 @@ def test_mapping_suite_prints_the_goal_pair_first(tmp_path, capsys):
 
 
 def test_agent_suite_prints_the_agent_beside_env_alone_first(tmp_path, capsys):
-    """The agent (with its check before STOP, the default), then the same agent without it,
-    the same-run reference that ``--agent-reference-option`` asks for."""
+    """The agent, then the same-run reference that ``--agent-reference-option`` asks for. Here
+    the agent's options already hold the reference's setting (no check before STOP), so that
+    the reference's program is the agent's, loaded from the compilation cache rather than
+    compiled a second time: what is tested is that the reference is timed and reported."""
     result = run_suite(tmp_path, "agent", f"--agent-batches={TOY['batch']}", f"--agent-res={TOY['res']}",
                        f"--agent-steps={TOY['steps']}", f"--agent-scenes={TOY['scenes']}",
-                       "--agent-option=verify_max_depth=2.5", "--agent-reference-option=verify_goal_pixels=0")
+                       "--agent-option=verify_max_depth=2.5", "--agent-option=verify_goal_pixels=0",
+                       "--agent-reference-option=verify_goal_pixels=0")
     (row,) = result["rows"]
     assert list(row) == ["batch", "res", "agent", "segmenter", "preset", "map_size", "agent_steps_per_s", "reference_options",
                          "reference_agent_steps_per_s", "env_mapping_steps_per_s", "env_steps_per_s",
@@ -118,11 +121,15 @@ def test_ppo_suite(tmp_path):
         assert_speeds(row, ["train_frames_per_s", "env_frames_per_s", "update_s"])
 
 
+# test_pretrain.py's toy network (the pretraining and scaling suites).
+TOY_NETWORK = {"model.stage_sizes": "(1,)", "model.num_groups": 2, "model.policy_hidden": "(16,)",
+               "model.ba_hidden": "(32,)", "model.pointnet": "(16,16)", "model.proj_hidden": 16, "model.embed_dim": 8}
+
+
 def test_pretrain_suite(tmp_path):
     # tiny_config's small house and points, test_pretrain.py's toy network.
     config = {"env.max_rooms": 3, "env.num_episodes": 32, "env.points_per_frame": 64, "ecl.rv_group_envs": 2,
-              "model.stage_sizes": "(1,)", "model.num_groups": 2, "model.policy_hidden": "(16,)",
-              "model.ba_hidden": "(32,)", "model.pointnet": "(16,16)", "model.proj_hidden": 16, "model.embed_dim": 8}
+              **TOY_NETWORK}
     result = run_suite(tmp_path, "pretrain", "--pretrain-envs=4", f"--pretrain-res={TOY['res']}", "--pretrain-width=4",
                        f"--pretrain-scenes={TOY['scenes']}", "--pretrain-rollout=12", "--pretrain-epochs=1",
                        "--pretrain-minibatches=1", "--pretrain-updates=1",
@@ -150,9 +157,13 @@ def test_scaling_suite_on_two_cpu_devices(run_on_two_cpu_devices):
     """The scaling suite on 2 host devices at the tiny pretraining config: the replicas stay
     identical. Only the 2-device row: a 1-device row (the efficiency's reference) would compile
     the whole trainer a second time, and the one-device trainer is tested elsewhere; without
-    it the row says so."""
+    it the row says so. The pretraining suite's toy network, without the voxel fusion of GC's
+    clouds (local to each device; the trainer's tests have it), is a smaller program to
+    compile than the tiny config's."""
     # Compiled with most XLA optimisations off, as the other suites here (QUICK_COMPILE_FILES).
-    stdout = run_on_two_cpu_devices(["experiments/benchmarks/benchmark_scaling.py", "--tiny", "--devices=2", "--updates=1"],
+    config = {**TOY_NETWORK, "model.width": 4, "ecl.fuse": False}
+    stdout = run_on_two_cpu_devices(["experiments/benchmarks/benchmark_scaling.py", "--tiny", "--devices=2", "--updates=1",
+                                     *(f"--config.{k}={v}" for k, v in config.items())],
                                     timeout=600, JAX_DISABLE_MOST_OPTIMIZATIONS="1")
     rows = [line for line in stdout.splitlines() if line.startswith("scaling ")]
     assert len(rows) == 1 and rows[0].startswith("scaling 2 device(s), 8 envs"), rows

@@ -5,6 +5,7 @@ Called by ``experiments/benchmark.py --suite=scaling``; also runnable alone:
 
     python experiments/benchmarks/benchmark_scaling.py --devices=1,2,4 --envs-per-device=256
     XLA_FLAGS=--xla_force_host_platform_device_count=2 python experiments/benchmarks/benchmark_scaling.py --tiny   # CPU smoke
+    ... benchmark_scaling.py --tiny --config.model.stage_sizes="(1,)"   # any config field, as benchmark_pretrain.py's
 
 Efficiency on n devices = frames/s(n) / (n * frames/s(1)). The reference is the
 one-device run of the same call.
@@ -89,10 +90,13 @@ def main(argv=None) -> int:
     parser.add_argument("--width", type=int, default=32)
     parser.add_argument("--updates", type=int, default=3)
     parser.add_argument("--tiny", action="store_true")
-    args = parser.parse_args(argv)
+    args, rest = parser.parse_known_args(argv)
+    bad = [r for r in rest if not r.startswith("--config.")]
+    if bad:
+        parser.error(f"unrecognised arguments: {' '.join(bad)}")
     print(f"devices: {jax.devices()}")
     run([int(v) for v in args.devices.split(",")], args.envs_per_device if not args.tiny else 4,
-        tuple(int(v) for v in args.res.split("x")), args.width, args.updates, args.tiny)
+        tuple(int(v) for v in args.res.split("x")), args.width, args.updates, args.tiny, overrides=rest)
     return 0
 
 
