@@ -32,7 +32,8 @@ SLOW_FILES_FIRST = (
     "test_benchmarks.py",  # 320 s
     "test_pretrain_learning.py",  # 130 s
     "test_distributed.py",  # 150 s (two processes)
-    "test_notebooks.py",  # 270 s (two notebooks)
+    "test_notebooks.py",  # 330 s (two notebooks)
+    "test_notebook_objectnav.py",  # 50 s
     "test_pretrain.py",  # 100 s
     "test_env.py",  # 90 s
     "test_explorer.py",  # 60 s
