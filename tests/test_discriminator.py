@@ -91,14 +91,14 @@ def test_zeroing_only_the_rejected_points_and_cells():
     m2 = init_map2d(map_cfg)
     rng = np.random.default_rng(0)
     cells = rng.integers(0, 256, (96, 96, map_cfg.num_channels), dtype=np.uint8)
-    m2 = m2.replace(cells=jnp.asarray(cells), stamp=jnp.ones((96, 96), jnp.uint8))
+    m2 = map2d_lib.with_channels(m2, jnp.asarray(cells)).replace(stamp=jnp.ones((96, 96), jnp.uint8))
     pool, cell = 2, map_cfg.cell_size * 2
     rejected = reject_disc(jnp.zeros((48, 48), bool), jnp.asarray([0.5, -0.3]), 0.4, cell)
     rows, cols = np.mgrid[:48, :48]
     centre_x, centre_y = (cols - 24 + 0.5) * cell, (rows - 24 + 0.5) * cell
     want = (centre_x - 0.5) ** 2 + (centre_y + 0.3) ** 2 <= 0.16
     np.testing.assert_array_equal(np.asarray(rejected), want)
-    zeroed = np.asarray(zero_semantics(m2, rejected, pool).cells)
+    zeroed = np.asarray(zero_semantics(m2, rejected, pool).channels)
     full = np.repeat(np.repeat(want, 2, 0), 2, 1)
     assert (zeroed[full][:, map2d_lib.FIRST_CLASS:] == 0).all()
     np.testing.assert_array_equal(zeroed[full][:, :map2d_lib.FIRST_CLASS], cells[full][:, :map2d_lib.FIRST_CLASS])
@@ -139,7 +139,7 @@ def _arrival(p_goal):
     i, j = map2d_lib.to_cell(np.array([0.35, 0.0]), map_cfg)
     cells[int(i) - 1:int(i) + 1, int(j):int(j) + 2, map2d_lib.FIRST_CLASS + GOAL] = 255
     cells[int(i) - 1:int(i) + 1, int(j):int(j) + 2, map2d_lib.OBSTACLE] = 255
-    m2 = m2.replace(cells=jnp.asarray(cells), stamp=jnp.ones((96, 96), jnp.uint8))
+    m2 = map2d_lib.with_channels(m2, jnp.asarray(cells)).replace(stamp=jnp.ones((96, 96), jnp.uint8))
     xyz = [(0.35 + 0.03 * a, 0.03 * b, 0.5) for a in (-1, 0, 1) for b in (-1, 0, 1)]
     cloud = _cloud(np.array(xyz, np.float32), p_goal, slots=32)
     return {"pose": jnp.zeros(3), "goal": jnp.int32(GOAL), "map2d": m2, "cloud": cloud, "steps": jnp.int32(3)}

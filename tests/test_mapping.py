@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -25,8 +27,10 @@ from ecl_jax.mapping import (
     last_frames,
     map_points,
     push_frame,
+    read_channels,
     reset_map2d,
     update_map2d,
+    with_channels,
 )
 from ecl_jax.perception import BACKGROUND, NUM_LABELS, oracle
 from ecl_jax.render.camera import Camera
@@ -186,7 +190,7 @@ def test_trajectory_and_egocentric_crop():
     assert visited[:, 1].min() == MAP.size // 2 and visited[:, 1].max() == MAP.size // 2 + 10
     # Mark one obstacle cell 1 m ahead of the agent (facing +y): it shows above the centre of a rotated crop.
     cell = _np_cells(np.array([0.5, 1.0]), MAP)
-    m = m.replace(cells=m.cells.at[cell[0], cell[1], OBSTACLE].set(255))
+    m = with_channels(m, m.channels.at[cell[0], cell[1], OBSTACLE].set(255))
     crop = np.asarray(egocentric_crop(m, MAP, size=64, scale=1, rotate=True))
     assert crop.shape == (64, 64, MAP.num_channels + 1)
     r, c = np.argwhere(crop[..., OBSTACLE] > 0)[0]
@@ -406,3 +410,46 @@ def test_observation_counts_and_novelty_against_numpy():
     again = update(cleared, jnp.asarray(poses[0]))
     np.testing.assert_array_equal(np.asarray(again.observations),
                                   _np_explored(depth, poses[0].astype(np.float64), cam, cfg))
+
+
+def test_packed_storage_gives_the_reference_maps():
+    """``packed_window`` (channels stored as 32-bit words, a wider word-aligned window) leaves
+    the same grid, trajectory, counts and novelty as the byte layout at every step of random
+    frames from every heading, near the map's edges and across a reset and the sweep; the
+    crops agree, the window read is the grid where fresh, the channels round trip; one trace
+    per layout."""
+    cam = Camera(height=12, width=16, max_depth=2.0)
+    rng = np.random.default_rng(3)
+    steps = 10
+    depth = rng.uniform(0.55, 2.0, (steps,) + cam.shape).astype(np.float32)
+    depth[:, :2] = cam.max_depth  # rows that see nothing
+    probs = rng.dirichlet(np.full(C + 1, 0.15), (steps,) + cam.shape).astype(np.float32)
+    poses = np.stack([rng.uniform(-4.5, 4.5, steps), rng.uniform(-4.5, 4.5, steps), rng.uniform(-np.pi, np.pi, steps)],
+                     -1).astype(np.float32)
+    reset = np.arange(steps) == 6
+
+    @functools.partial(jax.jit, static_argnums=1)
+    @chex.assert_max_traces(n=2)  # one per layout
+    def run(m, cfg):
+        def body(m, x):
+            d, p, pose, fresh = x
+            m = update_map2d(reset_map2d(m, fresh), d, p, pose, cam, cfg)
+            return m, (m.grid, m.visited, m.observations, m.novelty)
+        return jax.lax.scan(body, m, (depth, probs, poses, reset))
+
+    out = {}
+    for packed in (False, True):
+        cfg = MapConfig(size=100, cell_size=0.1, explored_range=2.0, count_observations=True, packed_window=packed)
+        m, per_step = run(init_map2d(cfg), cfg)
+        assert m.packed == packed and m.cells.dtype == (jnp.uint32 if packed else jnp.uint8)
+        crop = egocentric_crop(m, cfg, size=24, scale=2)
+        out[packed] = [np.asarray(x) for x in per_step] + [np.asarray(crop)]
+        window = np.asarray(read_channels(m, jnp.asarray([37, 41]), (19, 23)))  # raw: stale cells unmasked
+        fresh = np.asarray(m.stamp)[37:56, 41:64] == int(m.epoch)
+        np.testing.assert_array_equal(np.where(fresh[..., None], window, 0), out[packed][0][-1, 37:56, 41:64])
+        np.testing.assert_array_equal(np.asarray(with_channels(m, m.channels).cells), np.asarray(m.cells))
+    for ref, got in zip(out[False], out[True]):
+        np.testing.assert_array_equal(got, ref)
+    grid = out[False][0]
+    assert (grid[5, ..., OBSTACLE] > 0).sum() > 20 and (grid[5, ..., FIRST_CLASS:] > 0).sum() > 20
+    assert (grid[6] > 0).sum() < (grid[5] > 0).sum()  # the reset emptied the map

@@ -145,7 +145,7 @@ def _agent_world(patches, unexplored=(), obstacles=()):
     for patch in obstacles:
         cells[cells_of(*patch) + (map2d_lib.OBSTACLE,)] = 255
     m2 = init_map2d(cfg)
-    m2 = m2.replace(cells=jnp.asarray(cells), stamp=jnp.full(m2.stamp.shape, m2.epoch, jnp.uint8))
+    m2 = map2d_lib.with_channels(m2, jnp.asarray(cells)).replace(stamp=jnp.full(m2.stamp.shape, m2.epoch, jnp.uint8))
     env = SimpleNamespace(map_cfg=cfg, unwrapped=SimpleNamespace(config=EnvConfig()))
     return env, m2
 
@@ -181,14 +181,14 @@ def test_goal_must_lead_skips_goal_cells_another_class_holds_more_strongly():
 
     near, far = (0.5, 0.7, -0.1, 0.1), (-2.2, -2.0, -0.1, 0.1)
     env, m2 = _agent_world([near, far])
-    cells = np.asarray(m2.cells).copy()
+    cells = np.asarray(m2.channels).copy()
     held = cells[..., map2d_lib.FIRST_CLASS] > 0
     held[:, : cells.shape[1] // 2] = False            # the near patch only (x > 0)
     key = jax.random.PRNGKey(0)
     for other, lead_action in ((230, "turn"), (200, "stop")):
         cells[..., map2d_lib.FIRST_CLASS] = np.where(held, 200, cells[..., map2d_lib.FIRST_CLASS])
         cells[..., map2d_lib.FIRST_CLASS + 1] = np.where(held, other, 0)
-        world = m2.replace(cells=jnp.asarray(cells))
+        world = map2d_lib.with_channels(m2, jnp.asarray(cells))
         for lead in (False, True):
             agent = make_modular_agent(env, "fbe", _hand_map_rules(verify_goal_pixels=0, goal_must_lead=lead))
             _, action = agent.act(agent.init(key), _agent_obs(world), key)
@@ -212,12 +212,12 @@ def test_walls_bound_the_approach_to_a_goal_but_furniture_does_not():
 
     goal, wall = (0.5, 0.6, -0.1, 0.1), (0.3, 0.4, -1.5, 1.5)
     env, m2 = _agent_world([goal], obstacles=[wall])
-    cells = np.asarray(m2.cells).copy()
+    cells = np.asarray(m2.channels).copy()
     claimed = cells.copy()
     claimed[..., map2d_lib.FIRST_CLASS + 1] = np.where(cells[..., map2d_lib.OBSTACLE] > 0, 255, 0)  # a cabinet
     key = jax.random.PRNGKey(0)
     for world, bounded_action in ((cells, "go"), (claimed, "stop")):
-        obs = _agent_obs(m2.replace(cells=jnp.asarray(world)))
+        obs = _agent_obs(map2d_lib.with_channels(m2, jnp.asarray(world)))
         for bound in (False, True):
             agent = make_modular_agent(env, "fbe", _hand_map_rules(verify_goal_pixels=0, walls_bound_approach=bound))
             _, action = agent.act(agent.init(key), obs, key)

@@ -201,7 +201,7 @@ def _window_channels(m2: map2d_lib.Map2D, corner: jax.Array, win: int, pool: int
     class first, at one channel's cost). Only the window is read (not the whole map)."""
     side = win * pool
     start = (corner[0] * pool, corner[1] * pool)
-    cells = jax.lax.dynamic_slice(m2.cells, (start[0], start[1], 0), (side, side, m2.cells.shape[-1]))
+    cells = map2d_lib.read_channels(m2, start, (side, side))
     stamp = jax.lax.dynamic_slice(m2.stamp, start, (side, side))
     cells = jnp.where((stamp == m2.epoch.astype(jnp.uint8))[..., None], cells, jnp.uint8(0))
     picked = jnp.moveaxis(cells[..., channels], -1, 0)

@@ -50,7 +50,7 @@ METRICS = ("success", "spl", "coverage", "steps", "reward/slack", "reward/progre
 
 def _pooled_layers(m2: map2d_lib.Map2D, pool: int):
     """(obstacle, explored) (S / pool, S / pool) bool: the map's layers max-pooled."""
-    cells = m2.cells[..., :map2d_lib.FIRST_CLASS]
+    cells = m2.channels[..., :map2d_lib.FIRST_CLASS]
     fresh = m2.stamp == m2.epoch.astype(jnp.uint8)
     layers = jnp.where(fresh[..., None], cells, jnp.uint8(0)) > 0
     s = layers.shape[0] // pool

@@ -43,11 +43,13 @@ from ecl_jax.mapping.map2d import (
     check_map_covers,
     egocentric_crop,
     init_map2d,
+    read_channels,
     required_size,
     reset_map2d,
     to_cell,
     update_map2d,
     view_window,
+    with_channels,
 )
 from ecl_jax.mapping.neighbours import Neighbours, knn, knn_brute, knn_grid
 from ecl_jax.mapping.projection import camera_points, map_points
@@ -59,6 +61,7 @@ __all__ = [
     "as_float", "camera_points", "check_map_covers", "cloud_to_trimesh", "covering_size", "egocentric_crop",
     "export_maps", "frame_points", "fuse", "layers_image", "view_window",
     "fused_cloud", "init_map2d", "init_window", "knn", "knn_brute", "knn_grid", "last_frames", "local_cloud",
-    "map2d_image", "map_points", "map_size_for", "push_frame", "required_size", "reset_map2d", "reset_window",
-    "save_cloud_ply", "save_map2d_png", "to_cell", "update_map2d", "update_window", "wrap_for_training_with_maps",
+    "map2d_image", "map_points", "map_size_for", "push_frame", "read_channels", "required_size", "reset_map2d", "reset_window",
+    "save_cloud_ply", "save_map2d_png", "to_cell", "update_map2d", "update_window", "with_channels",
+    "wrap_for_training_with_maps",
 ]

@@ -48,6 +48,9 @@ class MapConfig:
     may fall outside the update's window and are dropped). ``count_observations`` keeps
     per-cell observation counts and the novelty sum of the explorer's reward R_n
     (:class:`~ecl_jax.mapping.map2d.Map2D` ``counts``, ``novelty``; S^2 bytes more).
+    ``packed_window`` stores the channels as 32-bit words (``Map2D.cells`` (S, S K / 4) uint32, the
+    same bytes), so that an update's window moves as words (``size`` a multiple of 4; otherwise,
+    and with ``False``, the reference byte layout (S, S, K) uint8). The maps are the same.
     """
 
     size: int = covering_size(HouseConfig().max_extent, 0.05)
@@ -60,6 +63,7 @@ class MapConfig:
     max_step: float = 1.0
     num_classes: int = NUM_OBJECT_CLASSES
     count_observations: bool = False
+    packed_window: bool = True
 
     def __post_init__(self) -> None:
         def fail(field, allowed):
@@ -67,6 +71,8 @@ class MapConfig:
 
         if not isinstance(self.count_observations, bool):
             fail("count_observations", "must be True or False")
+        if not isinstance(self.packed_window, bool):
+            fail("packed_window", "must be True or False")
 
         if not isinstance(self.size, int) or not 16 <= self.size <= 8192:
             fail("size", "must be an integer number of cells in [16, 8192]")

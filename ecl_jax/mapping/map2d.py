@@ -29,6 +29,15 @@ and stamped first) and (b) a band of rows that sweeps the map every
 until its epoch number comes round again (255 episodes take at least 255 updates).
 Memory: S^2 (K + 2) bytes, 14.1 MB for the default S = 912, K = 15.
 
+**Packed storage** (``MapConfig.packed_window``, the default where ``S`` is a multiple of 4):
+``cells`` holds the same bytes as (S, S K / 4) uint32 words (read them through ``channels``,
+``grid`` or :func:`with_channels`). Under ``vmap`` the window's per-env dynamic slice and
+update become a gather and a scatter with one element per byte; as words they move a
+quarter of the elements. The window then starts on a column that is a multiple of 4 and is
+a few columns wider (:func:`window_shape`) so that its rows are whole words; only the
+window is unpacked to bytes (a bitcast of the whole map would be a pass over all of it:
+XLA expands a bitcast between element widths into shifts). The maps are the same.
+
 **Observation counts** (``MapConfig.count_observations``, for the explorer's novelty
 reward R_n): ``m.counts`` (S, S) uint8, per cell the number of updates that explored it
 this episode (saturating at 255), and ``m.novelty`` () the paper's
@@ -77,7 +86,7 @@ def _fresh(stamp: jax.Array, epoch: jax.Array) -> jax.Array:
 class Map2D:
     """See the module docstring. Shapes for one environment (a leading batch axis under vmap)."""
 
-    cells: jax.Array  # (S, S, K) uint8, raw (stale where stamp != epoch)
+    cells: jax.Array  # (S, S, K) uint8 raw (stale where stamp != epoch), or packed: (S, S K / 4) uint32
     trail: jax.Array  # (S, S) uint8, raw
     stamp: jax.Array  # (S, S) uint8
     epoch: jax.Array  # () int32 in 1..255
@@ -88,9 +97,21 @@ class Map2D:
     novelty: jax.Array  # () float32 sum_i A_i / sqrt(n_i) over the explored cells, m^2
 
     @property
+    def packed(self) -> bool:
+        """Whether ``cells`` holds 32-bit words (see the module docstring)."""
+        return self.cells.dtype == jnp.uint32
+
+    @property
+    def channels(self) -> jax.Array:
+        """(S, S, K) uint8 raw channels (stale where stamp != epoch), whatever the storage."""
+        if not self.packed:
+            return self.cells
+        return _as_bytes(self.cells, 4 * self.cells.shape[-1] // self.stamp.shape[-1])
+
+    @property
     def grid(self) -> jax.Array:
         """(S, S, K) uint8 map channels of the current episode."""
-        return jnp.where(_fresh(self.stamp, self.epoch)[..., None], self.cells, jnp.uint8(0))
+        return jnp.where(_fresh(self.stamp, self.epoch)[..., None], self.channels, jnp.uint8(0))
 
     @property
     def visited(self) -> jax.Array:
@@ -104,11 +125,17 @@ class Map2D:
         return jnp.where(_fresh(self.stamp, self.epoch), self.counts, jnp.uint8(0))
 
 
+def packs(cfg: MapConfig) -> bool:
+    """Whether maps of ``cfg`` store their channels as words (``packed_window``, ``size % 4 == 0``)."""
+    return cfg.packed_window and cfg.size % 4 == 0
+
+
 def init_map2d(cfg: MapConfig) -> Map2D:
     """An empty map (everything unexplored, no classes, agent at the start)."""
-    s = cfg.size
+    s, k = cfg.size, cfg.num_channels
     counts = (s, s) if cfg.count_observations else (0, 0)
-    return Map2D(cells=jnp.zeros((s, s, cfg.num_channels), jnp.uint8), trail=jnp.zeros((s, s), jnp.uint8),
+    cells = jnp.zeros((s, s * k // 4), jnp.uint32) if packs(cfg) else jnp.zeros((s, s, k), jnp.uint8)
+    return Map2D(cells=cells, trail=jnp.zeros((s, s), jnp.uint8),
                  stamp=jnp.zeros((s, s), jnp.uint8), epoch=jnp.ones((), jnp.int32), sweep=jnp.zeros((), jnp.int32),
                  pose=jnp.zeros((3,), jnp.float32), steps=jnp.zeros((), jnp.int32),
                  counts=jnp.zeros(counts, jnp.uint8), novelty=jnp.zeros((), jnp.float32))
@@ -165,6 +192,79 @@ def view_window(camera: Camera, cfg: MapConfig) -> int:
     return 2 * (math.ceil(radius / cfg.cell_size) + 1) + 1
 
 
+def window_shape(camera: Camera, cfg: MapConfig, packed: "bool | None" = None) -> tuple[int, int]:
+    """(rows, columns) of the window an update reads and writes: the square :func:`view_window`
+    in the byte layout; packed (default: :func:`packs` of ``cfg``), its columns rounded up to a
+    multiple of 4 from ``view_window + 3`` (the window starts on a column that is a multiple
+    of 4 and still holds the square)."""
+    n = view_window(camera, cfg)
+    return (n, 4 * math.ceil((n + 3) / 4)) if (packs(cfg) if packed is None else packed) else (n, n)
+
+
+def _first_column(column: jax.Array, cols: int, size: int) -> jax.Array:
+    """First column of the packed window of ``cols`` columns that holds the square from ``column``:
+    ``column`` rounded down to a multiple of 4, no farther right than ``size - cols``."""
+    return jnp.minimum(column // 4 * 4, size - cols)
+
+
+def with_channels(m: Map2D, channels: jax.Array) -> Map2D:
+    """``m`` with its raw channels replaced by ``channels`` (S, S, K) uint8, in ``m``'s storage."""
+    return m.replace(cells=_as_words(channels) if m.packed else channels)
+
+
+def _as_words(cells: jax.Array) -> jax.Array:
+    """(..., R, C, K) uint8 -> (..., R, C K / 4) uint32 words of the same bytes (C K a multiple of 4)."""
+    *lead, r, c, k = cells.shape
+    return jax.lax.bitcast_convert_type(cells.reshape(*lead, r, c * k // 4, 4), jnp.uint32)
+
+
+def _as_bytes(words: jax.Array, k: int) -> jax.Array:
+    """The inverse of :func:`_as_words`: (..., R, W) uint32 -> (..., R, 4 W / k, k) uint8."""
+    *lead, r, w = words.shape
+    return jax.lax.bitcast_convert_type(words, jnp.uint8).reshape(*lead, r, 4 * w // k, k)
+
+
+def _read_cells(cells: jax.Array, start, shape: tuple[int, int], k: int) -> jax.Array:
+    """(rows, cols, K) uint8 raw channels of the window at cell ``start`` of either storage
+    (packed: ``start[1]`` and ``cols`` multiples of 4)."""
+    if cells.dtype == jnp.uint32:
+        return _as_bytes(jax.lax.dynamic_slice(cells, (start[0], start[1] * k // 4), (shape[0], shape[1] * k // 4)), k)
+    return jax.lax.dynamic_slice(cells, (start[0], start[1], 0), (*shape, k))
+
+
+def _write_cells(cells: jax.Array, win: jax.Array, start) -> jax.Array:
+    """``cells`` with the window ``win`` (rows, cols, K) uint8 written at cell ``start`` (as :func:`_read_cells`)."""
+    if cells.dtype == jnp.uint32:
+        return jax.lax.dynamic_update_slice(cells, _as_words(win), (start[0], start[1] * win.shape[-1] // 4))
+    return jax.lax.dynamic_update_slice(cells, win, (start[0], start[1], 0))
+
+
+def read_channels(m: Map2D, start, shape: tuple[int, int]) -> jax.Array:
+    """(rows, cols, K) uint8 raw channels of the window of ``shape`` at cell ``start`` (inside the
+    map) from either storage; packed, only the words of an aligned window around it are read."""
+    size = m.stamp.shape[-1]
+    k = m.channels.shape[-1] if not m.packed else 4 * m.cells.shape[-1] // size
+    wide = 4 * math.ceil((shape[1] + 3) / 4)
+    if not m.packed or wide > size:
+        return jax.lax.dynamic_slice(m.channels, (start[0], start[1], 0), (*shape, k))
+    col = _first_column(start[1], wide, size)
+    win = _read_cells(m.cells, (start[0], col), (shape[0], wide), k)
+    return jax.lax.dynamic_slice(win, (0, start[1] - col, 0), (*shape, k))
+
+
+def cells_at(m: Map2D, i: jax.Array, j: jax.Array) -> jax.Array:
+    """(..., K) uint8 raw channels of the cells ``(i, j)`` (int arrays of one shape, in the map),
+    gathered from either storage (packed: the words that hold each cell's K bytes)."""
+    if not m.packed:
+        return m.cells[i, j]
+    k = 4 * m.cells.shape[-1] // m.stamp.shape[-1]
+    first = j * k
+    nw = (k + 3) // 4 + 1  # words that can hold K bytes from any offset in a word
+    w = jnp.minimum(first[..., None] // 4 + jnp.arange(nw), m.cells.shape[-1] - 1)  # clipped ones go unread
+    b = jax.lax.bitcast_convert_type(m.cells[i[..., None], w], jnp.uint8).reshape(*i.shape, 4 * nw)
+    return jnp.take_along_axis(b, first[..., None] % 4 + jnp.arange(k), axis=-1)
+
+
 def sweep_rows(cfg: MapConfig) -> int:
     """Rows of the sweep band per update."""
     return min(cfg.size, math.ceil(cfg.size / MAX_SWEEP_PERIOD))
@@ -172,7 +272,7 @@ def sweep_rows(cfg: MapConfig) -> int:
 
 def check_map2d_fits(camera: Camera, cfg: MapConfig) -> None:
     """Raises ``ValueError`` unless the map holds at least the camera's view window."""
-    need = view_window(camera, cfg)
+    need = window_shape(camera, cfg)[1]
     if cfg.size < need:
         raise ValueError(f"MapConfig.size={cfg.size}: must be at least {need} cells to hold the view of "
                          f"max(explored_range={cfg.explored_range}, max_depth={camera.max_depth}) m "
@@ -212,9 +312,9 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
     r0 = jnp.minimum(m.sweep, s - rows)
     st = jax.lax.dynamic_slice(m.stamp, (r0, 0), (rows, s))
     ok = st == epoch
-    cells = jax.lax.dynamic_update_slice(
-        m.cells, jnp.where(ok[..., None], jax.lax.dynamic_slice(m.cells, (r0, 0, 0), (rows, s, kc)), jnp.uint8(0)),
-        (r0, 0, 0))
+    zero = jnp.zeros((), r0.dtype)
+    cells = _write_cells(m.cells, jnp.where(ok[..., None], _read_cells(m.cells, (r0, zero), (rows, s), kc),
+                                            jnp.uint8(0)), (r0, zero))
     trail = jax.lax.dynamic_update_slice(
         m.trail, jnp.where(ok, jax.lax.dynamic_slice(m.trail, (r0, 0), (rows, s)), jnp.uint8(0)), (r0, 0))
     counts = m.counts
@@ -227,36 +327,43 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
     stamp = jax.lax.dynamic_update_slice(m.stamp, jnp.where(ok, st, epoch), (r0, 0))
     sweep = jnp.where(m.sweep + rows < s, m.sweep + rows, 0)
 
-    # (a) The view window (ahead of the agent), refreshed, then written.
+    # (a) The view window (ahead of the agent), refreshed, then written. Packed storage: the
+    # window starts on a column that is a multiple of 4 and holds the square from there
+    # (window_shape); the cells it adds lie outside the view disc, so nothing is written there.
     n = view_window(camera, cfg)
+    rows, cols = window_shape(camera, cfg, m.packed)  # the map's storage decides
     offset, _ = view_disc(camera, cfg)
     centre = pose[:2] + offset * jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
-    start = jnp.clip(to_cell(centre, cfg) - n // 2, 0, s - n)
-    wst = jax.lax.dynamic_slice(stamp, (start[0], start[1]), (n, n))
+    square = jnp.clip(to_cell(centre, cfg) - n // 2, 0, s - n)  # what is written: the n x n square from here
+    start = jnp.stack([square[0], _first_column(square[1], cols, s)]) if m.packed else square
+    in_square = jnp.arange(cols) - (square[1] - start[1])
+    in_square = (in_square >= 0) & (in_square < n)
+    wst = jax.lax.dynamic_slice(stamp, (start[0], start[1]), (rows, cols))
     wok = wst == epoch
-    win = jnp.where(wok[..., None], jax.lax.dynamic_slice(cells, (start[0], start[1], 0), (n, n, kc)), jnp.uint8(0))
-    wtr = jnp.where(wok, jax.lax.dynamic_slice(trail, (start[0], start[1]), (n, n)), jnp.uint8(0))
+    win = jnp.where(wok[..., None], _read_cells(cells, start, (rows, cols), kc), jnp.uint8(0))
+    wtr = jnp.where(wok, jax.lax.dynamic_slice(trail, (start[0], start[1]), (rows, cols)), jnp.uint8(0))
 
-    explored = _explored(start, n, d, pose, camera, cfg)
+    explored = _explored(start, (rows, cols), d, pose, camera, cfg) & in_square
     win = win.at[..., EXPLORED].max(jnp.where(explored, jnp.uint8(255), jnp.uint8(0)))
     novelty = m.novelty
     if cfg.count_observations:
-        old = jnp.where(wok, jax.lax.dynamic_slice(counts, (start[0], start[1]), (n, n)), jnp.uint8(0))
+        old = jnp.where(wok, jax.lax.dynamic_slice(counts, (start[0], start[1]), (rows, cols)), jnp.uint8(0))
         new = jnp.minimum(old.astype(jnp.int32) + explored, 255).astype(jnp.uint8)
         novelty = novelty + cfg.cell_size ** 2 * jnp.sum(novelty_terms(new) - novelty_terms(old))
         counts = jax.lax.dynamic_update_slice(counts, new, (start[0], start[1]))
 
-    win = _write_pixels(win, start, d, probs, pose, camera, cfg)
+    win = _write_pixels(win, square, d, probs, pose, camera, cfg)
 
     # Trajectory: the segment from the previous pose to this one.
     prev = jnp.where(m.steps > 0, m.pose[:2], pose[:2])
     t = jnp.linspace(0.0, 1.0, cfg.trajectory_samples)[:, None]
-    tcell = to_cell(prev + t * (pose[:2] - prev), cfg) - start
+    tcell = to_cell(prev + t * (pose[:2] - prev), cfg) - square
     tok = jnp.all((tcell >= 0) & (tcell < n), axis=-1)
-    wtr = wtr.reshape(-1).at[jnp.where(tok, tcell[:, 0] * n + tcell[:, 1], n * n)].set(
-        jnp.uint8(255), mode="drop").reshape(n, n)
+    tcell = tcell + (square - start)
+    wtr = wtr.reshape(-1).at[jnp.where(tok, tcell[:, 0] * cols + tcell[:, 1], rows * cols)].set(
+        jnp.uint8(255), mode="drop").reshape(rows, cols)
 
-    cells = jax.lax.dynamic_update_slice(cells, win, (start[0], start[1], 0))
+    cells = _write_cells(cells, win, start)
     trail = jax.lax.dynamic_update_slice(trail, wtr, (start[0], start[1]))
     stamp = jax.lax.dynamic_update_slice(stamp, jnp.where(wok, wst, epoch), (start[0], start[1]))  # as the band's
     return Map2D(cells=cells, trail=trail, stamp=stamp, epoch=m.epoch, sweep=sweep, pose=pose, steps=m.steps + 1,
@@ -316,29 +423,33 @@ def _drop_covered(cell: jax.Array, obstacle: jax.Array, semantic: jax.Array, top
 
 def _write_pixels(win: jax.Array, start: jax.Array, depth: jax.Array, probs: jax.Array, pose: jax.Array,
                   camera: Camera, cfg: MapConfig) -> jax.Array:
-    """The window ``win`` (n, n, K) uint8 at cell ``start`` with one frame's pixels max-written:
-    obstacle hits and each pixel's ``semantic_topk`` classes (see the module docstring), less
-    the writes another pixel's covers (:func:`_drop_covered`)."""
-    cell, obstacle, semantic, top_k, top_q = _pixel_writes(win.shape[0], start, depth, probs, pose, camera, cfg)
+    """The window ``win`` (n, cols, K) uint8 with one frame's pixels max-written into its n x n
+    square at cell ``start`` (the whole window in the byte layout; packed, the window starts at
+    :func:`_first_column`): obstacle hits and each pixel's ``semantic_topk`` classes (see the
+    module docstring), less the writes another pixel's covers (:func:`_drop_covered`)."""
+    n, cols = win.shape[:2]
+    cell, obstacle, semantic, top_k, top_q = _pixel_writes(n, start, depth, probs, pose, camera, cfg)
     obstacle, semantic = _drop_covered(cell, obstacle, semantic, top_k, top_q)
+    if cols != n:  # square cell -> window cell
+        cell = cell // n * cols + cell % n + (start[1] - _first_column(start[1], cols, cfg.size))
     return _max_write(win, cell, obstacle, semantic, top_k, top_q)
 
 
 def _max_write(win: jax.Array, cell: jax.Array, obstacle: jax.Array, semantic: jax.Array, top_k: jax.Array,
                top_q: jax.Array) -> jax.Array:
-    """``win`` (n, n, K) with the writes of :func:`_pixel_writes` max-scattered into it."""
-    n, kc = win.shape[0], win.shape[-1]
-    base, drop = cell * kc, n * n * kc  # index ``drop`` is out of bounds: the scatter skips it
+    """``win`` (rows, cols, K) with the writes of :func:`_pixel_writes` max-scattered into it."""
+    base, drop = cell * win.shape[-1], win.size  # index ``drop`` is out of bounds: the scatter skips it
     index = jnp.concatenate([jnp.where(obstacle, base + OBSTACLE, drop).reshape(-1),
                              jnp.where(semantic, base[..., None] + FIRST_CLASS + top_k, drop).reshape(-1)])
     value = jnp.concatenate([jnp.full(obstacle.size, 255, jnp.uint8), top_q.reshape(-1)])
-    return win.reshape(-1).at[index].max(value, mode="drop").reshape(n, n, kc)
+    return win.reshape(-1).at[index].max(value, mode="drop").reshape(win.shape)
 
 
-def _explored(start: jax.Array, n: int, depth: jax.Array, pose: jax.Array, camera: Camera, cfg: MapConfig) -> jax.Array:
-    """(n, n) bool: cells of the window at ``start`` under some pixel ray within range."""
-    ii = start[0] + jnp.arange(n)[:, None]
-    jj = start[1] + jnp.arange(n)[None, :]
+def _explored(start: jax.Array, shape: tuple[int, int], depth: jax.Array, pose: jax.Array, camera: Camera,
+              cfg: MapConfig) -> jax.Array:
+    """``shape`` = (rows, cols) bool: cells of the window at ``start`` under some pixel ray within range."""
+    ii = start[0] + jnp.arange(shape[0])[:, None]
+    jj = start[1] + jnp.arange(shape[1])[None, :]
     centre = cell_center(jnp.stack(jnp.broadcast_arrays(ii, jj), -1), cfg)
     dx, dy = centre[..., 0] - pose[0], centre[..., 1] - pose[1]
     c, sn = jnp.cos(pose[2]), jnp.sin(pose[2])
@@ -382,7 +493,7 @@ def egocentric_crop(m: Map2D, cfg: MapConfig, size: int, scale: int = 1, rotate:
     ok = jnp.all((cell >= 0) & (cell < cfg.size), axis=-1)
     i, j = jnp.clip(cell[..., 0], 0, cfg.size - 1), jnp.clip(cell[..., 1], 0, cfg.size - 1)
     ok = ok & _fresh(m.stamp[i, j], m.epoch)
-    layers = jnp.concatenate([m.cells[i, j], m.trail[i, j][..., None]], axis=-1)
+    layers = jnp.concatenate([cells_at(m, i, j), m.trail[i, j][..., None]], axis=-1)
     layers = jnp.where(ok[..., None], layers, jnp.uint8(0))
     if scale > 1:
         layers = layers.reshape(size, scale, size, scale, -1).max(axis=(1, 3))
