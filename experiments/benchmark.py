@@ -292,7 +292,8 @@ def _agent_flags(p: argparse.ArgumentParser) -> None:
                    metavar="KEY=VALUE", help="also time the agent with this setting changed, in the same run "
                    "(e.g. verify_goal_pixels=0: without the check before STOP); repeatable")
     g.add_argument("--agent-variant", action="append", default=[], metavar="NAME:KEY=VALUE[,KEY=VALUE]",
-                   help="also time the agent with these settings under NAME, in the same run; repeatable")
+                   help="also time the agent with these settings under NAME, in the same run; keys map.FIELD "
+                   "set MapConfig fields (e.g. map.packed_window=False, the byte-layout M2D); repeatable")
     g.add_argument("--agent-preset", default="easy", help="house preset (HouseConfig.preset): easy or hard")
 
 
@@ -315,10 +316,9 @@ def agent_suite(args) -> list[dict]:
 
 def parse_agent_variant(text: str) -> tuple[str, dict]:
     """``NAME:KEY=VALUE[,KEY=VALUE]`` -> (NAME, {KEY: VALUE}) (values as --agent-option's)."""
-    name, _, rest = text.partition(":")
-    if not name:
-        raise ValueError(f"--agent-variant={text!r}: needs NAME:KEY=VALUE[,KEY=VALUE]")
-    return name, dict(parse_agent_option(item) for item in filter(None, rest.split(",")))
+    import bench_common  # experiments/benchmarks/
+
+    return bench_common.parse_variant(text)
 
 
 def _scatter_flags(p: argparse.ArgumentParser) -> None:

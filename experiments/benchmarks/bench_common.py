@@ -20,6 +20,17 @@ import jax
 NUM_EPISODES = 2048  # episodes drawn for every benchmark pool (seed 0)
 
 
+def parse_variant(text: str, flag: str = "--agent-variant") -> tuple[str, dict]:
+    """``NAME:KEY=VALUE[,KEY=VALUE]`` -> (NAME, {KEY: VALUE}) (values as eval_objectnav.py's
+    ``--agent-option``); ``flag`` names the option in the error."""
+    from eval_objectnav import parse_option  # experiments/; imported only when a variant is given
+
+    name, _, rest = text.partition(":")
+    if not name:
+        raise ValueError(f"{flag}={text!r}: needs NAME:KEY=VALUE[,KEY=VALUE]")
+    return name, dict(parse_option(item) for item in filter(None, rest.split(",")))
+
+
 def time_call(fn, *args, min_time: float = 1.0, min_reps: int = 3, max_reps: int = 100) -> float:
     """Median seconds per call of ``fn(*args)`` after one warm-up call (compile excluded)."""
     jax.block_until_ready(fn(*args))

@@ -13,6 +13,7 @@ agent without its check before STOP), timed right after it on the same states.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 import jax
@@ -53,7 +54,8 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
     geodesic solve. ``options``: the agent's settings (``get_agent`` keywords). ``min_time``:
     seconds of timed calls per figure (at least 3 calls). ``segmenter_checkpoint``: the
     detector of ``segmenter="learned"``. ``variants``: name -> settings of more agents timed after
-    it the same way (row key ``variant_<name>_steps_per_s``). ``preset``: the houses
+    it the same way (row key ``variant_<name>_steps_per_s``); settings ``map.FIELD`` change the
+    agent's MapConfig instead (its own mapped env, e.g. ``map.packed_window=False``). ``preset``: the houses
     (``HouseConfig.preset``), with the map size eval_objectnav.py gives them."""
     from brax.envs.wrappers.training import VmapWrapper
 
@@ -104,9 +106,16 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
                       f"(compile {ref_t.compile_s:.1f} s)", flush=True)
             variant_rows = {}
             for name, settings in (variants or {}).items():
-                other = get_agent(agent_name, mapped, **{**options, **settings})
-                var_t = bench_common.time_steps(rollout(mapped, other), (map_state, jax.vmap(other.init)(keys)),
+                fields = {k[4:]: v for k, v in settings.items() if k.startswith("map.")}
+                env_v, state_v = mapped, map_state
+                if fields:
+                    env_v = MappingWrapper(base, mapped.segmenter, dataclasses.replace(map_cfg, **fields))
+                    state_v = jax.jit(VmapWrapper(env_v).reset)(keys)
+                other = get_agent(agent_name, env_v, **{**options, **{k: v for k, v in settings.items()
+                                                                      if not k.startswith("map.")}})
+                var_t = bench_common.time_steps(rollout(env_v, other), (state_v, jax.vmap(other.init)(keys)),
                                                 jax.random.PRNGKey(1), steps=n, min_time=min_time)
+                del state_v
                 variant_rows[f"variant_{name}_steps_per_s"] = var_t.steps_per_s
                 variant_rows[f"variant_{name}_options"] = format_options(settings)
                 print(f"# {label} variant {name} ({format_options(settings)}): {var_t.steps_per_s:,.0f} steps/s "

@@ -14,6 +14,9 @@ fresh-episode auto-reset, as ``--suite=env``):
   and ``overhead`` = (mapped step time) / (env step time) - 1 (the goal: <= 0.5);
 * ``map_updates_per_s``: segmenter + M2D + M3D updates alone, on fixed observations,
   with ``segment_per_s``, ``map2d_per_s``, ``map3d_per_s`` for the pieces;
+* ``variant_<name>_mapped_steps_per_s``, ``variant_<name>_overhead``, ``variant_<name>_map2d_per_s``:
+  env + mapping and M2D alone again with MapConfig fields changed (``--map-variant``, e.g.
+  ``bytes:packed_window=False``, the reference byte layout), in the same run;
 * ``knn_grid_per_s`` / ``knn_brute_per_s``: 8-neighbour queries of whole fused
   clouds (Q = 512 h slots, every point) per second, on up to ``knn_batch`` of the
   final clouds, and whether the two agree (``knn_grid_equals_brute``).
@@ -32,11 +35,15 @@ import bench_common  # sibling module (experiments/benchmarks/ is on sys.path)
 
 def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str = "train", map_size=None,
         segmenter: str = "noisy", neighbours_every_step: bool = False, knn: bool = True, brute: bool = True,
-        window: int = 16, repeats: int = 3, knn_batch: int = 128, min_time: float = 0.0) -> list[dict]:
+        window: int = 16, repeats: int = 3, knn_batch: int = 128, min_time: float = 0.0,
+        variants: "dict[str, dict] | None" = None) -> list[dict]:
     """The rows of the module docstring. The goal's pair (env alone, then env + mapping) is
     timed and printed first at each batch and resolution, each line as soon as it is measured
     (with its compile seconds), before the pieces compile. ``repeats``: timed calls at least
-    per figure, ``min_time``: seconds of them at least."""
+    per figure, ``min_time``: seconds of them at least. ``variants``: name -> MapConfig fields
+    timed again (env + mapping, M2D alone) after the default maps."""
+    import dataclasses
+
     from brax.envs.wrappers.training import VmapWrapper
 
     from ecl_jax.mapping import cloud as cloud_lib
@@ -120,6 +127,24 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str =
             row["map2d_per_s"] = timed("map2d", bench_common.map2d_updates(obs_b, env.camera, map_cfg, steps),
                                        maps["map2d"], probs, thread=True).steps_per_s
             del maps
+            for name, fields in (variants or {}).items():
+                cfg_v = dataclasses.replace(map_cfg, **fields)
+                mapped_v = VmapWrapper(MappingWrapper(AutoResetWrapper(env), seg, cfg_v, cloud_cfg))
+                var_t = timed(f"mapped_{name}", bench_common.make_rollout(mapped_v.step, batch, steps, donate=True),
+                              jax.jit(mapped_v.reset)(keys), jax.random.PRNGKey(1), thread=True)
+                row[f"variant_{name}_mapped_steps_per_s"] = var_t.steps_per_s
+                row[f"variant_{name}_overhead"] = var_t.seconds / env_s - 1.0
+                m2_v = var_t.state.info["map2d"]
+                del var_t
+                row[f"variant_{name}_map2d_per_s"] = timed(
+                    f"map2d_{name}", bench_common.map2d_updates(obs_b, env.camera, cfg_v, steps), m2_v, probs,
+                    thread=True).steps_per_s
+                del m2_v
+                print(f"{label} variant {name} ({fields}): env + mapping "
+                      f"{row[f'variant_{name}_mapped_steps_per_s']:,.0f} steps/s (mapping adds "
+                      f"{100 * row[f'variant_{name}_overhead']:.0f}%), M2D alone "
+                      f"{row[f'variant_{name}_map2d_per_s']:,.0f} updates/s against {row['map2d_per_s']:,.0f}",
+                      flush=True)
 
             def vm_map3d(w3, probs, key):
                 def body(w3, key):
@@ -172,6 +197,9 @@ def add_flags(p: argparse.ArgumentParser) -> None:
                    help="CloudConfig.neighbours_every_step: 8-neighbour search at every fused step")
     g.add_argument("--no-knn", action="store_true", help="skip timing the neighbour queries")
     g.add_argument("--no-brute", action="store_true", help="skip the brute-force neighbour reference")
+    g.add_argument("--map-variant", dest="map_variant", action="append", default=[], metavar="NAME:FIELD=VALUE[,...]",
+                   help="also time env + mapping and M2D alone with these MapConfig fields, in the same run "
+                   "(e.g. bytes:packed_window=False, the reference byte layout); repeatable")
 
 
 def run_from_args(args: argparse.Namespace) -> list[dict]:
@@ -180,7 +208,8 @@ def run_from_args(args: argparse.Namespace) -> list[dict]:
                [tuple(int(v) for v in r.lower().split("x")) for r in args.map_res.split(",")],
                args.map_steps, args.map_scenes, map_size=args.map_size, segmenter=args.segmenter,
                neighbours_every_step=args.neighbours_every_step, knn=not args.no_knn, brute=not args.no_brute,
-               min_time=args.min_time)
+               min_time=args.min_time,
+               variants=dict(bench_common.parse_variant(v, "--map-variant") for v in args.map_variant))
 
 
 def main(argv=None) -> int:

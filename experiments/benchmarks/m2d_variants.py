@@ -96,7 +96,7 @@ def main(argv=None) -> int:
     h, w = (int(v) for v in args.res.lower().split("x"))
     batch, steps = args.batch, args.steps
     env = bench_common.make_env(args.scenes, (h, w))
-    cfg = MapConfig()
+    cfg = MapConfig(packed_window=False)  # the variants write into the byte layout's square window
     seg = make_segmenter("noisy")
     env_batched = wrap_for_training(env)
     state = jax.jit(env_batched.reset)(bench_common.batch_keys(batch))

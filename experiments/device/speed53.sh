@@ -1,5 +1,11 @@
 #!/usr/bin/env bash
-# Mapping and planning speed (issue 53) on the GPU machine, in one device call of about 8 minutes:
+# Mapping and planning speed (issue 53) on the GPU machine, one device call per PARTS (default: all
+# but maps, about 8 minutes; PARTS=maps about 4 minutes):
+#   0. maps: experiments/benchmark.py --suite=mapping at RES, BATCH: env alone, env + maps with M2D's
+#      channels stored as words (MapConfig.packed_window, the default) and M2D alone, then the same
+#      with the byte layout (variant bytes: packed_window=False, the reference) and packed again
+#      (A-B-A in one process), then --suite=agent's FBE with packed maps against the byte layout
+#      (variant bytes: map.packed_window=False) in the same process;
 #   1. agent_easy: experiments/benchmark.py --suite=agent at RES=128x128, BATCH=1024 on easy houses:
 #      the env alone, env + both maps, FBE with today's planner, and the variants reference (the first
 #      planner: checks every 16 sweeps, no compact solves, a solve every step) and kept4 / kept8
@@ -14,9 +20,12 @@
 # Every step's JSON and log land in $OUT/speed53.tar.gz (re-packed after each step); the table goes
 # to stdout and $OUT/speed53.md.
 # Usage, from the project root on that machine:  bash experiments/device/speed53.sh
+#   PARTS=maps bash experiments/device/speed53.sh          # the M2D storage rows alone
 # Toy size on a CPU (a few minutes):
 #   JAX_PLATFORMS=cpu NO_WHEELS=1 RES=16x16 BATCH=2 STEPS=2 SCENES=1 EPISODES=2 EVAL_BATCH=2 MAX_STEPS=8 \
 #     OUT=/tmp/speed53 bash experiments/device/speed53.sh
+#   JAX_PLATFORMS=cpu NO_WHEELS=1 RES=16x16 BATCH=2 STEPS=2 SCENES=1 PARTS=maps OUT=/tmp/speed53 \
+#     bash experiments/device/speed53.sh
 set -uo pipefail
 out=${OUT:-speed53_out}
 work=/tmp/speed53
@@ -28,13 +37,24 @@ BATCH=${BATCH:-1024}
 STEPS=${STEPS:-16}
 SCENES=${SCENES:-25}
 REFERENCE="reference:plan_check_every=16,compact_planning=False,replan_every=1"
+export PARTS=${PARTS:-agent_easy actions profile agent_hard}
 agent_suite() {  # NAME TIMEOUT PRESET
   step "$1" "$2" $PY experiments/benchmark.py --suite=agent --agent-res="$RES" --agent-batches="$BATCH" \
     --agent-steps="$STEPS" --agent-scenes="$SCENES" --agent-preset="$3" --agent-variant="$REFERENCE" \
     --agent-variant=kept4:replan_every=4 --agent-variant=kept8:replan_every=8 --json="$work/$1.json"
 }
+has() { [[ " $PARTS " == *" $1 "* ]]; }
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$work/gpu.log" 2>&1 || true
-agent_suite agent_easy "${EASY_TIMEOUT:-200}" easy
+if has maps; then
+  step maps "${MAPS_TIMEOUT:-170}" $PY experiments/benchmark.py --suite=mapping --map-res="$RES" --map-batches="$BATCH" \
+    --map-steps="$STEPS" --map-scenes="${MAP_SCENES:-5}" --no-knn --map-variant=bytes:packed_window=False \
+    --map-variant=packed:packed_window=True --json="$work/maps.json"
+  step maps_agent "${MAPS_AGENT_TIMEOUT:-150}" $PY experiments/benchmark.py --suite=agent --agent-res="$RES" \
+    --agent-batches="$BATCH" --agent-steps="$STEPS" --agent-scenes="$SCENES" \
+    --agent-variant=bytes:map.packed_window=False --json="$work/maps_agent.json"
+fi
+has agent_easy && agent_suite agent_easy "${EASY_TIMEOUT:-200}" easy
+if has actions; then
 episodes=$work/val_episodes.npz
 cp docs/results/baselines/val_episodes.npz "$episodes"
 $PY experiments/analysis/regenerate_episodes.py --file="$episodes" --split=val --seed=0 --min-start-distance=1.0 \
@@ -43,17 +63,37 @@ step actions "${ACTIONS_TIMEOUT:-170}" $PY experiments/analysis/compare_actions.
   --episodes="${EPISODES:-500}" --episode-file="$episodes" --res="$RES" --batch="${EVAL_BATCH:-500}" \
   ${MAX_STEPS:+--max-steps=$MAX_STEPS} --variant="$REFERENCE" --variant=today --variant=kept4:replan_every=4 \
   --out="$work/actions"
-step profile "${PROFILE_TIMEOUT:-120}" $PY experiments/benchmarks/profile_mapping.py --batch="$BATCH" --res="$RES" \
+fi
+has profile && step profile "${PROFILE_TIMEOUT:-120}" $PY experiments/benchmarks/profile_mapping.py --batch="$BATCH" --res="$RES" \
   --steps="${PROFILE_STEPS:-8}" --scenes="${PROFILE_SCENES:-5}" --programs=env,mapped,fbe --agent-option=replan_every=4 \
   --top=12 --out="$work/hlo"
-agent_suite agent_hard "${HARD_TIMEOUT:-150}" hard
+has agent_hard && agent_suite agent_hard "${HARD_TIMEOUT:-150}" hard
 $PY - "$work" <<'EOF' | tee "$work/speed53.md"
 import json, os, sys
 work = sys.argv[1]
+path = os.path.join(work, "maps.json")
+if os.path.exists(path):
+    print("| M2D storage | env + maps steps/s (mapping adds) | M2D alone updates/s |\n|---|---|---|")
+    for r in json.load(open(path))["rows"]:
+        print(f"| env alone, {r['batch']}, {r['res']} | {r['env_steps_per_s']:,.0f} | |")
+        print(f"| words (packed_window, default) | {r['mapped_steps_per_s']:,.0f} ({100 * r['overhead']:.0f}%) | "
+              f"{r['map2d_per_s']:,.0f} |")
+        for name in ("bytes", "packed"):
+            if f"variant_{name}_mapped_steps_per_s" in r:
+                print(f"| {name} (variant) | {r[f'variant_{name}_mapped_steps_per_s']:,.0f} "
+                      f"({100 * r[f'variant_{name}_overhead']:.0f}%) | {r[f'variant_{name}_map2d_per_s']:,.0f} |")
+path = os.path.join(work, "maps_agent.json")
+if os.path.exists(path):
+    for r in json.load(open(path))["rows"]:
+        print(f"\nFBE, {r['batch']}, {r['res']}: words {r['agent_steps_per_s']:,.0f} steps/s, bytes "
+              f"{r.get('variant_bytes_steps_per_s', float('nan')):,.0f}; env + maps {r['env_mapping_steps_per_s']:,.0f}, "
+              f"env alone {r['env_steps_per_s']:,.0f}\n")
 print("| houses | batch, res | env alone | env + maps (mapping adds) | FBE today | FBE reference | FBE kept4 | FBE kept8 | one full solve |")
 print("|---|---|---|---|---|---|---|---|---|")
 for name in ("agent_easy", "agent_hard"):
     path = os.path.join(work, f"{name}.json")
+    if f" {name} " not in f" {os.environ.get('PARTS', '')} ":
+        continue
     if not os.path.exists(path):
         print(f"| {name[6:]} | not measured (see {name}.log) |||||||")
         continue
