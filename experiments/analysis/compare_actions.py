@@ -6,7 +6,8 @@
     # another tree's actions (e.g. the commit before, run with its ecl_jax on PYTHONPATH): --against=ITS/today.npz
 
 Each ``--variant NAME[:KEY=VALUE,...]`` plays the episodes with the agent's settings changed by its
-options (none: the defaults) and writes ``OUT/NAME.npz``: ``actions`` (N, T) int8, -1 after the
+options (none: the defaults; ``map.FIELD=VALUE`` changes the agent's MapConfig instead, e.g.
+``map.packed_window=False``, M2D's byte layout) and writes ``OUT/NAME.npz``: ``actions`` (N, T) int8, -1 after the
 episode ended, and the episodes' ``steps``, ``success``, ``spl``. Every variant after the first is
 compared with the first (and each with ``--against``): how many episodes play the same actions
 step for step, and for the others the first step that differs. The episodes, keys and batches
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import dataclasses
 import json
 import os
 import sys
@@ -120,8 +122,10 @@ def main(argv=None) -> int:
     plays, report = {}, {}
     against = dict(np.load(args.against)) if args.against else None
     for name, options in args.variant:
-        agent = get_agent(args.agent, env, **options)
-        plays[name] = play_episodes(env, agent, indices, jax.random.PRNGKey(args.seed), min(args.batch, indices.size))
+        fields = {k[4:]: v for k, v in options.items() if k.startswith("map.")}
+        env_v = MappingWrapper(env.env, env.segmenter, dataclasses.replace(map_config, **fields)) if fields else env
+        agent = get_agent(args.agent, env_v, **{k: v for k, v in options.items() if not k.startswith("map.")})
+        plays[name] = play_episodes(env_v, agent, indices, jax.random.PRNGKey(args.seed), min(args.batch, indices.size))
         np.savez(os.path.join(args.out, f"{name}.npz"), **plays[name])
         print(f"{name} ({options}): SR {100 * plays[name]['success'].mean():.1f}, SPL {100 * plays[name]['spl'].mean():.1f}, "
               f"{int(plays[name]['steps'].sum())} agent steps", flush=True)

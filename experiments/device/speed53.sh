@@ -5,7 +5,8 @@
 #      channels stored as words (MapConfig.packed_window, the default) and M2D alone, then the same
 #      with the byte layout (variant bytes: packed_window=False, the reference) and packed again
 #      (A-B-A in one process), then --suite=agent's FBE with packed maps against the byte layout
-#      (variant bytes: map.packed_window=False) in the same process;
+#      (variant bytes: map.packed_window=False) in the same process, and compare_actions.py on the 500
+#      easy val episodes: FBE on words against FBE on bytes, step for step;
 #   1. agent_easy: experiments/benchmark.py --suite=agent at RES=128x128, BATCH=1024 on easy houses:
 #      the env alone, env + both maps, FBE with today's planner, and the variants reference (the first
 #      planner: checks every 16 sweeps, no compact solves, a solve every step) and kept4 / kept8
@@ -44,6 +45,13 @@ agent_suite() {  # NAME TIMEOUT PRESET
     --agent-variant=kept4:replan_every=4 --agent-variant=kept8:replan_every=8 --json="$work/$1.json"
 }
 has() { [[ " $PARTS " == *" $1 "* ]]; }
+episodes=$work/val_episodes.npz
+val_episodes() {  # the 500 easy val episodes, their fingerprint renewed (once per call)
+  [ -f "$episodes" ] && return
+  cp docs/results/baselines/val_episodes.npz "$episodes"
+  $PY experiments/analysis/regenerate_episodes.py --file="$episodes" --split=val --seed=0 --min-start-distance=1.0 \
+    2>&1 | grep -v -e 'Failed to import' -e 'scene/s]' | tee "$work/episodes.log"
+}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$work/gpu.log" 2>&1 || true
 if has maps; then
   step maps "${MAPS_TIMEOUT:-170}" $PY experiments/benchmark.py --suite=mapping --map-res="$RES" --map-batches="$BATCH" \
@@ -52,13 +60,15 @@ if has maps; then
   step maps_agent "${MAPS_AGENT_TIMEOUT:-150}" $PY experiments/benchmark.py --suite=agent --agent-res="$RES" \
     --agent-batches="$BATCH" --agent-steps="$STEPS" --agent-scenes="$SCENES" \
     --agent-variant=bytes:map.packed_window=False --json="$work/maps_agent.json"
+  val_episodes
+  step maps_actions "${MAPS_ACTIONS_TIMEOUT:-150}" $PY experiments/analysis/compare_actions.py --agent=fbe \
+    --segmenter=noisy --episodes="${EPISODES:-500}" --episode-file="$episodes" \
+    --res="$RES" --batch="${EVAL_BATCH:-500}" ${MAX_STEPS:+--max-steps=$MAX_STEPS} --variant=bytes:map.packed_window=False \
+    --variant=words --out="$work/maps_actions"
 fi
 has agent_easy && agent_suite agent_easy "${EASY_TIMEOUT:-200}" easy
 if has actions; then
-episodes=$work/val_episodes.npz
-cp docs/results/baselines/val_episodes.npz "$episodes"
-$PY experiments/analysis/regenerate_episodes.py --file="$episodes" --split=val --seed=0 --min-start-distance=1.0 \
-  2>&1 | grep -v -e 'Failed to import' -e 'scene/s]' | tee "$work/episodes.log"
+val_episodes
 step actions "${ACTIONS_TIMEOUT:-170}" $PY experiments/analysis/compare_actions.py --agent=fbe --segmenter=noisy \
   --episodes="${EPISODES:-500}" --episode-file="$episodes" --res="$RES" --batch="${EVAL_BATCH:-500}" \
   ${MAX_STEPS:+--max-steps=$MAX_STEPS} --variant="$REFERENCE" --variant=today --variant=kept4:replan_every=4 \
@@ -103,14 +113,15 @@ for name in ("agent_easy", "agent_hard"):
               f"{v('env_mapping_steps_per_s')} ({100 * r['mapping_overhead']:.0f}%) | {v('agent_steps_per_s')} | "
               f"{v('variant_reference_steps_per_s')} | {v('variant_kept4_steps_per_s')} | {v('variant_kept8_steps_per_s')} | "
               f"{r['geodesic_ms_per_batch_call']:.1f} ms |")
-path = os.path.join(work, "actions", "compare.json")
-if os.path.exists(path):
+for path in (os.path.join(work, "maps_actions", "compare.json"), os.path.join(work, "actions", "compare.json")):
+    if not os.path.exists(path):
+        continue
     print("\nActions against the reference (500 easy val episodes unless told):")
     for pair, res in json.load(open(path))["report"].items():
         print(f"- {pair}: {res['same']} of {res['episodes']} episodes the same step for step, "
               f"{res['steps_differing']} of {res['steps_compared']} steps differ")
 EOF
-grep -h -e '^reference (' -e '^today (' -e '^kept4 (' "$work/actions.log" 2>/dev/null
+grep -h -e '^reference (' -e '^today (' -e '^kept4 (' -e '^bytes (' -e '^words (' "$work/actions.log" "$work/maps_actions.log" 2>/dev/null
 grep -h -A12 -e '^# .* by part' "$work/profile.log" 2>/dev/null | grep '^#'
 pack
 ls -la "$out"
