@@ -329,7 +329,8 @@ def update_map2d(m: Map2D, depth: jax.Array, probs: jax.Array, pose: jax.Array, 
 
     # (a) The view window (ahead of the agent), refreshed, then written. Packed storage: the
     # window starts on a column that is a multiple of 4 and holds the square from there
-    # (window_shape); the cells it adds lie outside the view disc, so nothing is written there.
+    # (window_shape); only the square is written (explored, pixels, trajectory), as in the byte
+    # layout, and the added columns are only refreshed (stale cells zeroed), which reads the same.
     n = view_window(camera, cfg)
     rows, cols = window_shape(camera, cfg, m.packed)  # the map's storage decides
     offset, _ = view_disc(camera, cfg)

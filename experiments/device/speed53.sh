@@ -47,7 +47,8 @@ agent_suite() {  # NAME TIMEOUT PRESET
 has() { [[ " $PARTS " == *" $1 "* ]]; }
 episodes=$work/val_episodes.npz
 val_episodes() {  # the 500 easy val episodes, their fingerprint renewed (once per call)
-  [ -f "$episodes" ] && return
+  [ -n "${episodes_ready:-}" ] && return
+  episodes_ready=1
   cp docs/results/baselines/val_episodes.npz "$episodes"
   $PY experiments/analysis/regenerate_episodes.py --file="$episodes" --split=val --seed=0 --min-start-distance=1.0 \
     2>&1 | grep -v -e 'Failed to import' -e 'scene/s]' | tee "$work/episodes.log"
@@ -81,8 +82,9 @@ has agent_hard && agent_suite agent_hard "${HARD_TIMEOUT:-150}" hard
 $PY - "$work" <<'EOF' | tee "$work/speed53.md"
 import json, os, sys
 work = sys.argv[1]
+parts = os.environ["PARTS"].split()
 path = os.path.join(work, "maps.json")
-if os.path.exists(path):
+if "maps" in parts and os.path.exists(path):
     print("| M2D storage | env + maps steps/s (mapping adds) | M2D alone updates/s |\n|---|---|---|")
     for r in json.load(open(path))["rows"]:
         print(f"| env alone, {r['batch']}, {r['res']} | {r['env_steps_per_s']:,.0f} | |")
@@ -93,16 +95,17 @@ if os.path.exists(path):
                 print(f"| {name} (variant) | {r[f'variant_{name}_mapped_steps_per_s']:,.0f} "
                       f"({100 * r[f'variant_{name}_overhead']:.0f}%) | {r[f'variant_{name}_map2d_per_s']:,.0f} |")
 path = os.path.join(work, "maps_agent.json")
-if os.path.exists(path):
+if "maps" in parts and os.path.exists(path):
     for r in json.load(open(path))["rows"]:
         print(f"\nFBE, {r['batch']}, {r['res']}: words {r['agent_steps_per_s']:,.0f} steps/s, bytes "
               f"{r.get('variant_bytes_steps_per_s', float('nan')):,.0f}; env + maps {r['env_mapping_steps_per_s']:,.0f}, "
               f"env alone {r['env_steps_per_s']:,.0f}\n")
-print("| houses | batch, res | env alone | env + maps (mapping adds) | FBE today | FBE reference | FBE kept4 | FBE kept8 | one full solve |")
-print("|---|---|---|---|---|---|---|---|---|")
+if "agent_easy" in parts or "agent_hard" in parts:
+    print("| houses | batch, res | env alone | env + maps (mapping adds) | FBE today | FBE reference | FBE kept4 | FBE kept8 | one full solve |")
+    print("|---|---|---|---|---|---|---|---|---|")
 for name in ("agent_easy", "agent_hard"):
     path = os.path.join(work, f"{name}.json")
-    if f" {name} " not in f" {os.environ.get('PARTS', '')} ":
+    if name not in parts:
         continue
     if not os.path.exists(path):
         print(f"| {name[6:]} | not measured (see {name}.log) |||||||")
@@ -113,15 +116,17 @@ for name in ("agent_easy", "agent_hard"):
               f"{v('env_mapping_steps_per_s')} ({100 * r['mapping_overhead']:.0f}%) | {v('agent_steps_per_s')} | "
               f"{v('variant_reference_steps_per_s')} | {v('variant_kept4_steps_per_s')} | {v('variant_kept8_steps_per_s')} | "
               f"{r['geodesic_ms_per_batch_call']:.1f} ms |")
-for path in (os.path.join(work, "maps_actions", "compare.json"), os.path.join(work, "actions", "compare.json")):
-    if not os.path.exists(path):
+for part in ("maps", "actions"):
+    path = os.path.join(work, "maps_actions" if part == "maps" else "actions", "compare.json")
+    if part not in parts or not os.path.exists(path):
         continue
     print("\nActions against the reference (500 easy val episodes unless told):")
     for pair, res in json.load(open(path))["report"].items():
         print(f"- {pair}: {res['same']} of {res['episodes']} episodes the same step for step, "
               f"{res['steps_differing']} of {res['steps_compared']} steps differ")
 EOF
-grep -h -e '^reference (' -e '^today (' -e '^kept4 (' -e '^bytes (' -e '^words (' "$work/actions.log" "$work/maps_actions.log" 2>/dev/null
-grep -h -A12 -e '^# .* by part' "$work/profile.log" 2>/dev/null | grep '^#'
+has actions && grep -h -e '^reference (' -e '^today (' -e '^kept4 (' "$work/actions.log" 2>/dev/null
+has maps && grep -h -e '^bytes (' -e '^words (' "$work/maps_actions.log" 2>/dev/null
+has profile && grep -h -A12 -e '^# .* by part' "$work/profile.log" 2>/dev/null | grep '^#'
 pack
 ls -la "$out"
