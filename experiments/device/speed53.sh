@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Mapping and planning speed (issue 53) on the GPU machine, one device call per PARTS (default: all
-# but maps, about 8 minutes; PARTS=maps about 4 minutes):
+# but maps, about 8 minutes; PARTS=maps at most 8 minutes, its three steps' limits):
 #   0. maps: experiments/benchmark.py --suite=mapping at RES, BATCH: env alone, env + maps with M2D's
 #      channels stored as words (MapConfig.packed_window, the default) and M2D alone, then the same
 #      with the byte layout (variant bytes: packed_window=False, the reference) and packed again
@@ -25,8 +25,8 @@
 # Toy size on a CPU (a few minutes):
 #   JAX_PLATFORMS=cpu NO_WHEELS=1 RES=16x16 BATCH=2 STEPS=2 SCENES=1 EPISODES=2 EVAL_BATCH=2 MAX_STEPS=8 \
 #     OUT=/tmp/speed53 bash experiments/device/speed53.sh
-#   JAX_PLATFORMS=cpu NO_WHEELS=1 RES=16x16 BATCH=2 STEPS=2 SCENES=1 PARTS=maps OUT=/tmp/speed53 \
-#     bash experiments/device/speed53.sh
+#   JAX_PLATFORMS=cpu NO_WHEELS=1 RES=16x16 BATCH=2 STEPS=2 SCENES=1 MAP_SCENES=1 EPISODES=2 EVAL_BATCH=2 \
+#     MAX_STEPS=8 PARTS=maps OUT=/tmp/speed53 bash experiments/device/speed53.sh
 set -uo pipefail
 out=${OUT:-speed53_out}
 work=/tmp/speed53
