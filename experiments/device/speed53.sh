@@ -1,5 +1,12 @@
 #!/usr/bin/env bash
-# Mapping and planning speed (issue 53) on the GPU machine, in one device call of about 8 minutes:
+# Mapping and planning speed (issue 53) on the GPU machine, one device call per PARTS (default: all
+# but maps, about 8 minutes; PARTS=maps at most 8 minutes, its three steps' limits):
+#   0. maps: experiments/benchmark.py --suite=mapping at RES, BATCH: env alone, env + maps with M2D's
+#      channels stored as words (MapConfig.packed_window, the default) and M2D alone, then the same
+#      with the byte layout (variant bytes: packed_window=False, the reference) and packed again
+#      (A-B-A in one process), then --suite=agent's FBE with packed maps against the byte layout
+#      (variant bytes: map.packed_window=False) in the same process, and compare_actions.py on the 500
+#      easy val episodes: FBE on words against FBE on bytes, step for step;
 #   1. agent_easy: experiments/benchmark.py --suite=agent at RES=128x128, BATCH=1024 on easy houses:
 #      the env alone, env + both maps, FBE with today's planner, and the variants reference (the first
 #      planner: checks every 16 sweeps, no compact solves, a solve every step) and kept4 / kept8
@@ -14,9 +21,12 @@
 # Every step's JSON and log land in $OUT/speed53.tar.gz (re-packed after each step); the table goes
 # to stdout and $OUT/speed53.md.
 # Usage, from the project root on that machine:  bash experiments/device/speed53.sh
+#   PARTS=maps bash experiments/device/speed53.sh          # the M2D storage rows alone
 # Toy size on a CPU (a few minutes):
 #   JAX_PLATFORMS=cpu NO_WHEELS=1 RES=16x16 BATCH=2 STEPS=2 SCENES=1 EPISODES=2 EVAL_BATCH=2 MAX_STEPS=8 \
 #     OUT=/tmp/speed53 bash experiments/device/speed53.sh
+#   JAX_PLATFORMS=cpu NO_WHEELS=1 RES=16x16 BATCH=2 STEPS=2 SCENES=1 MAP_SCENES=1 EPISODES=2 EVAL_BATCH=2 \
+#     MAX_STEPS=8 PARTS=maps OUT=/tmp/speed53 bash experiments/device/speed53.sh
 set -uo pipefail
 out=${OUT:-speed53_out}
 work=/tmp/speed53
@@ -28,32 +38,75 @@ BATCH=${BATCH:-1024}
 STEPS=${STEPS:-16}
 SCENES=${SCENES:-25}
 REFERENCE="reference:plan_check_every=16,compact_planning=False,replan_every=1"
+export PARTS=${PARTS:-agent_easy actions profile agent_hard}
 agent_suite() {  # NAME TIMEOUT PRESET
   step "$1" "$2" $PY experiments/benchmark.py --suite=agent --agent-res="$RES" --agent-batches="$BATCH" \
     --agent-steps="$STEPS" --agent-scenes="$SCENES" --agent-preset="$3" --agent-variant="$REFERENCE" \
     --agent-variant=kept4:replan_every=4 --agent-variant=kept8:replan_every=8 --json="$work/$1.json"
 }
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$work/gpu.log" 2>&1 || true
-agent_suite agent_easy "${EASY_TIMEOUT:-200}" easy
+has() { [[ " $PARTS " == *" $1 "* ]]; }
 episodes=$work/val_episodes.npz
-cp docs/results/baselines/val_episodes.npz "$episodes"
-$PY experiments/analysis/regenerate_episodes.py --file="$episodes" --split=val --seed=0 --min-start-distance=1.0 \
-  2>&1 | grep -v -e 'Failed to import' -e 'scene/s]' | tee "$work/episodes.log"
+val_episodes() {  # the 500 easy val episodes, their fingerprint renewed (once per call)
+  [ -n "${episodes_ready:-}" ] && return
+  episodes_ready=1
+  cp docs/results/baselines/val_episodes.npz "$episodes"
+  $PY experiments/analysis/regenerate_episodes.py --file="$episodes" --split=val --seed=0 --min-start-distance=1.0 \
+    2>&1 | grep -v -e 'Failed to import' -e 'scene/s]' | tee "$work/episodes.log"
+}
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$work/gpu.log" 2>&1 || true
+if has maps; then
+  step maps "${MAPS_TIMEOUT:-170}" $PY experiments/benchmark.py --suite=mapping --map-res="$RES" --map-batches="$BATCH" \
+    --map-steps="$STEPS" --map-scenes="${MAP_SCENES:-5}" --no-knn --map-variant=bytes:packed_window=False \
+    --map-variant=packed:packed_window=True --json="$work/maps.json"
+  step maps_agent "${MAPS_AGENT_TIMEOUT:-150}" $PY experiments/benchmark.py --suite=agent --agent-res="$RES" \
+    --agent-batches="$BATCH" --agent-steps="$STEPS" --agent-scenes="$SCENES" \
+    --agent-variant=bytes:map.packed_window=False --json="$work/maps_agent.json"
+  val_episodes
+  step maps_actions "${MAPS_ACTIONS_TIMEOUT:-150}" $PY experiments/analysis/compare_actions.py --agent=fbe \
+    --segmenter=noisy --episodes="${EPISODES:-500}" --episode-file="$episodes" \
+    --res="$RES" --batch="${EVAL_BATCH:-500}" ${MAX_STEPS:+--max-steps=$MAX_STEPS} --variant=bytes:map.packed_window=False \
+    --variant=words --out="$work/maps_actions"
+fi
+has agent_easy && agent_suite agent_easy "${EASY_TIMEOUT:-200}" easy
+if has actions; then
+val_episodes
 step actions "${ACTIONS_TIMEOUT:-170}" $PY experiments/analysis/compare_actions.py --agent=fbe --segmenter=noisy \
   --episodes="${EPISODES:-500}" --episode-file="$episodes" --res="$RES" --batch="${EVAL_BATCH:-500}" \
   ${MAX_STEPS:+--max-steps=$MAX_STEPS} --variant="$REFERENCE" --variant=today --variant=kept4:replan_every=4 \
   --out="$work/actions"
-step profile "${PROFILE_TIMEOUT:-120}" $PY experiments/benchmarks/profile_mapping.py --batch="$BATCH" --res="$RES" \
+fi
+has profile && step profile "${PROFILE_TIMEOUT:-120}" $PY experiments/benchmarks/profile_mapping.py --batch="$BATCH" --res="$RES" \
   --steps="${PROFILE_STEPS:-8}" --scenes="${PROFILE_SCENES:-5}" --programs=env,mapped,fbe --agent-option=replan_every=4 \
   --top=12 --out="$work/hlo"
-agent_suite agent_hard "${HARD_TIMEOUT:-150}" hard
+has agent_hard && agent_suite agent_hard "${HARD_TIMEOUT:-150}" hard
 $PY - "$work" <<'EOF' | tee "$work/speed53.md"
 import json, os, sys
 work = sys.argv[1]
-print("| houses | batch, res | env alone | env + maps (mapping adds) | FBE today | FBE reference | FBE kept4 | FBE kept8 | one full solve |")
-print("|---|---|---|---|---|---|---|---|---|")
+parts = os.environ["PARTS"].split()
+path = os.path.join(work, "maps.json")
+if "maps" in parts and os.path.exists(path):
+    print("| M2D storage | env + maps steps/s (mapping adds) | M2D alone updates/s |\n|---|---|---|")
+    for r in json.load(open(path))["rows"]:
+        print(f"| env alone, {r['batch']}, {r['res']} | {r['env_steps_per_s']:,.0f} | |")
+        print(f"| words (packed_window, default) | {r['mapped_steps_per_s']:,.0f} ({100 * r['overhead']:.0f}%) | "
+              f"{r['map2d_per_s']:,.0f} |")
+        for name in ("bytes", "packed"):
+            if f"variant_{name}_mapped_steps_per_s" in r:
+                print(f"| {name} (variant) | {r[f'variant_{name}_mapped_steps_per_s']:,.0f} "
+                      f"({100 * r[f'variant_{name}_overhead']:.0f}%) | {r[f'variant_{name}_map2d_per_s']:,.0f} |")
+path = os.path.join(work, "maps_agent.json")
+if "maps" in parts and os.path.exists(path):
+    for r in json.load(open(path))["rows"]:
+        print(f"\nFBE, {r['batch']}, {r['res']}: words {r['agent_steps_per_s']:,.0f} steps/s, bytes "
+              f"{r.get('variant_bytes_steps_per_s', float('nan')):,.0f}; env + maps {r['env_mapping_steps_per_s']:,.0f}, "
+              f"env alone {r['env_steps_per_s']:,.0f}\n")
+if "agent_easy" in parts or "agent_hard" in parts:
+    print("| houses | batch, res | env alone | env + maps (mapping adds) | FBE today | FBE reference | FBE kept4 | FBE kept8 | one full solve |")
+    print("|---|---|---|---|---|---|---|---|---|")
 for name in ("agent_easy", "agent_hard"):
     path = os.path.join(work, f"{name}.json")
+    if name not in parts:
+        continue
     if not os.path.exists(path):
         print(f"| {name[6:]} | not measured (see {name}.log) |||||||")
         continue
@@ -63,14 +116,17 @@ for name in ("agent_easy", "agent_hard"):
               f"{v('env_mapping_steps_per_s')} ({100 * r['mapping_overhead']:.0f}%) | {v('agent_steps_per_s')} | "
               f"{v('variant_reference_steps_per_s')} | {v('variant_kept4_steps_per_s')} | {v('variant_kept8_steps_per_s')} | "
               f"{r['geodesic_ms_per_batch_call']:.1f} ms |")
-path = os.path.join(work, "actions", "compare.json")
-if os.path.exists(path):
+for part in ("maps", "actions"):
+    path = os.path.join(work, "maps_actions" if part == "maps" else "actions", "compare.json")
+    if part not in parts or not os.path.exists(path):
+        continue
     print("\nActions against the reference (500 easy val episodes unless told):")
     for pair, res in json.load(open(path))["report"].items():
         print(f"- {pair}: {res['same']} of {res['episodes']} episodes the same step for step, "
               f"{res['steps_differing']} of {res['steps_compared']} steps differ")
 EOF
-grep -h -e '^reference (' -e '^today (' -e '^kept4 (' "$work/actions.log" 2>/dev/null
-grep -h -A12 -e '^# .* by part' "$work/profile.log" 2>/dev/null | grep '^#'
+has actions && grep -h -e '^reference (' -e '^today (' -e '^kept4 (' "$work/actions.log" 2>/dev/null
+has maps && grep -h -e '^bytes (' -e '^words (' "$work/maps_actions.log" 2>/dev/null
+has profile && grep -h -A12 -e '^# .* by part' "$work/profile.log" 2>/dev/null | grep '^#'
 pack
 ls -la "$out"
