@@ -52,7 +52,7 @@ def zero_semantics(m2: map2d_lib.Map2D, rejected: jax.Array, pool: int = 1) -> m
     """``m2`` with the object-class channels of the ``rejected`` (S / pool, S / pool) cells
     set to 0 (the obstacle and explored channels kept)."""
     full = jnp.repeat(jnp.repeat(rejected, pool, axis=0), pool, axis=1)
-    classes = jnp.arange(m2.channels.shape[-1]) >= map2d_lib.FIRST_CLASS
+    classes = jnp.arange(m2.num_channels) >= map2d_lib.FIRST_CLASS
     return map2d_lib.with_channels(m2, jnp.where(full[..., None] & classes, jnp.uint8(0), m2.channels))
 
 

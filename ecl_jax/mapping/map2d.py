@@ -102,11 +102,14 @@ class Map2D:
         return self.cells.dtype == jnp.uint32
 
     @property
+    def num_channels(self) -> int:
+        """K, the channels per cell, whatever the storage."""
+        return 4 * self.cells.shape[-1] // self.stamp.shape[-1] if self.packed else self.cells.shape[-1]
+
+    @property
     def channels(self) -> jax.Array:
         """(S, S, K) uint8 raw channels (stale where stamp != epoch), whatever the storage."""
-        if not self.packed:
-            return self.cells
-        return _as_bytes(self.cells, 4 * self.cells.shape[-1] // self.stamp.shape[-1])
+        return _as_bytes(self.cells, self.num_channels) if self.packed else self.cells
 
     @property
     def grid(self) -> jax.Array:
@@ -198,7 +201,12 @@ def window_shape(camera: Camera, cfg: MapConfig, packed: "bool | None" = None) -
     multiple of 4 from ``view_window + 3`` (the window starts on a column that is a multiple
     of 4 and still holds the square)."""
     n = view_window(camera, cfg)
-    return (n, 4 * math.ceil((n + 3) / 4)) if (packs(cfg) if packed is None else packed) else (n, n)
+    return (n, _aligned_columns(n)) if (packs(cfg) if packed is None else packed) else (n, n)
+
+
+def _aligned_columns(n: int) -> int:
+    """Columns of a window that starts on a multiple of 4 and holds ``n`` columns from any start."""
+    return 4 * math.ceil((n + 3) / 4)
 
 
 def _first_column(column: jax.Array, cols: int, size: int) -> jax.Array:
@@ -242,9 +250,8 @@ def _write_cells(cells: jax.Array, win: jax.Array, start) -> jax.Array:
 def read_channels(m: Map2D, start, shape: tuple[int, int]) -> jax.Array:
     """(rows, cols, K) uint8 raw channels of the window of ``shape`` at cell ``start`` (inside the
     map) from either storage; packed, only the words of an aligned window around it are read."""
-    size = m.stamp.shape[-1]
-    k = m.channels.shape[-1] if not m.packed else 4 * m.cells.shape[-1] // size
-    wide = 4 * math.ceil((shape[1] + 3) / 4)
+    size, k = m.stamp.shape[-1], m.num_channels
+    wide = _aligned_columns(shape[1])
     if not m.packed or wide > size:
         return jax.lax.dynamic_slice(m.channels, (start[0], start[1], 0), (*shape, k))
     col = _first_column(start[1], wide, size)
@@ -257,7 +264,7 @@ def cells_at(m: Map2D, i: jax.Array, j: jax.Array) -> jax.Array:
     gathered from either storage (packed: the words that hold each cell's K bytes)."""
     if not m.packed:
         return m.cells[i, j]
-    k = 4 * m.cells.shape[-1] // m.stamp.shape[-1]
+    k = m.num_channels
     first = j * k
     nw = (k + 3) // 4 + 1  # words that can hold K bytes from any offset in a word
     w = jnp.minimum(first[..., None] // 4 + jnp.arange(nw), m.cells.shape[-1] - 1)  # clipped ones go unread
