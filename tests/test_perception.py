@@ -190,3 +190,24 @@ def test_bad_segmenter_input_raises():
         NoisySegmenterConfig(similar=(("chair", "sofa", 1.0),))
     with pytest.raises(ValueError, match="depth.shape"):
         oracle({"semantic": np.zeros((4, 4), np.int32), "depth": np.zeros((4, 5), np.float32)})
+
+
+def test_segmenter_stats_summary_is_hand_computed_accuracy_and_recall():
+    """segmenter_stats.py's JSON: overall pixel accuracy from the confusion matrix, each label's
+    recall in the depth bin holding 1, 2 and 4 m, None where a bin holds none of a label."""
+    import segmenter_stats
+
+    labels = len(OBJECT_CATEGORIES) + 1
+    bins = np.asarray([0.5, 1.5, 2.5, 3.5, 4.5, 5.01])
+    by_bin = np.zeros((5, labels, labels), np.int64)
+    by_bin[0, 0, 0], by_bin[0, 0, 1] = 3, 1              # chair at 1 m: 3 of 4 right
+    by_bin[1, 0, 0], by_bin[1, -1, -1] = 2, 6            # chair at 2 m: 2 of 2; background 6 of 6
+    by_bin[3, 1, 0], by_bin[3, 1, 1] = 1, 1              # couch at 4 m: 1 of 2
+    stats = {"confusion": by_bin.sum(0), "confusion_by_bin": by_bin, "bins": bins,
+             "pixel_accuracy": np.zeros(5)}
+    out = segmenter_stats.summary(stats, {"segmenter": "test"})
+    assert out["pixel_accuracy"] == pytest.approx(12 / 14)
+    chair, couch = OBJECT_CATEGORIES[0], OBJECT_CATEGORIES[1]
+    assert out["recall"]["1 m"][chair] == pytest.approx(0.75) and out["recall"]["2 m"][chair] == 1.0
+    assert out["recall"]["4 m"][couch] == 0.5 and out["recall"]["1 m"][couch] is None
+    assert out["recall"]["2 m"]["background"] == 1.0 and out["bins_m"] == list(bins)

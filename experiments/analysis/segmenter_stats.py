@@ -17,7 +17,6 @@ pixel accuracy and per-label recall at 1, 2 and 4 m.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 
@@ -25,16 +24,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ecl_jax import cli
+
 
 def render_frames(num_houses: int, frames: int, height: int, width: int, seed: int = 0, preset: str = "easy"):
     """Frames from random navigable poses of generated houses of ``preset``: a dict of (N, ...)
     arrays, ``semantic`` (N, H, W), ``depth`` (N, H, W) and the privileged entries of the env's
     observation (``instance``, ``ray_yaw``, ``world_pose``, ``scene``; ``ObjectNavEnv``)."""
-    from ecl_jax.render import Camera, make_renderer
+    from ecl_jax.render import Camera, RenderConfig, make_renderer
     from ecl_jax.scenes.config import HouseConfig
     from ecl_jax.scenes.generator import generate_house
     from ecl_jax.scenes.pool import make_pool
-    from ecl_jax.render.raycast import RenderConfig
 
     cfg = HouseConfig.preset(preset)
     camera = Camera(height=height, width=width)
@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     from ecl_jax.perception import (NoisySegmenterConfig, PersistentSegmenterConfig, format_stats, make_segmenter,
                                     measure, merge_stats)
 
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = cli.parser(__doc__)
     parser.add_argument("--segmenter", default="noisy", help="oracle, noisy, persistent or learned")
     parser.add_argument("--checkpoint", default=None, help="the learned segmenter's fine-tuning run (or its detector/)")
     parser.add_argument("--json", default=None, help="also write accuracy and recall at 1, 2 and 4 m here")
@@ -79,6 +79,10 @@ def main(argv=None) -> int:
     parser.add_argument("--res", default="64x64")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if (args.checkpoint is None) == (args.segmenter == "learned"):
+        parser.error("--checkpoint goes with --segmenter=learned, and only with it")
+    if args.segmenter == "learned":
+        args.repeats = 1  # deterministic: one pass
     h, w = (int(v) for v in args.res.lower().split("x"))
     cfg = None
     if args.segmenter in ("noisy", "persistent"):
@@ -88,7 +92,7 @@ def main(argv=None) -> int:
     if args.segmenter == "persistent":  # its draws ignore the key: one detector seed per repeat
         stats = merge_stats([measure(make_segmenter("persistent", PersistentSegmenterConfig(noise=cfg, seed=r)), frames,
                                      key) for r in range(args.repeats)])
-    elif args.segmenter == "learned":  # deterministic: one pass
+    elif args.segmenter == "learned":
         stats = measure(make_segmenter("learned", checkpoint=args.checkpoint), frames, key)
     else:
         stats = measure(make_segmenter(args.segmenter, cfg), frames, key, repeats=args.repeats)
@@ -115,4 +119,4 @@ def summary(stats: dict, args: dict) -> dict:
             "bins_m": [float(v) for v in np.asarray(stats["bins"])], "recall": recall}
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.run(main))
