@@ -28,11 +28,16 @@ DEADLINE=${DEADLINE:-560}
 RES=${RES:-128x128}
 start=$(date +%s)
 left() { echo $(( DEADLINE - ($(date +%s) - start) )); }
-bg() {  # bg NAME COMMAND...: in the background, its log in $work/NAME.log, cut at the deadline
-  local name=$1; shift
+bg() {  # bg GROUP NAME COMMAND...: in the background, its pid added to the array GROUP, its log in
+  # $work/NAME.log, cut at the deadline
+  local -n group=$1
+  local name=$2; shift 2
   echo "=== $name started ($(( $(date +%s) - start )) s)"
   timeout "$(left)" "$@" > "$work/$name.log" 2>&1 &
+  group+=($!)
 }
+join() { local -n group=$1; [ ${#group[@]} -gt 0 ] && wait "${group[@]}"; group=(); }  # join GROUP
+frames=() tunes=() stats=() evals=()
 summary() {  # the last lines of each named log
   for name in "$@"; do echo "=== $name"; grep -v -e 'Failed to import' -e 'it/s]' -e 'batch/s]' "$work/$name.log" | tail -"${TAIL:-4}"; done
 }
@@ -52,7 +57,7 @@ step scenes 120 bash -c "scenes hard_train --preset=hard --split=train --num=${H
   scenes hard_val --preset=hard --split=val --num=${VAL_SCENES:-20} --workers=8 & scenes easy_val --split=val & wait"
 hard_eval() {  # hard_eval AGENT SEGMENTER [FLAGS...]: the saved hard val episodes
   local agent=$1 seg=$2; shift 2
-  bg "hard_${agent}_$seg" $PY experiments/eval_objectnav.py --agent="$agent" --segmenter="$seg" "$@" \
+  bg evals "hard_${agent}_$seg" $PY experiments/eval_objectnav.py --agent="$agent" --segmenter="$seg" "$@" \
     --scenes="$work/hard_val" --episodes="${EPISODES_HARD:-2000}" --episode-file=docs/results/hard/val_episodes_2000.npz \
     --res="$RES" --batch="${BATCH:-1000}" --max-steps="${MAX_STEPS:-500}" --no-video --plots=0 --out="$work/runs/hard_${agent}_$seg"
 }
@@ -64,18 +69,17 @@ for split in $SPLITS; do
   if [ "$split" = easy ]; then where=(--split=train); else where=(--scenes="$work/hard_train" --config.env.texture_cell=0.5); fi
   [ -f "$work/frames/$split.npz" ] && continue
   # shellcheck disable=SC2086
-  bg "frames_$split" $PY experiments/collect_frames.py --policy="e2cl:$policy" "${where[@]}" --seed=0 \
+  bg frames "frames_$split" $PY experiments/collect_frames.py --policy="e2cl:$policy" "${where[@]}" --seed=0 \
     ${FRAMES_ARGS:---envs=256 --steps=400 --stride=4} --out="$work/frames/$split.npz"
 done
-wait_for() { while pgrep -f "$1" > /dev/null; do sleep 2; done; }
-wait_for collect_frames.py; TAIL=2 summary $(for s in $SPLITS; do echo "frames_$s"; done); pack
+join frames; TAIL=2 summary $(for s in $SPLITS; do echo "frames_$s"; done); pack
 for split in $SPLITS; do
   [ -d "$work/ft/$split/detector" ] && continue
   # shellcheck disable=SC2086
-  bg "finetune_$split" $PY experiments/finetune_recognition.py --backbone="ecl:$policy" --frames="$work/frames/$split.npz" \
+  bg tunes "finetune_$split" $PY experiments/finetune_recognition.py --backbone="ecl:$policy" --frames="$work/frames/$split.npz" \
     --out="$work/ft/$split" --overwrite --config.seed=0 --config.run.progress_bar=False ${FT_ARGS:-}
 done
-wait_for finetune_recognition.py; TAIL=3 summary $(for s in $SPLITS; do echo "finetune_$s"; done); pack
+join tunes; TAIL=3 summary $(for s in $SPLITS; do echo "finetune_$s"; done); pack
 for split in $SPLITS; do  # one file each: the call returns files of at most 16 MiB
   [ -d "$work/ft/$split/detector" ] && tar -czf "$out/detector_$split.tar.gz" -C "$work/ft" "$split/detector" "$split/metrics.json"
 done
@@ -87,23 +91,23 @@ for split in $SPLITS; do
   for seg in learned persistent; do
     ckpt=(); [ "$seg" = learned ] && ckpt=(--checkpoint="$work/ft/$split")
     # shellcheck disable=SC2086
-    bg "stats_${split}_$seg" $PY experiments/analysis/segmenter_stats.py --segmenter="$seg" "${ckpt[@]}" --preset="$preset" \
+    bg stats "stats_${split}_$seg" $PY experiments/analysis/segmenter_stats.py --segmenter="$seg" "${ckpt[@]}" --preset="$preset" \
       ${STATS_ARGS:---houses=4 --frames=128 --res=128x128} --json="$work/stats_${split}_$seg.json"
   done
 done
 if [[ " $SPLITS " == *" hard "* ]] && [ -d "$work/ft/hard/detector" ]; then
   for agent in ${AGENTS:-fbe_paper fbe}; do hard_eval "$agent" learned --segmenter-checkpoint="$work/ft/hard"; done
 fi
-wait_for segmenter_stats.py; TAIL=30 summary $(for s in $SPLITS; do echo "stats_${s}_learned stats_${s}_persistent"; done); pack
-wait_for eval_objectnav.py
+join stats; TAIL=30 summary $(for s in $SPLITS; do echo "stats_${s}_learned stats_${s}_persistent"; done); pack
+join evals
 if [[ " $SPLITS " == *" easy "* ]] && [ -d "$work/ft/easy/detector" ]; then
   for agent in ${AGENTS:-fbe_paper fbe}; do
-    bg "easy_${agent}_learned" $PY experiments/eval_objectnav.py --agent="$agent" --segmenter=learned \
+    bg evals "easy_${agent}_learned" $PY experiments/eval_objectnav.py --agent="$agent" --segmenter=learned \
       --segmenter-checkpoint="$work/ft/easy" --scenes="$work/easy_val" --episodes="${EPISODES_EASY:-500}" \
       --episode-file=docs/results/baselines/val_episodes.npz --res="$RES" --batch="${EPISODES_EASY:-500}" \
       --max-steps="${MAX_STEPS:-500}" --no-video --plots=0 --out="$work/runs/easy_${agent}_learned"
   done
-  wait_for eval_objectnav.py
+  join evals
 fi
 summary $(cd "$work/runs" && ls)
 for split in hard easy; do  # each split's runs share their episodes
