@@ -12,7 +12,7 @@ every u = 20 steps; paper Section III-D and ecl_jax.explorer).
 --config.<field>=<value> overrides any field (ecl_jax.explorer.train.default_config: ppo.*, run.*,
 env.*, explorer.*, network.*, rules); the config is checked before any work. A run resumes from
 its latest checkpoint once its config matches the checkpoint's, bitwise as the trainer does; a
-finished run says so, and raising --config.ppo.num_updates continues it. Curves (metrics.jsonl,
+finished run says so, and raising --config.ppo.num_updates continues it. Curves (metrics.jsonl, curves.png,
 tb/): episode/success (SR), episode/spl, episode/coverage (m^2 explored), episode/reward/* and
 env frames/s. Evaluate with eval_objectnav.py --agent=explorer --agent-option=checkpoint=WORKDIR.
 """
@@ -23,6 +23,7 @@ import json
 import sys
 
 from ecl_jax import cli
+from plot_training import write_curves
 
 # The CPU smoke preset: a few small scenes, tiny frames and network.
 TINY = {"ppo.num_envs": 4, "ppo.rollout_length": 2, "ppo.num_updates": 2, "ppo.num_minibatches": 2,
@@ -60,6 +61,7 @@ def main(argv=None) -> int:
     validate(cfg, jax.device_count())          # a bad value fails here, before any work
     cli.work_dir(args.workdir)
     result = train(cfg, args.workdir, stop_at_update=args.stop_at_update)
+    write_curves(args.workdir)
     print(json.dumps({k: v for k, v in result.metrics.items() if k.startswith(("episode/", "reward/", "loss/"))},
                      indent=1, sort_keys=True))
     return 0

@@ -15,7 +15,8 @@ then uses both.
 run.*, env.*, network.*, rules, discriminator.*, explorer_run); the config is checked before any
 work. A run resumes from its latest checkpoint once its config matches the checkpoint's, bitwise as
 the trainer does; raising --config.ppo.num_updates continues a finished run. Curves: episode/success
-(SR), episode/spl, episode/accepts, episode/rejects_true, episode/rejects_false, env frames/s.
+(SR), episode/spl, episode/accepts, episode/rejects_true, episode/rejects_false, env frames/s
+(metrics.jsonl, tb/, curves.png).
 Evaluate with eval_objectnav.py --agent=ecl --agent-option=checkpoint=WORKDIR.
 """
 
@@ -25,6 +26,7 @@ import json
 import sys
 
 from ecl_jax import cli
+from plot_training import write_curves
 from train_explorer import TINY as EXPLORER_TINY
 
 # The CPU smoke preset: the explorer's tiny run, a short walk and few points.
@@ -62,6 +64,7 @@ def main(argv=None) -> int:
     validate(cfg, jax.device_count())          # a bad value fails here, before any work
     cli.work_dir(args.workdir)
     result = train(cfg, args.workdir, stop_at_update=args.stop_at_update)
+    write_curves(args.workdir)
     print(json.dumps({k: v for k, v in result.metrics.items() if k.startswith(("episode/", "reward/", "loss/"))},
                      indent=1, sort_keys=True))
     return 0

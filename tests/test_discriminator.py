@@ -338,6 +338,7 @@ def test_train_objectnav_resumes_exactly(tmp_path, monkeypatch):
     flags = ["--preset=tiny", "--config.ppo.num_envs=2", "--config.ppo.num_minibatches=1",
              "--config.ppo.num_epochs=1"]
     assert train_objectnav.main([f"--workdir={tmp_path / 'full'}", *flags]) == 0
+    assert (tmp_path / "full" / "curves.png").stat().st_size > 10_000       # the launcher's curves
     # The run stopped after update 1: its checkpoint of update 1 alone (the trainer's own stop,
     # --stop-at-update, is tests/test_rl_loop.py's), resumed to 2.
     shutil.copytree(tmp_path / "full" / "checkpoints" / "1", tmp_path / "resumed" / "checkpoints" / "1")

@@ -67,6 +67,7 @@ def test_bad_flags_values_and_files_give_one_line_and_status_2(tmp_path, capsys)
     import import_mesh
     import make_scenes
     import plot_pretrain
+    import plot_training
     import pretrain_ecl
     import probe_encoder
     import render
@@ -89,6 +90,8 @@ def test_bad_flags_values_and_files_give_one_line_and_status_2(tmp_path, capsys)
         (pretrain_ecl, [f"--workdir={out}", "--preset=tiny", "--config.env.height=1"], "env.height=1: must be >= 3"),
         (probe_encoder, ["--encoders=e2cl"], "--encoders item 'e2cl': must be NAME=PATH"),
         (plot_pretrain, [str(missing)], "no e2cl/ or random_walk/ run"),
+        (plot_training, [str(missing)], "no metrics.jsonl (not a training run's workdir)"),
+        (plot_training, [f"a={missing}", f"--out={out}/c.png"], "no metrics.jsonl"),
         (export_maps, [f"--out={out}", "--map-size=0"], "argument --map-size: '0': must be an integer >= 1"),
         (import_mesh, [f"--mesh={missing}.glb", f"--out={out}"], "does not exist"),
         (benchmark, ["--suite=nope"], "argument --suite: invalid choice: 'nope'"),

@@ -13,27 +13,11 @@ Keys read (see :mod:`ecl_jax.pretrain.objectives` and :class:`ecl_jax.rl.ppo.Tra
 
 from __future__ import annotations
 
-import json
-import os
 import statistics
 from typing import Mapping, Optional, Sequence
 
-
-def load_metrics(workdir: str) -> list[dict]:
-    """Rows of ``<workdir>/metrics.jsonl`` by update (the last row of a repeated update wins,
-    as after a resume)."""
-    path = os.path.join(os.fspath(workdir), "metrics.jsonl")
-    by_update = {}
-    with open(path, encoding="utf-8") as f:
-        for number, line in enumerate(f, 1):
-            if line.strip():
-                try:
-                    row = json.loads(line)
-                    by_update[row["update"]] = row
-                except (ValueError, KeyError, TypeError) as err:
-                    raise ValueError(f"{path}, line {number}: not a row of metrics ({type(err).__name__}: "
-                                     f"{err})") from None
-    return [by_update[k] for k in sorted(by_update)]
+from ecl_jax.rl.curves import save_panels
+from ecl_jax.rl.logger import load_metrics  # noqa: F401 (re-exported: the launchers and figures read it here)
 
 
 def _tail_mean(rows: Sequence[dict], key: str, fraction: float = 0.1) -> Optional[float]:
@@ -115,7 +99,6 @@ def plot_curves(runs: Mapping[str, str], path: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import EngFormatter
 
     data = {label: load_metrics(d) for label, d in runs.items()}
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
@@ -145,17 +128,7 @@ def plot_curves(runs: Mapping[str, str], path: str) -> None:
     titles = ["action-prediction accuracy (BA)", "2-D to 3-D retrieval top-1 (GC)",
               "area explored per episode (m$^2$)", "rewards per frame", "losses",
               "frames/s (after the compiling update)"]
-    for ax, title in zip(axes.flat, titles):
-        ax.set_title(title)
-        ax.set_xlabel("frames")
-        ax.xaxis.set_major_formatter(EngFormatter(sep=""))          # 200k, not 200000
-        ax.grid(alpha=0.3)
-        if ax.lines:
-            ax.legend(fontsize=7)
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_panels(fig, axes, titles, "frames", path, dpi=110)
 
 
 def format_summary(summary: dict) -> str:

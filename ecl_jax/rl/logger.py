@@ -35,6 +35,23 @@ def cut_log(path: str, update: int) -> int:
     return dropped
 
 
+def load_metrics(workdir: str) -> list[dict]:
+    """Rows of ``<workdir>/metrics.jsonl`` by update (the last row of a repeated update wins,
+    as after a resume)."""
+    path = os.path.join(os.fspath(workdir), "metrics.jsonl")
+    by_update = {}
+    with open(path, encoding="utf-8") as f:
+        for number, line in enumerate(f, 1):
+            if line.strip():
+                try:
+                    row = json.loads(line)
+                    by_update[row["update"]] = row
+                except (ValueError, KeyError, TypeError) as err:
+                    raise ValueError(f"{path}, line {number}: not a row of metrics ({type(err).__name__}: "
+                                     f"{err})") from None
+    return [by_update[k] for k in sorted(by_update)]
+
+
 class MetricLogger:
     """Writes one JSON object per logged update to ``<workdir>/metrics.jsonl``, scalars to
     tensorboardX under ``<workdir>/tb`` (x axis: environment steps) and shows a tqdm bar over

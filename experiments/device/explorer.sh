@@ -13,14 +13,17 @@
 # batches of BATCH=500, then compare.py with fbe_paper first). Env frames/s of training:
 # decisions/s (perf/steps_per_sec) x env steps per decision (episode/steps / episode/length), median
 # over the updates after the first (which compiles), in $work/train_speed.json. Everything lands in
-# $OUT/explorer.tar.gz (re-packed after each step); the tables also go to stdout.
+# $OUT/explorer.tar.gz (re-packed after each step); the tables also go to stdout. Train also writes the
+# run's config and last checkpoint to $OUT/explorer_ckpt.tar.gz; eval on a fresh machine unpacks
+# $IN/explorer_ckpt.tar.gz (carried) when $work/explorer is missing. EPISODE_FILE plays saved episodes
+# (e.g. docs/results/hard/val_episodes_2000.npz with EPISODES=2000) instead of making them.
 # Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 TRAIN_SCENES=1 VAL_SCENES=1 WORKERS=1 EPISODES=2 BATCH=2 \
 #   RES=16x16 MAX_STEPS=12 ENVS=4 ROLLOUT=2 UPDATES=2 CKPT=1 TRAIN_SECONDS=900 TRAIN_ARGS="--preset=tiny" \
 #   OUT=/tmp/ex_out bash experiments/device/explorer.sh
 set -uo pipefail
 out=${OUT:-explorer_out}
 work=${WORK:-/tmp/explorer_device}
-pack_name=explorer pack_files=(-name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name 'episodes.npz')  # pack and step: setup.sh
+pack_name=explorer pack_files=(-name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name '*.png' -o -name 'episodes.npz')  # pack and step: setup.sh
 source experiments/device/setup.sh
 PY=${PY:-python3}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$work/gpu.log" 2>&1 || true
@@ -48,10 +51,15 @@ out = {"updates": len(rows), "env_frames_per_s_median": statistics.median(frames
 json.dump(out, open(sys.argv[2], "w"), indent=1)
 print(json.dumps(out, indent=1))
 PYEOF
+      last=$(ls -d "$work"/explorer/checkpoints/* 2>/dev/null | sort -V | tail -1)
+      [ -n "$last" ] && (cd "$work" && find explorer -maxdepth 1 -type f -print0 \
+        | tar -czf "$out/explorer_ckpt.tar.gz" --null -T - "explorer/checkpoints/$(basename "$last")")
       pack ;;
     eval)
       scenes=$work/hard_val
-      episodes=$scenes/episodes_${EPISODES:-1000}.npz
+      episodes=${EPISODE_FILE:-$scenes/episodes_${EPISODES:-1000}.npz}
+      [ -d "$work/explorer" ] || [ ! -f "${IN:-explorer_in}/explorer_ckpt.tar.gz" ] \
+        || tar -xzf "${IN:-explorer_in}/explorer_ckpt.tar.gz" -C "$work"
       [ -f "$scenes/pool.json" ] || step hard_val 240 $PY experiments/make_scenes.py --preset=hard --split=val \
         --num="${VAL_SCENES:-20}" --out="$scenes" --no-previews --workers="${WORKERS:-16}"
       runs=()
