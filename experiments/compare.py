@@ -6,7 +6,9 @@ difference of each run against the first on the same episodes.
 Each RUN_DIR is an eval_objectnav.py output (results.json and episodes.npz). The
 runs must have played the same episodes of the same scenes (the same episode indices with the
 same goals and shortest paths, and the same pool); runs on different episode sets are refused,
-as their SR cannot be paired. Intervals: percentile bootstrap over episodes
+as their SR cannot be paired, unless --common pairs them on the episodes every run played (a
+run of the first 1,000 episodes of a saved set against runs of all 2,000, say; the shared
+episodes must still match). Intervals: percentile bootstrap over episodes
 (ecl_jax.sim.metrics.bootstrap_interval, --resamples draws, seed --seed); a paired
 difference resamples episodes with both runs' values. Prints Markdown tables; --json
 also writes the numbers.
@@ -61,6 +63,24 @@ def check_same_episodes(runs: list[dict]) -> None:
                              "and --episode-ids)")
 
 
+def restrict_to_common(runs: list[dict]) -> list[dict]:
+    """The runs, each cut to the episode indices every run played (in index order); raises
+    ``ValueError`` when they share none."""
+    common = runs[0]["episodes"]["episode"]
+    for run in runs[1:]:
+        common = np.intersect1d(common, run["episodes"]["episode"])
+    if common.size == 0:
+        raise ValueError("the runs share no episode index (--common)")
+    out = []
+    for run in runs:
+        e = run["episodes"]
+        n = e["episode"].size
+        order = np.argsort(e["episode"], kind="stable")
+        keep = order[np.isin(e["episode"][order], common)]
+        out.append(dict(run, episodes={k: (v[keep] if v.ndim and v.shape[0] == n else v) for k, v in e.items()}))
+    return out
+
+
 def compare(runs: list[dict], confidence: float = 0.95, resamples: int = 10000, seed: int = 0) -> dict:
     """Per run SR and SPL (percent) with intervals; per run after the first the paired
     difference against the first (percentage points) and the episodes it won and lost."""
@@ -113,6 +133,8 @@ def build_parser():
     parser.add_argument("--resamples", type=cli.positive_int, default=10000, help="bootstrap draws per interval")
     parser.add_argument("--seed", type=cli.nonnegative_int, default=0, help="seed of the bootstrap draws")
     parser.add_argument("--json", default=None, help="also write the numbers to this JSON file")
+    parser.add_argument("--common", action="store_true",
+                        help="pair the runs on the episode indices all of them played (the rest left out)")
     return parser
 
 
@@ -121,7 +143,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if not 0.0 < args.confidence < 1.0:
         parser.error(f"--confidence={args.confidence}: must be in (0, 1)")
-    table = compare([load_run(r) for r in args.runs], args.confidence, args.resamples, args.seed)
+    runs = [load_run(r) for r in args.runs]
+    if args.common:
+        runs = restrict_to_common(runs)
+    table = compare(runs, args.confidence, args.resamples, args.seed)
     print(format_markdown(table))
     if args.json:
         write_json(cli.output_file(args.json), table)

@@ -170,7 +170,8 @@ def test_bootstrap_intervals_cover_a_known_proportion_at_the_nominal_rate():
     assert abs(paired_covered / trials - 0.9) < 3 * sigma + 0.02, paired_covered / trials
 
 
-def _fake_run(directory, agent, success, spl, goal=None, pool="abc"):
+def _fake_run(directory, agent, success, spl, goal=None, pool="abc", total=None):
+    """An eval run of the first len(success) episodes of a set of ``total`` (default: as many)."""
     import json
 
     os.makedirs(directory)
@@ -178,7 +179,7 @@ def _fake_run(directory, agent, success, spl, goal=None, pool="abc"):
     with open(os.path.join(directory, "results.json"), "w") as f:
         json.dump({"agent": agent, "segmenter": "persistent", "pool": pool}, f)
     np.savez(os.path.join(directory, "episodes.npz"), episode=np.arange(n), goal=np.zeros(n) if goal is None else goal,
-             optimal_length=np.linspace(3, 9, n), success=np.asarray(success, float), spl=np.asarray(spl, float))
+             optimal_length=np.linspace(3, 9, total or n)[:n], success=np.asarray(success, float), spl=np.asarray(spl, float))
     return str(directory)
 
 
@@ -195,5 +196,12 @@ def test_compare_pairs_runs_on_the_same_episodes_and_refuses_others(tmp_path, ca
     assert cli.run(compare.main, [a, other]) == 2
     assert "did not play the same episodes: goal differs" in capsys.readouterr().err
     assert cli.run(compare.main, [a, _fake_run(tmp_path / "pool", "fbe", [1] * 8, [1] * 8, pool="xyz")]) == 2
+    # --common: a run of the first 5 episodes pairs with the 8-episode runs on those 5.
+    first = _fake_run(tmp_path / "first5", "explorer", [1, 1, 1, 1, 1], [1] * 5, total=8)
+    assert cli.run(compare.main, [a, first]) == 2
+    assert "episode differs (8 against 5 episodes)" in capsys.readouterr().err
+    assert compare.main([a, first, "--common", "--resamples=500"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("5 episodes") and "| first5 | fbe_paper | +60.0 (" in out    # 2 of 5 against 5 of 5
     with pytest.raises(ValueError, match="not an eval_objectnav.py run directory"):
         compare.load_run(str(tmp_path))
