@@ -51,6 +51,7 @@ out = {"updates": len(rows), "env_frames_per_s_median": statistics.median(frames
 json.dump(out, open(sys.argv[2], "w"), indent=1)
 print(json.dumps(out, indent=1))
 PYEOF
+      $PY experiments/plot_training.py "$work/explorer" > /dev/null 2>&1 || true   # the timeout cut the launcher's own
       last=$(ls -d "$work"/explorer/checkpoints/* 2>/dev/null | sort -V | tail -1)
       [ -n "$last" ] && (cd "$work" && find explorer -maxdepth 1 -type f -print0 \
         | tar -czf "$out/explorer_ckpt.tar.gz" --null -T - "explorer/checkpoints/$(basename "$last")")
