@@ -37,8 +37,7 @@ for part in ${PARTS:-speed pool eval}; do
     eval)
       scenes=$work/hard_val
       episodes=$scenes/episodes_${EPISODES:-2000}.npz
-      [ -f "$scenes/pool.json" ] || step hard_val 240 $PY experiments/make_scenes.py --preset=hard --split=val \
-        --num="${VAL_SCENES:-20}" --out="$scenes" --no-previews --workers="${WORKERS:-16}"
+      scenes_once "$scenes" 240 --preset=hard --split=val --num="${VAL_SCENES:-20}" --workers="${WORKERS:-16}"
       [ -f "$episodes" ] || step episodes 240 $PY experiments/analysis/episode_stats.py --scenes="$scenes" \
         --episodes="${EPISODES:-2000}" --episode-file="$episodes" --json="$work/episode_stats.json"
       runs=()
@@ -64,13 +63,11 @@ for part in ${PARTS:-speed pool eval}; do
       for name in "${runs[@]}"; do
         echo "=== $(basename "$name") ==="; grep -v -e 'Failed to import' -e 'batch/s]' "$work/$(basename "$name").log" | tail -4
       done
-      done_runs=()
-      for name in "${runs[@]}"; do [ -f "$name/episodes.npz" ] && done_runs+=("$name"); done
-      [ ${#done_runs[@]} -gt 0 ] && step compare 120 $PY experiments/compare.py "${done_runs[@]}" --json="$work/compare.json"
+      compare_finished compare "$work/compare.json" "${runs[@]}"
       ;;
     easy)  # the easy split's 500 saved episodes with the agents and segmenters of EASY_RUNS
       scenes=$work/easy_val
-      [ -f "$scenes/pool.json" ] || step easy_val 240 $PY experiments/make_scenes.py --split=val --out="$scenes" --no-previews
+      scenes_once "$scenes" 240 --split=val
       runs=()
       pids=()
       for name in ${EASY_RUNS:-fbe_paper:oracle fbe_paper:noisy fbe_paper:persistent random_sample_paper:oracle \
@@ -85,9 +82,7 @@ for part in ${PARTS:-speed pool eval}; do
         if [ ${#pids[@]} -ge "${PARALLEL:-2}" ]; then wait "${pids[@]}"; pids=(); pack; fi
       done
       [ ${#pids[@]} -gt 0 ] && wait "${pids[@]}"
-      done_runs=()
-      for name in "${runs[@]}"; do [ -f "$name/episodes.npz" ] && done_runs+=("$name"); done
-      [ ${#done_runs[@]} -gt 0 ] && step easy_compare 120 $PY experiments/compare.py "${done_runs[@]}" --json="$work/easy_compare.json"
+      compare_finished easy_compare "$work/easy_compare.json" "${runs[@]}"
       ;;
     *) echo "unknown part $part (speed, pool, eval, easy)"; exit 2 ;;
   esac

@@ -14,9 +14,10 @@
 # HARD_TRAIN (hard training houses for the frames, default 25), DEADLINE (default 560 s).
 # Everything small lands in $OUT/learned_segmenter.tar.gz (re-packed after each step), the
 # detectors in $OUT/detectors.tar.gz; the tables go to stdout.
-# Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 IN=recog_in HARD_TRAIN=2 VAL_SCENES=2 RES=16x16 BATCH=4 \
+# Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 HARD_BASELINES= EASY_BASELINES= IN=recog_in HARD_TRAIN=2 VAL_SCENES=2 RES=16x16 BATCH=4 \
 #   EPISODES_HARD=4 EPISODES_EASY=4 MAX_STEPS=10 FRAMES_ARGS="--envs=4 --steps=8 --stride=4" \
-#   FT_ARGS="--preset=tiny" STATS_ARGS="--houses=1 --frames=4 --res=16x16" OUT=/tmp/ls bash experiments/device/learned_segmenter.sh
+#   FT_ARGS="--preset=tiny --config.backbone.width=32 --config.backbone.num_groups=32 --config.backbone.stage_sizes=()" \
+#   STATS_ARGS="--houses=1 --frames=4 --res=16x16" OUT=/tmp/ls bash experiments/device/learned_segmenter.sh
 set -uo pipefail
 out=${OUT:-learned_out}
 work=${WORK:-/tmp/learned_segmenter}
@@ -58,7 +59,7 @@ step scenes 120 bash -c "scenes hard_train --preset=hard --split=train --num=${H
 hard_eval() {  # hard_eval AGENT SEGMENTER [FLAGS...]: the saved hard val episodes
   local agent=$1 seg=$2; shift 2
   bg evals "hard_${agent}_$seg" $PY experiments/eval_objectnav.py --agent="$agent" --segmenter="$seg" "$@" \
-    --scenes="$work/hard_val" --episodes="${EPISODES_HARD:-2000}" --episode-file=docs/results/hard/val_episodes_2000.npz \
+    --scenes="$work/hard_val" --episodes="${EPISODES_HARD:-2000}" --episode-file="$HARD_VAL_EPISODES" \
     --res="$RES" --batch="${BATCH:-1000}" --max-steps="${MAX_STEPS:-500}" --no-video --plots=0 --out="$work/runs/hard_${agent}_$seg"
 }
 for run in ${EXTRA_RUNS:-}; do hard_eval "${run%%:*}" "${run##*:}"; done
@@ -110,10 +111,11 @@ if [[ " $SPLITS " == *" easy "* ]] && [ -d "$work/ft/easy/detector" ]; then
   join evals
 fi
 summary $(cd "$work/runs" && ls)
-for split in hard easy; do  # each split's runs share their episodes
-  done_runs=(); for d in "$work"/runs/${split}_*; do [ -f "$d/episodes.npz" ] && done_runs+=("$d"); done
-  [ ${#done_runs[@]} -gt 0 ] && step "compare_$split" 60 $PY experiments/compare.py "${done_runs[@]}" --json="$work/compare_$split.json"
-done
+# each split's runs share their episodes; the saved persistent baselines first, for the paired rows
+# shellcheck disable=SC2086
+compare_finished compare_hard "$work/compare_hard.json" --common $HARD_BASELINES "$work"/runs/hard_*
+# shellcheck disable=SC2086
+compare_finished compare_easy "$work/compare_easy.json" --common $EASY_BASELINES "$work"/runs/easy_*
 echo "=== done ($(( $(date +%s) - start )) s)"
 pack
 ls -la "$out"

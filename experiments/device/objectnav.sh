@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The full ECL ObjectNav agent on the GPU machine (issue 55): the explorer and the discriminator's
-# threshold policy trained by PPO on hard train houses (env frames/s of each), then ecl against
-# fbe_paper and fbe on hard val with the persistent segmenter, and Table VII's evaluation-only
-# ablations of ecl (Recog-3D, Proposal-2D, Guid-F, Guid-G removed in turn), paired by compare.py.
+# threshold policy trained by PPO on hard train houses (env frames/s of each), then ecl on the saved
+# hard val episodes with the persistent segmenter, paired with the saved fbe_paper and fbe runs of
+# them, and Table VII's evaluation-only ablations of ecl (Recog-3D, Proposal-2D, Guid-F, Guid-G
+# removed in turn), by compare.py --common.
 # Usage, from the project root on that machine (each part fits one device call of 10 minutes):
-#   PARTS=train bash experiments/device/objectnav.sh    # scenes (about 2 min), explorer, discriminator
-#   PARTS=eval bash experiments/device/objectnav.sh     # val scenes, episodes, fbe_paper, fbe, ecl, compare
+#   PARTS=train bash experiments/device/objectnav.sh    # scenes (under a minute), explorer, discriminator
+#   PARTS=eval bash experiments/device/objectnav.sh     # val scenes, ecl on 2,000 episodes, compare
 #   PARTS=ablate bash experiments/device/objectnav.sh   # the four ablation rows of ecl, compare with all
 # Parts: train (TRAIN_SCENES=25 hard train houses by make_scenes.py with WORKERS=16 processes; the
 # explorer by train_explorer.py in $work/explorer for EXPLORER_SECONDS=150, unless EXPLORER_RUN names
@@ -13,20 +14,24 @@
 # train_objectnav.py in $work/objectnav for DISC_SECONDS=240, both with ENVS=128 envs, ROLLOUT=8
 # decisions an update, UPDATES=200 at most, a checkpoint every CKPT=5 updates, stopped by timeout;
 # TRAIN_ARGS adds flags to both (e.g. --preset=tiny), DISC_ARGS to the discriminator's alone (e.g.
-# --pretrained=DIR for ECL's encoders)), eval (VAL_SCENES=20 hard val houses, EPISODES=500,
-# eval_objectnav.py with the persistent segmenter at RES=128x128 in batches of BATCH=250, then
-# compare.py with fbe_paper first), ablate (ecl with use_recog3d, use_proposal2d, use_frontiers,
-# use_guides off in turn; R_d and R_n need retraining the explorer, train_explorer.py). Env
-# frames/s of training: decisions/s x env steps per decision, median over the updates after the
-# first, in $work/train_speed.json. Everything lands in $OUT/objectnav.tar.gz (re-packed after each
-# step); the tables also go to stdout.
+# --pretrained=DIR for ECL's encoders); each run's curves.png, and its last checkpoint in
+# $OUT/<run>_ckpt.tar.gz), eval (VAL_SCENES=20 hard val houses, the first EPISODES=2000 of
+# EPISODE_FILE (default: setup.sh's HARD_VAL_EPISODES), eval_objectnav.py for ecl (and
+# BASELINE_AGENTS, none by default: the saved runs serve) with the persistent segmenter at
+# RES=128x128 in batches of BATCH=500, then compare.py --common with HARD_BASELINES first), ablate
+# (ecl with use_recog3d, use_proposal2d, use_frontiers, use_guides off in turn; R_d and R_n need
+# retraining the explorer, train_explorer.py). On a fresh machine eval and ablate unpack the runs
+# from $IN/<run>_ckpt.tar.gz (carried). Env frames/s of training: decisions/s x env steps per
+# decision, median over the updates after the first, in $work/train_speed.json. Everything lands
+# in $OUT/objectnav.tar.gz (re-packed after each step); the tables also go to stdout.
 # Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 TRAIN_SCENES=1 VAL_SCENES=1 WORKERS=1 EPISODES=2 BATCH=2 \
 #   RES=16x16 MAX_STEPS=12 ENVS=4 ROLLOUT=2 UPDATES=2 CKPT=1 EXPLORER_SECONDS=900 DISC_SECONDS=900 \
-#   TRAIN_ARGS="--preset=tiny" OUT=/tmp/on_out PARTS="train eval ablate" bash experiments/device/objectnav.sh
+#   TRAIN_ARGS="--preset=tiny" EPISODE_FILE=/tmp/on_episodes.npz HARD_BASELINES= BASELINE_AGENTS=fbe_paper \
+#   OUT=/tmp/on_out PARTS="train eval ablate" bash experiments/device/objectnav.sh
 set -uo pipefail
 out=${OUT:-objectnav_out}
 work=${WORK:-/tmp/objectnav_device}
-pack_name=objectnav pack_files=(-name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name 'episodes.npz')  # pack and step: setup.sh
+pack_name=objectnav pack_files=(-name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name '*.png' -o -name 'episodes.npz')  # pack and step: setup.sh
 source experiments/device/setup.sh
 PY=${PY:-python3}
 speed() {  # the env frames/s of the runs named, from their metrics.jsonl
@@ -56,38 +61,43 @@ common=(--config.env.scenes="$work/hard_train" --config.env.height="${res%x*}" -
 evaluate() {  # NAME AGENT OPTIONS...: one agent on the val episodes, its run added to $work/runs
   local name=$1 agent=$2; shift 2
   local scenes=$work/hard_val
-  step "$name" "${RUN_TIMEOUT:-240}" $PY experiments/eval_objectnav.py --agent="$agent" "$@" \
-    --segmenter=persistent --scenes="$scenes" --episodes="${EPISODES:-500}" --episode-file="$scenes/episodes_${EPISODES:-500}.npz" \
-    --res="$res" --batch="${BATCH:-250}" --max-steps="${MAX_STEPS:-500}" --no-video --plots=0 \
+  step "$name" "${RUN_TIMEOUT:-400}" $PY experiments/eval_objectnav.py --agent="$agent" "$@" \
+    --segmenter=persistent --scenes="$scenes" --episodes="${EPISODES:-2000}" \
+    --episode-file="${EPISODE_FILE:-$HARD_VAL_EPISODES}" --res="$res" --batch="${BATCH:-500}" \
+    --max-steps="${MAX_STEPS:-500}" --no-video --plots=0 \
     --out="$work/runs/$name" --overwrite
 }
-compare() {
-  local runs=()
-  for name in fbe_paper fbe ecl ecl_no_recog3d ecl_no_proposal2d ecl_no_guid_f ecl_no_guid_g; do
-    [ -f "$work/runs/$name/episodes.npz" ] && runs+=("$work/runs/$name")
-  done
-  [ ${#runs[@]} -gt 1 ] && step compare 120 $PY experiments/compare.py "${runs[@]}" --json="$work/compare.json"
+compare() {  # the saved baselines first, then this call's runs (compare.py --common)
+  local runs=() name
+  for name in fbe_paper fbe ecl ecl_no_recog3d ecl_no_proposal2d ecl_no_guid_f ecl_no_guid_g; do runs+=("$work/runs/$name"); done
+  # shellcheck disable=SC2086
+  compare_finished compare "$work/compare.json" --common $HARD_BASELINES "${runs[@]}"
 }
 ecl=(--agent-option=checkpoint="$work/objectnav")
 for part in ${PARTS:-train eval ablate}; do
   case $part in
     train)
-      [ -f "$work/hard_train/pool.json" ] || step hard_train 300 $PY experiments/make_scenes.py --preset=hard \
-        --split=train --num="${TRAIN_SCENES:-25}" --out="$work/hard_train" --no-previews --workers="${WORKERS:-16}"
+      scenes_once "$work/hard_train" 300 --preset=hard --split=train --num="${TRAIN_SCENES:-25}" --workers="${WORKERS:-16}"
+      unpack_run "$explorer_run"
       [ -n "${EXPLORER_RUN:-}" ] || step train_explorer "${EXPLORER_SECONDS:-150}" $PY experiments/train_explorer.py \
         --workdir="$explorer_run" ${TRAIN_ARGS:-} "${common[@]}"
       step train_objectnav "${DISC_SECONDS:-240}" $PY experiments/train_objectnav.py --workdir="$work/objectnav" \
         --explorer-run="$explorer_run" ${TRAIN_ARGS:-} ${DISC_ARGS:-} "${common[@]}"
       speed "$explorer_run" "$work/objectnav"
+      for run in "$explorer_run" "$work/objectnav"; do
+        $PY experiments/plot_training.py "$run" > /dev/null 2>&1 || true   # a run cut by its step's timeout
+        pack_run "$run"
+      done
       pack ;;
     eval)
-      [ -f "$work/hard_val/pool.json" ] || step hard_val 240 $PY experiments/make_scenes.py --preset=hard --split=val \
-        --num="${VAL_SCENES:-20}" --out="$work/hard_val" --no-previews --workers="${WORKERS:-16}"
-      evaluate fbe_paper fbe_paper
-      evaluate fbe fbe
+      scenes_once "$work/hard_val" 240 --preset=hard --split=val --num="${VAL_SCENES:-20}" --workers="${WORKERS:-16}"
+      unpack_run "$explorer_run"; unpack_run "$work/objectnav"
+      for agent in ${BASELINE_AGENTS:-}; do evaluate "$agent" "$agent"; done
       evaluate ecl ecl "${ecl[@]}"
       compare ;;
     ablate)
+      scenes_once "$work/hard_val" 240 --preset=hard --split=val --num="${VAL_SCENES:-20}" --workers="${WORKERS:-16}"
+      unpack_run "$explorer_run"; unpack_run "$work/objectnav"
       evaluate ecl_no_recog3d ecl "${ecl[@]}" --agent-option=use_recog3d=False
       evaluate ecl_no_proposal2d ecl "${ecl[@]}" --agent-option=use_proposal2d=False
       evaluate ecl_no_guid_f ecl "${ecl[@]}" --agent-option=use_frontiers=False

@@ -20,3 +20,39 @@ step() {  # NAME TIMEOUT COMMAND...
   echo "=== $name: rc ${PIPESTATUS[0]}, $(( $(date +%s) - start ))s ===" | tee -a "$work/$name.log"
   pack
 }
+# The saved hard val episodes (their fingerprint matches make_scenes.py --preset=hard --split=val
+# --num=20 on any machine), so runs of later calls pair with docs/results/hard/'s baselines.
+HARD_VAL_EPISODES=docs/results/hard/val_episodes_2000.npz
+# The saved baseline runs of those episodes (persistent segmenter; compare.py --common pairs a
+# run of their first episodes with them) and of the 500 easy val episodes; set empty at toy size.
+HARD_BASELINES=${HARD_BASELINES-docs/results/hard/h100_128x128_2000/fbe_paper_persistent docs/results/hard/h100_128x128_2000/fbe_persistent}
+EASY_BASELINES=${EASY_BASELINES-docs/results/hard/h100_easy_persistent/fbe_paper_persistent docs/results/hard/h100_easy_persistent/fbe_persistent}
+scenes_once() {  # DIR TIMEOUT FLAGS...: make_scenes.py into DIR as one step, unless a warm machine has it
+  local dir=$1 limit=$2; shift 2
+  [ -f "$dir/pool.json" ] || step "$(basename "$dir")" "$limit" ${PY:-python3} experiments/make_scenes.py "$@" \
+    --out="$dir" --no-previews --overwrite
+}
+compare_finished() {  # NAME JSON [--FLAG...] RUN_DIR...: compare.py (with the flags, e.g. --common) over
+  # the runs that finished (an episodes.npz), as one step
+  local name=$1 json=$2; shift 2
+  local done_runs=() flags=() run
+  for run in "$@"; do
+    if [[ $run == --* ]]; then flags+=("$run"); elif [ -f "$run/episodes.npz" ]; then done_runs+=("$run"); fi
+  done
+  [ ${#done_runs[@]} -gt 0 ] && step "$name" 120 ${PY:-python3} experiments/compare.py "${flags[@]}" "${done_runs[@]}" \
+    --json="$json"
+}
+pack_run() {  # WORKDIR: a training run's top-level files (config, metrics, curves) and last checkpoint
+  # into $out/<name>_ckpt.tar.gz, so a later call on a fresh machine can carry it back (unpack_run)
+  local dir=$1 name last
+  name=$(basename "$dir")
+  last=$(ls -d "$dir"/checkpoints/* 2>/dev/null | sort -V | tail -1)
+  [ -n "$last" ] && (cd "$(dirname "$dir")" && find "$name" -maxdepth 1 -type f -print0 \
+    | tar -czf "$out/${name}_ckpt.tar.gz" --null -T - "$name/checkpoints/$(basename "$last")")
+}
+unpack_run() {  # WORKDIR: unpacks $IN/<name>_ckpt.tar.gz (carried) there when a fresh machine lacks the run
+  local dir=$1 name
+  name=$(basename "$dir")
+  [ -d "$dir" ] || [ ! -f "${IN:-run_in}/${name}_ckpt.tar.gz" ] \
+    || { mkdir -p "$(dirname "$dir")" && tar -xzf "${IN:-run_in}/${name}_ckpt.tar.gz" -C "$(dirname "$dir")"; }
+}
