@@ -14,7 +14,7 @@
 # HARD_TRAIN (hard training houses for the frames, default 25), DEADLINE (default 560 s).
 # Everything small lands in $OUT/learned_segmenter.tar.gz (re-packed after each step), the
 # detectors in $OUT/detectors.tar.gz; the tables go to stdout.
-# Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 HARD_BASELINES= EASY_BASELINES= IN=recog_in HARD_TRAIN=2 VAL_SCENES=2 RES=16x16 BATCH=4 \
+# Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 HARD_BASELINES= EASY_BASELINES= HARD_VAL_EPISODES=/tmp/ls_episodes.npz IN=recog_in HARD_TRAIN=2 VAL_SCENES=2 RES=16x16 BATCH=4 \
 #   EPISODES_HARD=4 EPISODES_EASY=4 MAX_STEPS=10 FRAMES_ARGS="--envs=4 --steps=8 --stride=4" \
 #   FT_ARGS="--preset=tiny --config.backbone.width=32 --config.backbone.num_groups=32 --config.backbone.stage_sizes=()" \
 #   STATS_ARGS="--houses=1 --frames=4 --res=16x16" OUT=/tmp/ls bash experiments/device/learned_segmenter.sh

@@ -22,7 +22,7 @@ step() {  # NAME TIMEOUT COMMAND...
 }
 # The saved hard val episodes (their fingerprint matches make_scenes.py --preset=hard --split=val
 # --num=20 on any machine), so runs of later calls pair with docs/results/hard/'s baselines.
-HARD_VAL_EPISODES=docs/results/hard/val_episodes_2000.npz
+HARD_VAL_EPISODES=${HARD_VAL_EPISODES:-docs/results/hard/val_episodes_2000.npz}  # a missing file is made (toy size)
 # The saved baseline runs of those episodes (persistent segmenter; compare.py --common pairs a
 # run of their first episodes with them) and of the 500 easy val episodes; set empty at toy size.
 HARD_BASELINES=${HARD_BASELINES-docs/results/hard/h100_128x128_2000/fbe_paper_persistent docs/results/hard/h100_128x128_2000/fbe_persistent}
