@@ -997,7 +997,7 @@ def _walk(agent, maps_at, poses, steps, starts=()):
 def test_kept_plans_and_the_fast_planner_steer_as_the_reference():
     """Three agents walking toward frontiers 2.5 m away round a wall, under vmap, one of them
     starting an episode mid-walk: the default planner (checks every 8 sweeps, compact solves,
-    resets selected only on steps where some env starts) plays the reference planner's
+    resets selected only on steps where some env starts, unchanged solves reused) plays the reference planner's
     actions; with ``replan_every=4`` the agent steers by kept plans on most steps (their age
     climbs to 3) and plays the same actions, and a wall that appears across agent 0's way at
     step 6 makes it replan at once (a local change), as the reference does."""
@@ -1011,7 +1011,8 @@ def test_kept_plans_and_the_fast_planner_steer_as_the_reference():
     poses = np.asarray([[0.0, 0.2, 0.0], [-0.5, -1.0, 0.5], [0.3, 1.5, 3.0]])
     starts = [(), (), (), (), (), (1,)]
     runs = {name: _walk(make_modular_agent(env, "fbe", _hand_map_rules(**options)), maps_at, poses, 9, starts)
-            for name, options in (("reference", {"plan_check_every": 16, "compact_planning": False}),
+            for name, options in (("reference", {"plan_check_every": 16, "compact_planning": False,
+                                                 "reuse_unchanged_plan": False}),
                                   ("default", {}), ("kept", {"replan_every": 4}))}
     reference = runs["reference"][0]
     assert len(np.unique(reference)) >= 2, reference  # the agents walk and turn
@@ -1035,3 +1036,26 @@ def test_inactive_grids_are_not_solved_and_the_others_are_the_plain_solve():
         on = np.asarray(active)
         np.testing.assert_array_equal(some[on], plain[on])
         np.testing.assert_array_equal(some[~on], unsolved[~on])
+
+
+def test_a_solve_with_the_last_solves_inputs_keeps_its_field():
+    """``reuse_unchanged_plan``: an agent that turns in place on an unchanged map keeps the field of
+    its last solve, bit for bit (a field marked in a far cell stays marked, so no solve ran), and
+    steers as the reference, which solves again; a step onto another cell, or a map whose goal
+    cells moved, solves again."""
+    from ecl_jax.agents.modular import make_modular_agent
+
+    env, m2 = _agent_world([], unexplored=[(2.5, 4.0, -4.0, 4.0)])
+    _, moved = _agent_world([], unexplored=[(2.0, 4.0, -4.0, 4.0)])
+    reuse, reference = (make_modular_agent(env, "fbe", _hand_map_rules(reuse_unchanged_plan=r)) for r in (True, False))
+    act = jax.jit(reuse.act)
+    key = jax.random.PRNGKey(0)
+    carry, action = act(reuse.init(key), _agent_obs(m2, pose=(0.0, 0.0, 1.0)), key)
+    marked = carry.replace(plan=carry.plan.at[0, 0].set(123.0))
+    for obs, kept in ((_agent_obs(m2, pose=(0.0, 0.0, 1.5)), True), (_agent_obs(m2, pose=(0.3, 0.0, 1.0)), False),
+                      (_agent_obs(moved, pose=(0.0, 0.0, 1.0)), False)):
+        after, action = act(marked, obs, key)
+        _, expected = jax.jit(reference.act)(reference.init(key).replace(last_action=marked.last_action,
+                                                                          last_xy=marked.last_xy), obs, key)
+        assert int(action) == int(expected)
+        assert (float(after.plan[0, 0]) == 123.0) == kept

@@ -62,6 +62,9 @@ class ModularConfig:
     slowest (``compact``; the same distances). ``plan_check_every=16, compact_planning=False`` is
     the planner of the first versions, kept as the reference. ``replan_every``: the oldest plan
     an exploring agent steers by (:func:`_needs_replan`; 1, the reference, solves every step).
+    ``reuse_unchanged_plan``: a step whose solve would read the last solve's inputs bit for bit
+    keeps its field instead (:func:`_same_solve`; the same field, so the same actions; False, the
+    reference, solves every step).
     ``collision_memory``: :func:`_remember_collision`. ``verify_*``: the check before STOP
     (:func:`_frame_confirms_goal`, :func:`_check_before_stop`; ``verify_goal_pixels=0``
     turns it off). ``spin_at_frontier``: :func:`_spin_at_frontier` (FBE only).
@@ -84,6 +87,7 @@ class ModularConfig:
     plan_check_every: int = 8
     compact_planning: bool = True
     replan_every: int = 1
+    reuse_unchanged_plan: bool = True
     collision_memory: bool = True
     verify_goal_pixels: int = 16
     verify_max_depth: float = 1.0
@@ -136,7 +140,7 @@ class ModularConfig:
         if not count("plan_check_every", 1):
             fail("plan_check_every", "must be a positive integer (sweeps of the geodesic solve between its checks)")
         for field in ("collision_memory", "spin_at_frontier", "squeeze_tight", "redraw_unreachable", "goal_must_lead",
-                      "walls_bound_approach", "remember_stalls", "compact_planning"):
+                      "walls_bound_approach", "remember_stalls", "compact_planning", "reuse_unchanged_plan"):
             if not isinstance(getattr(self, field), bool):
                 fail(field, "must be True or False")
         if not count("verify_goal_pixels", 0):
@@ -173,7 +177,9 @@ class ModularState:
     ``last_xy`` (2,) pose of the previous step; ``last_action`` ();
     ``plan`` (win, win) float32 the distance field steered by, in the window at
     ``plan_corner`` (2,) int32, solved on ``plan_traversable`` (win, win) bool ``plan_age`` ()
-    int32 steps ago (``replan_every`` > 1; (0, 0) fields otherwise)."""
+    int32 steps ago (``replan_every`` > 1 or ``reuse_unchanged_plan``; (0, 0) fields otherwise)
+    from the goal cells ``plan_sources`` (win, win) bool with the agent in the window's cell
+    ``plan_cell`` (2,) int32 (``reuse_unchanged_plan``; (0, 0) otherwise)."""
 
     blocked: jax.Array
     rejected: jax.Array
@@ -191,6 +197,8 @@ class ModularState:
     plan_corner: jax.Array
     plan_traversable: jax.Array
     plan_age: jax.Array
+    plan_sources: jax.Array
+    plan_cell: jax.Array
 
 
 def _window_channels(m2: map2d_lib.Map2D, corner: jax.Array, win: int, pool: int, channels: jax.Array,
@@ -450,6 +458,17 @@ def _needs_replan(age: jax.Array, replan_every: int, seen_object: jax.Array, squ
     return (age + 1 >= replan_every) | seen_object | (squeeze > 0) | redrawn | local_change | reached | stalled
 
 
+def _same_solve(traversable: jax.Array, sources: jax.Array, agent_cell: jax.Array, plan_traversable: jax.Array,
+                plan_sources: jax.Array, plan_cell: jax.Array) -> jax.Array:
+    """() bool: the solve of this step would read the same inputs, bit for bit, as the one that made
+    the kept field (``reuse_unchanged_plan``): the traversable cells and the goal cells (win, win)
+    bool, and the agent's cell (2,) int32 in the window, which with the traversable cells gives the
+    watched ones. The solve is a function of these alone, so the kept field is the one it would
+    give. The planning window moves with the agent, so the inputs stay the same mostly while it
+    turns in place, or stands still at its goal, and the frame maps nothing new."""
+    return jnp.all(agent_cell == plan_cell) & jnp.all(traversable == plan_traversable) & jnp.all(sources == plan_sources)
+
+
 def _spin_at_frontier(action: jax.Array, reached: jax.Array, seen_object: jax.Array) -> jax.Array:
     """FBE's ``spin_at_frontier``: TURN_LEFT in place while the agent stands on the nearest
     frontier and no goal is mapped. The camera sees nothing behind the agent, so its own
@@ -558,7 +577,9 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None, *,
     remember_stalls = cfg.remember_stalls and cfg.squeeze_steps > 0  # only squeezes plan past the marks
     stalls_shape = (size, size) if remember_stalls else (0, 0)
     keep_plans = cfg.replan_every > 1
-    plan_shape = (win, win) if keep_plans else (0, 0)
+    reuse = cfg.reuse_unchanged_plan
+    plan_shape = (win, win) if keep_plans or reuse else (0, 0)
+    sources_shape = (win, win) if reuse else (0, 0)
     class_max = cfg.goal_must_lead or cfg.walls_bound_approach  # read the strongest object class too
     if cfg.goal_votes and not hasattr(env, "camera"):
         raise ValueError(f"ModularConfig.goal_votes={cfg.goal_votes} needs env.camera (the MappingWrapper's) "
@@ -575,7 +596,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None, *,
                             votes=jnp.zeros(votes_shape, jnp.int8), stalls=jnp.zeros(stalls_shape, bool),
                             last_xy=jnp.zeros((2,), jnp.float32), last_action=jnp.full((), -1, jnp.int32),
                             plan=jnp.full(plan_shape, jnp.inf, jnp.float32), plan_corner=jnp.zeros((2,), jnp.int32),
-                            plan_traversable=jnp.zeros(plan_shape, bool), plan_age=jnp.zeros((), jnp.int32))
+                            plan_traversable=jnp.zeros(plan_shape, bool), plan_age=jnp.zeros((), jnp.int32),
+                            plan_sources=jnp.zeros(sources_shape, bool), plan_cell=jnp.full((2,), -1, jnp.int32))
 
     def act(carry: ModularState, obs, key):
         if labels_needed and "labels" not in obs:
@@ -587,7 +609,9 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None, *,
             fresh = fresh.replace(goal=carry.goal, age=carry.age)
         maps = ("blocked", "rejected", "votes", "stalls")  # the (Sp, Sp) ones: selected only when some env starts
         restarted = _restart_where(start, tuple(getattr(fresh, k) for k in maps), tuple(getattr(carry, k) for k in maps))
-        kept = {k: getattr(carry, k) for k in ("plan", "plan_traversable")}  # never read at a start: it replans
+        # Kept through a start: a kept plan is not steered by then (it replans), and a reused one only
+        # where the solve would read the same inputs, so its field is the one the solve would give.
+        kept = {k: getattr(carry, k) for k in ("plan", "plan_traversable", "plan_sources", "plan_cell")}
         carry = jax.tree.map(lambda f, o: jnp.where(start, f, o), fresh.replace(**kept), carry).replace(
             **dict(zip(maps, restarted)))
         agent_rc, corner, window_rc = _planning_window(pose, cell, map_cfg.size, cfg.pool, win)
@@ -641,19 +665,30 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None, *,
         watch = _cells_within(window_rc, win, reach) & traversable
         solve = functools.partial(geodesic_distance, traversable, sources, cell_size=cell, max_iters=cfg.max_iters,
                                   check_every=cfg.plan_check_every, watch=watch, compact=cfg.compact_planning)
-        if keep_plans:
+        agent_cell = jnp.floor(window_rc).astype(jnp.int32)
+        if keep_plans or reuse:
             plan_rc = agent_rc - carry.plan_corner
-            redrawn = (age == 0) if mode == "random" else jnp.zeros((), bool)  # Random Sample drew a goal
-            replan = start | _needs_replan(carry.plan_age, cfg.replan_every, seen_object, carry.squeeze, redrawn,
-                                           _local_change(traversable, carry.plan_traversable, window_rc, plan_rc, reach),
-                                           steer(carry.plan, plan_rc, pose[2], local))
-            field = jnp.where(replan, solve(active=replan), carry.plan)
+            replan = jnp.ones((), bool)
+            if keep_plans:
+                redrawn = (age == 0) if mode == "random" else jnp.zeros((), bool)  # Random Sample drew a goal
+                replan = start | _needs_replan(carry.plan_age, cfg.replan_every, seen_object, carry.squeeze, redrawn,
+                                               _local_change(traversable, carry.plan_traversable, window_rc, plan_rc,
+                                                             reach),
+                                               steer(carry.plan, plan_rc, pose[2], local))
+            solve_now = replan
+            if reuse:
+                solve_now = replan & ~_same_solve(traversable, sources, agent_cell, carry.plan_traversable,
+                                                  carry.plan_sources, carry.plan_cell)
+            field = jnp.where(solve_now, solve(active=solve_now), carry.plan)
             field_rc = jnp.where(replan, window_rc, plan_rc)
             plan = (field, jnp.where(replan, corner, carry.plan_corner),
                     jnp.where(replan, traversable, carry.plan_traversable), jnp.where(replan, 0, carry.plan_age + 1))
+            plan_inputs = (jnp.where(replan, sources, carry.plan_sources) if reuse else carry.plan_sources,
+                           jnp.where(replan, agent_cell, carry.plan_cell))
         else:
             field, field_rc = solve(), window_rc
             plan = (carry.plan, carry.plan_corner, carry.plan_traversable, carry.plan_age)
+            plan_inputs = (carry.plan_sources, carry.plan_cell)
         action, reached, stalled = steer(field, field_rc, pose[2], local)
 
         unreachable = jnp.zeros((), bool)
@@ -690,7 +725,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None, *,
                                  goal=carry_goal, age=age, squeeze=squeeze, tight=tight, unreachable=unreachable,
                                  confirmations=confirmations, votes=votes, stalls=stalls, last_xy=pose[:2],
                                  last_action=action, plan=plan[0], plan_corner=plan[1], plan_traversable=plan[2],
-                                 plan_age=plan[3])
+                                 plan_age=plan[3], plan_sources=plan_inputs[0], plan_cell=plan_inputs[1])
         return new_carry, action
 
     return Agent(mode, init, act, dataclasses.asdict(cfg))
