@@ -295,6 +295,9 @@ def _agent_flags(p: argparse.ArgumentParser) -> None:
                    help="also time the agent with these settings under NAME, in the same run; keys map.FIELD "
                    "set MapConfig fields (e.g. map.packed_window=False, the byte-layout M2D); repeatable")
     g.add_argument("--agent-preset", default="easy", help="house preset (HouseConfig.preset): easy or hard")
+    g.add_argument("--agent-rounds", type=cli.positive_int, default=1,
+                   help="time the agent, its reference and variants this many times in turn, each figure the median "
+                        "(a shared CPU's load then falls on all alike; every state is kept, so not for the GPU)")
 
 
 def parse_agent_option(text: str) -> tuple[str, object]:
@@ -311,7 +314,8 @@ def agent_suite(args) -> list[dict]:
     return benchmark_agent.run(parse_ints(args.agent_batches), parse_res(args.agent_res), args.agent_steps,
                                args.agent_scenes, args.agent_name, args.agent_segmenter, min_time=args.min_time,
                                options=dict(args.agent_option), reference_options=reference,
-                               variants=dict(parse_agent_variant(v) for v in args.agent_variant), preset=args.agent_preset)
+                               variants=dict(parse_agent_variant(v) for v in args.agent_variant), preset=args.agent_preset,
+                               rounds=args.agent_rounds)
 
 
 def parse_agent_variant(text: str) -> tuple[str, dict]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import statistics
 import sys
 
 import jax
@@ -46,7 +47,7 @@ def planner_call(window: int, batch: int, cell: float = 0.1):
 def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name: str = "fbe",
         segmenter: str = "noisy", min_time: float = 0.0, options: "dict | None" = None,
         reference_options: "dict | None" = None, segmenter_checkpoint: "str | None" = None,
-        variants: "dict[str, dict] | None" = None, preset: str = "easy") -> list[dict]:
+        variants: "dict[str, dict] | None" = None, preset: str = "easy", rounds: int = 1) -> list[dict]:
     """One row per resolution and batch. The goal's pair is timed and printed first: the
     environment alone, then the agent (each line as soon as it is measured, with its compile
     seconds); then, with ``reference_options``, the agent with ``{**options,
@@ -56,7 +57,10 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
     detector of ``segmenter="learned"``. ``variants``: name -> settings of more agents timed after
     it the same way (row key ``variant_<name>_steps_per_s``); settings ``map.FIELD`` change the
     agent's MapConfig instead (its own mapped env, e.g. ``map.packed_window=False``). ``preset``: the houses
-    (``HouseConfig.preset``), with the map size eval_objectnav.py gives them."""
+    (``HouseConfig.preset``), with the map size eval_objectnav.py gives them. ``rounds`` > 1: the agent,
+    its reference and variants are timed again, one after another, ``rounds - 1`` more times, and
+    each figure is the median of its rounds (on a shared machine, a load that comes and goes then
+    falls on all of them alike; every program's state is kept until the end)."""
     from brax.envs.wrappers.training import VmapWrapper
 
     import ecl_jax.agents.modular  # noqa: F401
@@ -96,12 +100,14 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
             map_state = jax.jit(VmapWrapper(mapped).reset)(keys)
             agent_t = bench_common.time_steps(rollout(mapped, agent), (map_state, carry), jax.random.PRNGKey(1),
                                               steps=n, min_time=min_time)
+            timed = {"agent": (agent_t, ((map_state, carry), jax.random.PRNGKey(1)))}  # re-timed with ``rounds``
             print(f"# {label} {agent_t.steps_per_s:,.0f} steps/s (compile {agent_t.compile_s:.1f} s) beside env alone "
                   f"{env_t.steps_per_s:,.0f} steps/s", flush=True)
             ref_t = None
             if reference is not None:
-                ref_t = bench_common.time_steps(rollout(mapped, reference), (map_state, jax.vmap(reference.init)(keys)),
-                                                jax.random.PRNGKey(1), steps=n, min_time=min_time)
+                ref_args = ((map_state, jax.vmap(reference.init)(keys)), jax.random.PRNGKey(1))
+                ref_t = bench_common.time_steps(rollout(mapped, reference), *ref_args, steps=n, min_time=min_time)
+                timed["reference"] = (ref_t, ref_args)
                 print(f"# {label} with {reference_options}: {ref_t.steps_per_s:,.0f} steps/s "
                       f"(compile {ref_t.compile_s:.1f} s)", flush=True)
             variant_rows = {}
@@ -113,13 +119,18 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
                     state_v = jax.jit(VmapWrapper(env_v).reset)(keys)
                 other = get_agent(agent_name, env_v, **{**options, **{k: v for k, v in settings.items()
                                                                       if not k.startswith("map.")}})
-                var_t = bench_common.time_steps(rollout(env_v, other), (state_v, jax.vmap(other.init)(keys)),
-                                                jax.random.PRNGKey(1), steps=n, min_time=min_time)
-                del state_v
+                var_args = ((state_v, jax.vmap(other.init)(keys)), jax.random.PRNGKey(1))
+                var_t = bench_common.time_steps(rollout(env_v, other), *var_args, steps=n, min_time=min_time)
+                if rounds > 1:
+                    timed[name] = (var_t, var_args)
+                del state_v, var_args
                 variant_rows[f"variant_{name}_steps_per_s"] = var_t.steps_per_s
                 variant_rows[f"variant_{name}_options"] = format_options(settings)
                 print(f"# {label} variant {name} ({format_options(settings)}): {var_t.steps_per_s:,.0f} steps/s "
                       f"(compile {var_t.compile_s:.1f} s)", flush=True)
+            if rounds > 1:
+                agent_t, ref_t, variant_rows = retime(timed, rounds, n, min_time, label, agent_t, ref_t, variant_rows)
+            del timed
             map_t = bench_common.time_steps(rollout(mapped), map_state, jax.random.PRNGKey(1), steps=n,
                                             min_time=min_time)
             plan_ms = 1e3 * bench_common.time_call(planner_call(agent_cfg_window(), batch), min_time=min_time)
@@ -138,6 +149,26 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
                   f"(mapping adds {100 * row['mapping_overhead']:.0f}%); one full geodesic solve for the batch "
                   f"{plan_ms:.1f} ms", flush=True)
     return rows
+
+
+def retime(timed: dict, rounds: int, steps: int, min_time: float, label: str, agent_t, ref_t, variant_rows: dict):
+    """The agent's, its reference's and its variants' timings (``timed``: name -> (Timing, its
+    arguments)) as the median over ``rounds``: the first (already made) and ``rounds - 1`` more,
+    each round timing every program once in turn. Returns (agent_t, ref_t, variant_rows) updated."""
+    seconds = {name: [t.seconds] for name, (t, _) in timed.items()}
+    for _ in range(rounds - 1):
+        for name, (t, args) in timed.items():
+            seconds[name].append(bench_common.time_call(t.compiled, *args, min_time=min_time))
+    median = {name: statistics.median(s) for name, s in seconds.items()}
+    for name, s in seconds.items():
+        print(f"# {label} {name} over {rounds} rounds: " + ", ".join(f"{steps / x:,.0f}" for x in s)
+              + f" steps/s (median {steps / median[name]:,.0f})", flush=True)
+    agent_t = dataclasses.replace(agent_t, seconds=median["agent"], steps_per_s=steps / median["agent"])
+    if ref_t is not None:
+        ref_t = dataclasses.replace(ref_t, seconds=median["reference"], steps_per_s=steps / median["reference"])
+    variant_rows = {**variant_rows, **{f"variant_{name}_steps_per_s": steps / median[name] for name in median
+                                       if name not in ("agent", "reference")}, "rounds": rounds}
+    return agent_t, ref_t, variant_rows
 
 
 def format_options(options: dict) -> str:
