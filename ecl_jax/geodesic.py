@@ -10,8 +10,8 @@ Written by hand because no maintained JAX library solves Eikonal equations.
 Under ``vmap`` a ``while_loop`` runs until the slowest grid of the batch stops (the others
 wait, masked), so a batch of planning windows costs its slowest solve. ``compact=True``
 gives every grid the same sweeps as alone, with the batch shrinking as grids stop: once
-few are left, they are gathered into a smaller batch (a quarter of the size, then a
-quarter of that, ...) and swept there (a custom ``vmap`` rule, so the caller still writes
+few are left, they are gathered into a smaller batch (half the size by default, then half
+of that, ...) and swept there (a custom ``vmap`` rule, so the caller still writes
 one grid and ``vmap``s it). Each grid's sweeps, and so its result, are those of the plain
 solve, bit for bit.
 """
@@ -49,7 +49,7 @@ def _godunov_update(u: jax.Array, h: float) -> jax.Array:
     return jnp.minimum(axis, diag)
 
 
-@functools.partial(jax.jit, static_argnames=("cell_size", "max_iters", "check_every", "compact"))
+@functools.partial(jax.jit, static_argnames=("cell_size", "max_iters", "check_every", "compact", "shrink"))
 def geodesic_distance(
     traversable: jax.Array,
     sources: jax.Array,
@@ -59,6 +59,7 @@ def geodesic_distance(
     watch: "jax.Array | None" = None,
     compact: bool = False,
     active: "jax.Array | None" = None,
+    shrink: int = 2,
 ) -> jax.Array:
     """Geodesic distance (metres) from ``sources`` through ``traversable`` cells.
 
@@ -79,13 +80,16 @@ def geodesic_distance(
         sources and ``inf`` elsewhere). Under ``vmap`` a batch where few grids are active
         costs about those grids' solves with ``compact`` (the others leave at once); without
         it the batch still loops until its slowest active grid stops.
+      shrink: with ``compact``, the factor by which the batch shrinks from stage to stage (the
+        grids still running are gathered once at most 1 / ``shrink`` of a stage runs): 2 sweeps
+        fewer stopped grids than 4, at the price of more stages (a gather and a scatter each).
 
     Returns:
       (H, W) float32 metres; ``inf`` on non-traversable or unreachable cells.
       Batch over leading axes with ``jax.vmap``.
     """
     if compact:
-        solve = _compact_solver(float(cell_size), int(max_iters), int(check_every), watch is not None)
+        solve = _compact_solver(float(cell_size), int(max_iters), int(check_every), watch is not None, int(shrink))
         return solve(traversable, sources, jnp.zeros_like(traversable, bool) if watch is None else watch,
                      jnp.ones((), bool) if active is None else jnp.asarray(active, bool))
     traversable = traversable.astype(bool)
@@ -143,7 +147,7 @@ def _encoded_sweep(u: jax.Array, h) -> jax.Array:
     return jnp.where(u < 0.5 * (_BIG + _WALL), jnp.minimum(u, new), u)
 
 
-def _stage_sizes(batch: int, shrink: int = 4, smallest: int = 2) -> list[int]:
+def _stage_sizes(batch: int, shrink: int = 2, smallest: int = 2) -> list[int]:
     """Batch sizes of the compact solve's stages: ``batch``, then a ``shrink``-th of it while
     that holds at least ``smallest`` grids."""
     sizes = [batch]
@@ -152,11 +156,12 @@ def _stage_sizes(batch: int, shrink: int = 4, smallest: int = 2) -> list[int]:
     return sizes
 
 
-def _solve_batch(traversable, sources, watch, active, h: float, max_iters: int, check_every: int, use_watch: bool):
+def _solve_batch(traversable, sources, watch, active, h: float, max_iters: int, check_every: int, use_watch: bool,
+                 shrink: int = 2):
     """(B, H, W) fields of :func:`geodesic_distance` for a batch of grids (those of ``active``
     (B,) bool false are not swept), each swept in blocks
     of ``check_every`` sweeps until its own loop condition fails, the batch shrinking as they
-    stop (:func:`_stage_sizes`). Every grid of a stage that still runs has made the same
+    stop (:func:`_stage_sizes` by ``shrink``). Every grid of a stage that still runs has made the same
     number of sweeps (``it``, one scalar): grids join a stage together and leave it only by
     stopping."""
     u = _encode(traversable, sources)
@@ -185,7 +190,7 @@ def _solve_batch(traversable, sources, watch, active, h: float, max_iters: int, 
     first = jnp.full((batch,), -1, jnp.int32)
     running = active.astype(bool)
     it = jnp.zeros((), jnp.int32)
-    sizes = _stage_sizes(batch)
+    sizes = _stage_sizes(batch, shrink)
     for stage, size in enumerate(sizes):
         leave_at = sizes[stage + 1] if stage + 1 < len(sizes) else 0
         if size == batch:
@@ -200,10 +205,10 @@ def _solve_batch(traversable, sources, watch, active, h: float, max_iters: int, 
 
 
 @functools.lru_cache(maxsize=None)
-def _compact_solver(h: float, max_iters: int, check_every: int, use_watch: bool):
+def _compact_solver(h: float, max_iters: int, check_every: int, use_watch: bool, shrink: int = 2):
     """``solve(traversable, sources, watch, active) -> (H, W)`` for one grid whose ``vmap`` is
     :func:`_solve_batch` over the batch (unbatched arguments are broadcast)."""
-    settings = dict(h=h, max_iters=max_iters, check_every=check_every, use_watch=use_watch)
+    settings = dict(h=h, max_iters=max_iters, check_every=check_every, use_watch=use_watch, shrink=shrink)
 
     @jax.custom_batching.custom_vmap
     def solve(traversable, sources, watch, active):

@@ -927,7 +927,7 @@ def _planning_grids(batch: int = 8, size: int = 48, seed: int = 5):
 
 
 def test_compact_solve_equals_the_plain_one_bit_for_bit():
-    """Under vmap, grids leave the compact solve as they stop (stages of 8, then 2 grids here),
+    """Under vmap, grids leave the compact solve as they stop (stages of 8, 4, then 2 grids here),
     and each grid's field is the plain solve's, bit for bit: with a watch, without one, with
     an argument shared by the batch, and called alone. It compiles once for new inputs."""
     import chex
@@ -935,7 +935,7 @@ def test_compact_solve_equals_the_plain_one_bit_for_bit():
     from ecl_jax.geodesic import _stage_sizes
 
     free, source, watch = _planning_grids()
-    assert _stage_sizes(8) == [8, 2]
+    assert _stage_sizes(8) == [8, 4, 2] and _stage_sizes(8, 4) == [8, 2] and _stage_sizes(1024, 4) == [1024, 256, 64, 16, 4]
     for check_every in (4, 16):
         plain = jax.vmap(lambda f, s, w: geodesic_distance(f, s, 0.1, 512, check_every, watch=w))(free, source, watch)
         def solve(f, s, w):

@@ -59,7 +59,8 @@ class ModularConfig:
     (:func:`_random_goal`). ``max_iters``: sweeps of the geodesic solve; ``plan_check_every``:
     sweeps between its checks (:func:`~ecl_jax.geodesic.geodesic_distance`'s ``check_every``);
     ``compact_planning``: the batch's solves leave it as they stop, instead of all waiting for the
-    slowest (``compact``; the same distances). ``plan_check_every=16, compact_planning=False`` is
+    slowest (``compact``; the same distances), in stages that shrink by ``plan_stage_shrink`` (``shrink``).
+    ``plan_check_every=16, compact_planning=False`` is
     the planner of the first versions, kept as the reference. ``replan_every``: the oldest plan
     an exploring agent steers by (:func:`_needs_replan`; 1, the reference, solves every step).
     ``reuse_unchanged_plan``: a step whose solve would read the last solve's inputs bit for bit
@@ -86,6 +87,7 @@ class ModularConfig:
     max_iters: int = 512
     plan_check_every: int = 8
     compact_planning: bool = True
+    plan_stage_shrink: int = 2
     replan_every: int = 1
     reuse_unchanged_plan: bool = True
     collision_memory: bool = True
@@ -137,6 +139,8 @@ class ModularConfig:
             fail("max_iters", "must be a positive integer (sweeps of the geodesic solve)")
         if not count("replan_every", 1):
             fail("replan_every", "must be a positive integer (steps a plan is kept; 1 solves every step)")
+        if not count("plan_stage_shrink", 2):
+            fail("plan_stage_shrink", "must be an integer of at least 2 (the compact solve's batch shrinks by it)")
         if not count("plan_check_every", 1):
             fail("plan_check_every", "must be a positive integer (sweeps of the geodesic solve between its checks)")
         for field in ("collision_memory", "spin_at_frontier", "squeeze_tight", "redraw_unreachable", "goal_must_lead",
@@ -664,7 +668,8 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None, *,
         # Only the cells the local policy looks at (one step around the agent) must be exact.
         watch = _cells_within(window_rc, win, reach) & traversable
         solve = functools.partial(geodesic_distance, traversable, sources, cell_size=cell, max_iters=cfg.max_iters,
-                                  check_every=cfg.plan_check_every, watch=watch, compact=cfg.compact_planning)
+                                  check_every=cfg.plan_check_every, watch=watch, compact=cfg.compact_planning,
+                                  shrink=cfg.plan_stage_shrink)
         agent_cell = jnp.floor(window_rc).astype(jnp.int32)
         if keep_plans or reuse:
             plan_rc = agent_rc - carry.plan_corner
