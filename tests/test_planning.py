@@ -967,6 +967,40 @@ def test_watched_cells_are_exact_with_checks_every_eight_sweeps():
 
 
 
+def test_cropped_solve_keeps_the_watched_cells_bit_for_bit():
+    """``crops``: the grids whose plain loop stops by the watch rule (found by a breadth-first
+    search, checked here against scipy's dilations: hop counts, the check F that first reaches
+    the watched cells, a cell beyond 2 F hops) are swept in shrinking boxes; the watched cells hold
+    the plain compact solve's values bit for bit, the others no smaller (up to float rounding).
+    Grid 1's watched cells are walled off from its source, so it gets the plain solve."""
+    from ecl_jax.geodesic import _watch_stops
+
+    free, source, watch = _planning_grids(seed=8)
+    eligible, stop = jax.jit(lambda *a: _watch_stops(*a, jnp.ones(8, bool), 8, 512))(free, source, watch)
+    for b in range(8):  # the hop counts by scipy's dilations (8-connected, through free cells)
+        hops, reach, n = np.full(free.shape[1:], -1), np.asarray(source[b] & free[b]), 0
+        while True:
+            hops[reach & (hops < 0)] = n
+            grown = ndimage.binary_dilation(reach, np.ones((3, 3), bool), mask=np.asarray(free[b]))
+            if (grown == reach).all():
+                break
+            reach, n = grown, n + 1
+        w = np.asarray(watch[b])
+        reached = (hops[w] >= 0).all()
+        first = max(1, math.ceil(hops[w].max() / 8)) * 8 if reached else 0
+        assert bool(eligible[b]) == (reached and hops.max() > 2 * first and 2 * first + 16 <= 512), b
+        assert int(stop[b]) == (2 * first + 16 if eligible[b] else -1)
+    assert 0 < int(eligible.sum()) < 8 and not eligible[1]
+    solve = lambda crops: jax.jit(jax.vmap(lambda f, s, w: geodesic_distance(f, s, 0.1, 512, 8, watch=w, compact=True,
+                                                                             crops=crops)))
+    plain, cropped = (np.asarray(solve(c)(free, source, watch)) for c in ((), (32, 16, 8)))
+    w = np.asarray(watch)
+    np.testing.assert_array_equal(cropped[w], plain[w])
+    assert np.all((cropped >= plain - 1e-5) | np.isinf(plain))
+    with pytest.raises(ValueError, match="crops="):
+        geodesic_distance(free[0], source[0], 0.1, watch=watch[0], compact=True, crops=(8, 16))
+
+
 def _walk(agent, maps_at, poses, steps, starts=()):
     """Actions (T, B) and ``plan_age`` (T, B) of ``agent`` stepped under ``vmap`` on the maps
     ``maps_at(t)`` (B stacked), the poses (B, 3) moved by each action as the env would in free
@@ -1047,7 +1081,8 @@ def test_a_solve_with_the_last_solves_inputs_keeps_its_field():
 
     env, m2 = _agent_world([], unexplored=[(2.5, 4.0, -4.0, 4.0)])
     _, moved = _agent_world([], unexplored=[(2.0, 4.0, -4.0, 4.0)])
-    reuse, reference = (make_modular_agent(env, "fbe", _hand_map_rules(reuse_unchanged_plan=r)) for r in (True, False))
+    reuse, reference = (make_modular_agent(env, "fbe", _hand_map_rules(reuse_unchanged_plan=r, crop_planning=False))
+                        for r in (True, False))
     act = jax.jit(reuse.act)
     key = jax.random.PRNGKey(0)
     carry, action = act(reuse.init(key), _agent_obs(m2, pose=(0.0, 0.0, 1.0)), key)

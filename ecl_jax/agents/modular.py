@@ -60,6 +60,9 @@ class ModularConfig:
     sweeps between its checks (:func:`~ecl_jax.geodesic.geodesic_distance`'s ``check_every``);
     ``compact_planning``: the batch's solves leave it as they stop, instead of all waiting for the
     slowest (``compact``; the same distances), in stages that shrink by ``plan_stage_shrink`` (``shrink``).
+    ``crop_planning``: each solve sweeps only the boxes around the agent that can still change the
+    cells the local policy reads (``crops`` of 3/4, 1/2, 1/4 and 1/8 of the window; the same values
+    there, bit for bit; off with kept plans, which read their field beyond those cells).
     ``plan_check_every=16, compact_planning=False`` is
     the planner of the first versions, kept as the reference. ``replan_every``: the oldest plan
     an exploring agent steers by (:func:`_needs_replan`; 1, the reference, solves every step).
@@ -88,6 +91,7 @@ class ModularConfig:
     plan_check_every: int = 8
     compact_planning: bool = True
     plan_stage_shrink: int = 2
+    crop_planning: bool = True
     replan_every: int = 1
     reuse_unchanged_plan: bool = True
     collision_memory: bool = True
@@ -144,7 +148,8 @@ class ModularConfig:
         if not count("plan_check_every", 1):
             fail("plan_check_every", "must be a positive integer (sweeps of the geodesic solve between its checks)")
         for field in ("collision_memory", "spin_at_frontier", "squeeze_tight", "redraw_unreachable", "goal_must_lead",
-                      "walls_bound_approach", "remember_stalls", "compact_planning", "reuse_unchanged_plan"):
+                      "walls_bound_approach", "remember_stalls", "compact_planning", "reuse_unchanged_plan",
+                      "crop_planning"):
             if not isinstance(getattr(self, field), bool):
                 fail(field, "must be True or False")
         if not count("verify_goal_pixels", 0):
@@ -294,6 +299,12 @@ def _planning_window(pose: jax.Array, cell: float, map_size: int, pool: int, win
     agent_rc = jnp.stack([pose[1] / cell + half / pool, pose[0] / cell + half / pool])
     corner = jnp.clip(jnp.floor(agent_rc).astype(jnp.int32) - win // 2, 0, size - win)
     return agent_rc, corner, agent_rc - corner
+
+
+def _plan_crops(win: int) -> tuple:
+    """The boxes (sides in cells, decreasing) that a cropped solve (``crop_planning``) sweeps in a
+    ``win`` x ``win`` window once the cells still needed fit: 3/4, 1/2, 1/4 and 1/8 of its side."""
+    return tuple(sorted({2 * max(1, round(win * f / 2)) for f in (0.75, 0.5, 0.25, 0.125)}, reverse=True))
 
 
 def _cells_within(window_rc: jax.Array, win: int, radius: int) -> jax.Array:
@@ -582,6 +593,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None, *,
     stalls_shape = (size, size) if remember_stalls else (0, 0)
     keep_plans = cfg.replan_every > 1
     reuse = cfg.reuse_unchanged_plan
+    crops = _plan_crops(win) if cfg.crop_planning and cfg.compact_planning and not keep_plans else ()
     plan_shape = (win, win) if keep_plans or reuse else (0, 0)
     sources_shape = (win, win) if reuse else (0, 0)
     class_max = cfg.goal_must_lead or cfg.walls_bound_approach  # read the strongest object class too
@@ -669,7 +681,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None, *,
         watch = _cells_within(window_rc, win, reach) & traversable
         solve = functools.partial(geodesic_distance, traversable, sources, cell_size=cell, max_iters=cfg.max_iters,
                                   check_every=cfg.plan_check_every, watch=watch, compact=cfg.compact_planning,
-                                  shrink=cfg.plan_stage_shrink)
+                                  shrink=cfg.plan_stage_shrink, crops=crops)
         agent_cell = jnp.floor(window_rc).astype(jnp.int32)
         if keep_plans or reuse:
             plan_rc = agent_rc - carry.plan_corner
