@@ -1094,3 +1094,24 @@ def test_a_solve_with_the_last_solves_inputs_keeps_its_field():
                                                                           last_xy=marked.last_xy), obs, key)
         assert int(action) == int(expected)
         assert (float(after.plan[0, 0]) == 123.0) == kept
+
+
+def test_window_channels_pool_the_fresh_cells_of_the_window():
+    """The modular agents' map layers in the planning window (obstacle, explored, one class and the
+    strongest class, max-pooled 2 x 2) against numpy on a random map with stale cells."""
+    from ecl_jax.agents.modular import _window_channels
+    from ecl_jax.mapping import MapConfig, init_map2d
+    from ecl_jax.mapping import map2d as map2d_lib
+
+    cfg = MapConfig(size=96)
+    rng = np.random.default_rng(1)
+    cells = rng.integers(0, 256, (96, 96, cfg.num_channels), dtype=np.uint8)
+    stamp = rng.integers(0, 3, (96, 96), dtype=np.uint8)
+    m2 = map2d_lib.with_channels(init_map2d(cfg), jnp.asarray(cells)).replace(stamp=jnp.asarray(stamp))
+    channels = jnp.asarray([map2d_lib.OBSTACLE, map2d_lib.EXPLORED, map2d_lib.FIRST_CLASS + 4])
+    got = np.asarray(jax.jit(lambda m, c: _window_channels(m, c, 16, 2, channels, class_max=True))(
+        m2, jnp.asarray([5, 21])))
+    fresh = np.where((stamp == 1)[..., None], cells, 0)[10:42, 42:74]
+    layers = np.concatenate([fresh[..., np.asarray(channels)], fresh[..., map2d_lib.FIRST_CLASS:].max(-1, keepdims=True)], -1)
+    want = layers.reshape(16, 2, 16, 2, 4).max(axis=(1, 3)).transpose(2, 0, 1) / 255.0
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-7)

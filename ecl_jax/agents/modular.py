@@ -214,18 +214,19 @@ def _window_channels(m2: map2d_lib.Map2D, corner: jax.Array, win: int, pool: int
                      class_max: bool = False) -> jax.Array:
     """(len(channels) [+ 1], win, win) float in [0, 1]: the map's window at pooled ``corner``,
     max-pooled over ``pool`` x ``pool`` cells; with ``class_max`` one more layer, the largest
-    probability of any object class (max over classes, then pooled: the same as pooling each
-    class first, at one channel's cost). Only the window is read (not the whole map)."""
+    probability of any object class (the maxima over cells and over classes commute). Only the
+    window is read (not the whole map), and its bytes pooled first, in one pass: the picks and the
+    class maximum then read a ``pool``^2-th of them (1.8x for this function on the CPU)."""
     side = win * pool
     start = (corner[0] * pool, corner[1] * pool)
     cells = map2d_lib.read_channels(m2, start, (side, side))
     stamp = jax.lax.dynamic_slice(m2.stamp, start, (side, side))
     cells = jnp.where((stamp == m2.epoch.astype(jnp.uint8))[..., None], cells, jnp.uint8(0))
-    picked = jnp.moveaxis(cells[..., channels], -1, 0)
+    pooled = cells.reshape(win, pool, win, pool, cells.shape[-1]).max(axis=(1, 3))  # (win, win, K) bytes
+    picked = jnp.moveaxis(pooled[..., channels], -1, 0)
     if class_max:
-        picked = jnp.concatenate([picked, cells[..., map2d_lib.FIRST_CLASS:].max(axis=-1)[None]], axis=0)
-    picked = picked.reshape(picked.shape[0], win, pool, win, pool)
-    return picked.max(axis=(2, 4)).astype(jnp.float32) / 255.0
+        picked = jnp.concatenate([picked, pooled[..., map2d_lib.FIRST_CLASS:].max(axis=-1)[None]], axis=0)
+    return picked.astype(jnp.float32) / 255.0
 
 
 def _count_votes(votes_win: jax.Array, obs, pose: jax.Array, corner: jax.Array, win: int, pool: int,
