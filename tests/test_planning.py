@@ -73,11 +73,14 @@ def test_frontier_cells_on_a_hand_drawn_map():
 
 
 def test_box_sum_equals_brute_force():
+    """Small boxes (shifted adds) and large ones (prefix sums), clipped at the edges."""
     mask = np.random.default_rng(0).uniform(size=(20, 24)) < 0.3
-    got = np.asarray(box_sum(jnp.asarray(mask), 2))
-    pad = np.pad(mask, 2)
-    ref = np.array([[pad[i:i + 5, j:j + 5].sum() for j in range(24)] for i in range(20)])
-    np.testing.assert_array_equal(got, ref)
+    for radius in (2, 9):
+        got = np.asarray(box_sum(jnp.asarray(mask), radius))
+        pad = np.pad(mask, radius)
+        side = 2 * radius + 1
+        ref = np.array([[pad[i:i + side, j:j + side].sum() for j in range(24)] for i in range(20)])
+        np.testing.assert_array_equal(got, ref, err_msg=f"radius {radius}")
 
 
 def test_disc_any_equals_brute_force_and_is_rounder_than_the_box():

@@ -45,33 +45,53 @@ def frontier_cells(free: jax.Array, explored: jax.Array) -> jax.Array:
     return free & any_4_neighbour(~explored)
 
 
+_SHIFTED_SIDE = 17  # boxes up to this side are summed by shifted adds, larger ones from prefix sums
+
+
+def _line_sums(x: jax.Array, radius: int, axis: int) -> jax.Array:
+    """Sums of ``x`` over the 2 r + 1 cells around each along ``axis`` (nothing beyond the edge)."""
+    n = x.shape[axis]
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (radius, radius)
+    x = jnp.pad(x, pad)
+    return sum(jax.lax.slice_in_dim(x, d, d + n, axis=axis) for d in range(2 * radius + 1))
+
+
 def box_sum(mask: jax.Array, radius: int) -> jax.Array:
-    """(H, W): number of true cells of ``mask`` in the (2r+1)^2 square around each cell."""
+    """(H, W): number of true cells of ``mask`` in the (2r+1)^2 square around each cell.
+
+    Small boxes (side up to 17) by shifted adds along each axis, larger ones as differences of a
+    2-D prefix sum read by shifted slices; counts of whole cells in float32, exact either way."""
     x = mask.astype(jnp.float32)
-    c = jnp.pad(jnp.cumsum(jnp.cumsum(x, 0), 1), ((1, 0), (1, 0)))
+    if 2 * radius + 1 <= _SHIFTED_SIDE:
+        return _line_sums(_line_sums(x, radius, 0), radius, 1)
     h, w = mask.shape
-    i0 = jnp.clip(jnp.arange(h) - radius, 0, h)
-    i1 = jnp.clip(jnp.arange(h) + radius + 1, 0, h)
-    j0 = jnp.clip(jnp.arange(w) - radius, 0, w)
-    j1 = jnp.clip(jnp.arange(w) + radius + 1, 0, w)
-    return c[i1][:, j1] - c[i0][:, j1] - c[i1][:, j0] + c[i0][:, j0]
+    # The prefix sum with a zero row and column in front, its last row and column repeated r
+    # times beyond (the clipped ends of the box) and its first r times before: c[i] is the sum
+    # of the rows above i - r.
+    c = jnp.pad(jnp.cumsum(jnp.cumsum(x, 0), 1), ((1, 0), (1, 0)))
+    c = jnp.pad(c, radius, mode="edge")
+    hi, lo = slice(2 * radius + 1, 2 * radius + 1 + h), slice(0, h)
+    right, left = slice(2 * radius + 1, 2 * radius + 1 + w), slice(0, w)
+    return c[hi, right] - c[lo, right] - c[hi, left] + c[lo, left]
 
 
 def disc_any(mask: jax.Array, radius: int) -> jax.Array:
     """(H, W) bool: whether a true cell of ``mask`` lies within ``radius`` cells of each cell
     (Euclidean distance between cell centres), i.e. ``mask`` dilated by a disc. Built as the
     union over row offsets dy of row-wise runs of half-width floor(sqrt(r^2 - dy^2)), from one
-    prefix sum along the rows."""
+    prefix sum along the rows, read by shifted slices."""
     h, w = mask.shape
-    # Row prefix sums, with ``radius`` empty rows above and below so every offset is a slice.
+    # Row prefix sums, with ``radius`` empty rows above and below so every offset is a slice, and
+    # ``radius`` columns of each end repeated beyond it (the runs clipped at the edges).
     c = jnp.pad(jnp.cumsum(mask.astype(jnp.float32), 1), ((radius, radius), (1, 0)))
+    c = jnp.pad(c, ((0, 0), (radius, radius)), mode="edge")
     out = jnp.zeros((h, w), bool)
     for dy in range(-radius, radius + 1):
         half = math.isqrt(radius * radius - dy * dy)
-        j0 = jnp.clip(jnp.arange(w) - half, 0, w)
-        j1 = jnp.clip(jnp.arange(w) + half + 1, 0, w)
         rows = c[radius + dy:radius + dy + h]                    # row i + dy for each row i
-        out = out | ((rows[:, j1] - rows[:, j0]) > 0.5)
+        run = rows[:, radius + half + 1:radius + half + 1 + w] - rows[:, radius - half:radius - half + w]
+        out = out | (run > 0.5)
     return out
 
 
