@@ -90,11 +90,13 @@ def test_eta_levels_and_the_four_of_eight_rule():
 
 
 def test_zeroing_only_the_rejected_points_and_cells():
+    """Cells: the map's words (the default storage) are zeroed as the byte layout is."""
     map_cfg = MapConfig(size=96)
-    m2 = init_map2d(map_cfg)
     rng = np.random.default_rng(0)
     cells = rng.integers(0, 256, (96, 96, map_cfg.num_channels), dtype=np.uint8)
-    m2 = map2d_lib.with_channels(m2, jnp.asarray(cells)).replace(stamp=jnp.ones((96, 96), jnp.uint8))
+    m2, as_bytes = (map2d_lib.with_channels(init_map2d(cfg), jnp.asarray(cells)).replace(stamp=jnp.ones((96, 96), jnp.uint8))
+                    for cfg in (map_cfg, MapConfig(size=96, packed_window=False)))
+    assert m2.packed and not as_bytes.packed
     pool, cell = 2, map_cfg.cell_size * 2
     rejected = reject_disc(jnp.zeros((48, 48), bool), jnp.asarray([0.5, -0.3]), 0.4, cell)
     rows, cols = np.mgrid[:48, :48]
@@ -106,6 +108,7 @@ def test_zeroing_only_the_rejected_points_and_cells():
     assert (zeroed[full][:, map2d_lib.FIRST_CLASS:] == 0).all()
     np.testing.assert_array_equal(zeroed[full][:, :map2d_lib.FIRST_CLASS], cells[full][:, :map2d_lib.FIRST_CLASS])
     np.testing.assert_array_equal(zeroed[~full], cells[~full])
+    np.testing.assert_array_equal(np.asarray(zero_semantics(as_bytes, rejected, pool).cells), zeroed)
     # Points: those in rejected cells lose their class probabilities, the others keep them.
     xyz = np.array([(0.5, -0.3, 0.4), (0.6, -0.2, 0.1), (-1.0, 1.0, 0.5), (0.5, 0.3, 0.5)], np.float32)
     cloud = _cloud(xyz, 0.9, slots=8)

@@ -416,8 +416,12 @@ def test_packed_storage_gives_the_reference_maps():
     """``packed_window`` (channels stored as 32-bit words, a wider word-aligned window) leaves
     the same grid, trajectory, counts and novelty as the byte layout at every step of random
     frames from every heading, near the map's edges and across a reset and the sweep; the
-    crops agree, the window read is the grid where fresh, the channels round trip; one trace
-    per layout."""
+    crops agree, the window read is the grid where fresh, the channels round trip, and the
+    word-level reads of one channel (the explorer's pooled layers) and clearing of class channels
+    (the discriminator's zeroing) give the byte layout's; one trace per layout."""
+    from ecl_jax.explorer.env import _pooled_layers
+    from ecl_jax.mapping.map2d import clear_channels, read_layer
+
     cam = Camera(height=12, width=16, max_depth=2.0)
     rng = np.random.default_rng(3)
     steps = 10
@@ -427,6 +431,7 @@ def test_packed_storage_gives_the_reference_maps():
     poses = np.stack([rng.uniform(-4.5, 4.5, steps), rng.uniform(-4.5, 4.5, steps), rng.uniform(-np.pi, np.pi, steps)],
                      -1).astype(np.float32)
     reset = np.arange(steps) == 6
+    rejected = jnp.asarray(rng.uniform(size=(100, 100)) < 0.5)
 
     @functools.partial(jax.jit, static_argnums=1)
     @chex.assert_max_traces(n=2)  # one per layout
@@ -448,6 +453,10 @@ def test_packed_storage_gives_the_reference_maps():
         fresh = np.asarray(m.stamp)[37:56, 41:64] == int(m.epoch)
         np.testing.assert_array_equal(np.where(fresh[..., None], window, 0), out[packed][0][-1, 37:56, 41:64])
         np.testing.assert_array_equal(np.asarray(with_channels(m, m.channels).cells), np.asarray(m.cells))
+        for channel in (OBSTACLE, EXPLORED, FIRST_CLASS + 3):
+            np.testing.assert_array_equal(np.asarray(read_layer(m, channel)), np.asarray(m.channels[..., channel]))
+        cleared = clear_channels(m, rejected, FIRST_CLASS)
+        out[packed] += [np.asarray(x) for x in _pooled_layers(m, 2)] + [np.asarray(cleared.grid)]
     for ref, got in zip(out[False], out[True]):
         np.testing.assert_array_equal(got, ref)
     grid = out[False][0]

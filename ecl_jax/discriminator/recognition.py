@@ -50,10 +50,9 @@ def zero_points(cloud: PointCloud, rejected: jax.Array) -> PointCloud:
 
 def zero_semantics(m2: map2d_lib.Map2D, rejected: jax.Array, pool: int = 1) -> map2d_lib.Map2D:
     """``m2`` with the object-class channels of the ``rejected`` (S / pool, S / pool) cells
-    set to 0 (the obstacle and explored channels kept)."""
+    set to 0 (the obstacle and explored channels kept), in the map's own storage."""
     full = jnp.repeat(jnp.repeat(rejected, pool, axis=0), pool, axis=1)
-    classes = jnp.arange(m2.num_channels) >= map2d_lib.FIRST_CLASS
-    return map2d_lib.with_channels(m2, jnp.where(full[..., None] & classes, jnp.uint8(0), m2.channels))
+    return map2d_lib.clear_channels(m2, full, map2d_lib.FIRST_CLASS)
 
 
 def reject_disc(rejected: jax.Array, agent_xy: jax.Array, radius: float, cell_size: float) -> jax.Array:

@@ -51,13 +51,16 @@ METRICS = ("success", "spl", "coverage", "steps", "reward/slack", "reward/progre
 
 
 def _pooled_layers(m2: map2d_lib.Map2D, pool: int):
-    """(obstacle, explored) (S / pool, S / pool) bool: the map's layers max-pooled."""
-    cells = m2.channels[..., :map2d_lib.FIRST_CLASS]
+    """(obstacle, explored) (S / pool, S / pool) bool: the map's layers max-pooled (each read
+    alone, whatever the storage: :func:`~ecl_jax.mapping.map2d.read_layer`)."""
     fresh = m2.stamp == m2.epoch.astype(jnp.uint8)
-    layers = jnp.where(fresh[..., None], cells, jnp.uint8(0)) > 0
-    s = layers.shape[0] // pool
-    layers = layers.reshape(s, pool, s, pool, -1).any(axis=(1, 3))
-    return layers[..., map2d_lib.OBSTACLE], layers[..., map2d_lib.EXPLORED]
+    s = fresh.shape[0] // pool
+
+    def pooled(channel):
+        layer = fresh & (map2d_lib.read_layer(m2, channel) > 0)
+        return layer.reshape(s, pool, s, pool).any(axis=(1, 3))
+
+    return pooled(map2d_lib.OBSTACLE), pooled(map2d_lib.EXPLORED)
 
 
 def select_candidates(m2: map2d_lib.Map2D, pose: jax.Array, map_cfg, cfg: ExplorerConfig):

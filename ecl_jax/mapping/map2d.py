@@ -31,7 +31,8 @@ Memory: S^2 (K + 2) bytes, 14.1 MB for the default S = 912, K = 15.
 
 **Packed storage** (``MapConfig.packed_window``, the default where ``S`` is a multiple of 4):
 ``cells`` holds the same bytes as (S, S K / 4) uint32 words (read them through ``channels``,
-``grid`` or :func:`with_channels`). Under ``vmap`` the window's per-env dynamic slice and
+``grid`` or :func:`with_channels`; one channel of the whole map through :func:`read_layer`, and
+class channels cleared by :func:`clear_channels`, both on the words). Under ``vmap`` the window's per-env dynamic slice and
 update become a gather and a scatter with one element per byte; as words they move a
 quarter of the elements. The window then starts on a column that is a multiple of 4 and is
 a few columns wider (:func:`window_shape`) so that its rows are whole words; only the
@@ -270,6 +271,46 @@ def cells_at(m: Map2D, i: jax.Array, j: jax.Array) -> jax.Array:
     w = jnp.minimum(first[..., None] // 4 + jnp.arange(nw), m.cells.shape[-1] - 1)  # clipped ones go unread
     b = jax.lax.bitcast_convert_type(m.cells[i[..., None], w], jnp.uint8).reshape(*i.shape, 4 * nw)
     return jnp.take_along_axis(b, first[..., None] % 4 + jnp.arange(k), axis=-1)
+
+
+def _byte_places(k: int):
+    """Where a cell's bytes sit in packed rows: 4 cells hold K whole words (4 K bytes). For byte
+    ``i`` of word ``w`` of such a group of 4: the cell (0..3) and the channel it holds."""
+    byte = 4 * np.arange(k)[:, None] + np.arange(4)[None, :]  # (K words, 4 bytes) byte offset in the group
+    return byte // k, byte % k
+
+
+def read_layer(m: Map2D, channel: int) -> jax.Array:
+    """(S, S) uint8: raw channel ``channel`` of every cell, from either storage. Packed, each
+    cell's byte is shifted out of the one word that holds it (static slices: 4 cells take K whole
+    words), so the other channels are never unpacked."""
+    if not m.packed:
+        return m.cells[..., channel]
+    k = m.num_channels
+    groups = m.cells.reshape(*m.cells.shape[:-1], m.cells.shape[-1] // k, k)  # (..., S, S / 4, K words)
+    byte = k * np.arange(4) + channel  # the channel's byte offset for each cell of a group
+    cells = [(groups[..., b // 4] >> (8 * (b % 4))) & 0xFF for b in byte]
+    return jnp.stack(cells, -1).reshape(m.stamp.shape).astype(jnp.uint8)
+
+
+def clear_channels(m: Map2D, cells: jax.Array, first: int) -> Map2D:
+    """``m`` with channels ``first`` .. K - 1 of the ``cells`` (S, S) bool set to 0 (the others
+    kept), in either storage. Packed: one pass over the words, each ANDed with a mask of the bytes
+    to clear (no unpacking to bytes and back)."""
+    k = m.num_channels
+    if not m.packed:
+        return m.replace(cells=jnp.where(cells[..., None] & (jnp.arange(k) >= first), jnp.uint8(0), m.cells))
+    owner, channel = _byte_places(k)
+    quads = cells.reshape(*cells.shape[:-1], cells.shape[-1] // 4, 4)  # (..., S, S / 4, 4 cells)
+    words = []
+    for w in range(k):
+        mask = jnp.zeros(quads.shape[:-1], jnp.uint32)
+        for i in range(4):
+            if channel[w, i] >= first:
+                mask = mask | jnp.where(quads[..., owner[w, i]], jnp.uint32(0xFF << (8 * i)), jnp.uint32(0))
+        words.append(mask)
+    groups = m.cells.reshape(*m.cells.shape[:-1], m.cells.shape[-1] // k, k)
+    return m.replace(cells=(groups & ~jnp.stack(words, -1)).reshape(m.cells.shape))
 
 
 def sweep_rows(cfg: MapConfig) -> int:
