@@ -56,7 +56,9 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
     seconds of timed calls per figure (at least 3 calls). ``segmenter_checkpoint``: the
     detector of ``segmenter="learned"``. ``variants``: name -> settings of more agents timed after
     it the same way (row key ``variant_<name>_steps_per_s``); settings ``map.FIELD`` change the
-    agent's MapConfig instead (its own mapped env, e.g. ``map.packed_window=False``). ``preset``: the houses
+    agent's MapConfig instead (its own mapped env, e.g. ``map.packed_window=False``), and that env
+    with its maps is timed under random moves too (``variant_<name>_env_mapping_steps_per_s``, as
+    ``env_mapping_steps_per_s``). ``preset``: the houses
     (``HouseConfig.preset``), with the map size eval_objectnav.py gives them. ``rounds`` > 1: the agent,
     its reference and variants are timed again, one after another, ``rounds - 1`` more times, and
     each figure is the median of its rounds (on a shared machine, a load that comes and goes then
@@ -123,11 +125,17 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
                 var_t = bench_common.time_steps(rollout(env_v, other), *var_args, steps=n, min_time=min_time)
                 if rounds > 1:
                     timed[name] = (var_t, var_args)
-                del state_v, var_args
                 variant_rows[f"variant_{name}_steps_per_s"] = var_t.steps_per_s
                 variant_rows[f"variant_{name}_options"] = format_options(settings)
                 print(f"# {label} variant {name} ({format_options(settings)}): {var_t.steps_per_s:,.0f} steps/s "
                       f"(compile {var_t.compile_s:.1f} s)", flush=True)
+                if fields:  # the env with this variant's maps under random moves, as env + maps below
+                    maps_v = bench_common.time_steps(rollout(env_v), state_v, jax.random.PRNGKey(1), steps=n,
+                                                     min_time=min_time)
+                    variant_rows[f"variant_{name}_env_mapping_steps_per_s"] = maps_v.steps_per_s
+                    print(f"# {label} variant {name}: env + its maps {maps_v.steps_per_s:,.0f} steps/s "
+                          f"(compile {maps_v.compile_s:.1f} s)", flush=True)
+                del state_v, var_args
             if rounds > 1:
                 agent_t, ref_t, variant_rows = retime(timed, rounds, n, min_time, label, agent_t, ref_t, variant_rows)
             del timed
