@@ -61,7 +61,7 @@ class ModularConfig:
     ``compact_planning``: the batch's solves leave it as they stop, instead of all waiting for the
     slowest (``compact``; the same distances), in stages that shrink by ``plan_stage_shrink`` (``shrink``).
     ``crop_planning``: each solve sweeps only the boxes around the agent that can still change the
-    cells the local policy reads (``crops`` of 3/4, 1/2, 1/4 and 1/8 of the window; the same values
+    cells the local policy reads (``crops`` of 3/4 and 1/2 of the window; the same values
     there, bit for bit; off with kept plans, which read their field beyond those cells).
     ``plan_check_every=16, compact_planning=False`` is
     the planner of the first versions, kept as the reference. ``replan_every``: the oldest plan
@@ -304,8 +304,10 @@ def _planning_window(pose: jax.Array, cell: float, map_size: int, pool: int, win
 
 def _plan_crops(win: int) -> tuple:
     """The boxes (sides in cells, decreasing) that a cropped solve (``crop_planning``) sweeps in a
-    ``win`` x ``win`` window once the cells still needed fit: 3/4, 1/2, 1/4 and 1/8 of its side."""
-    return tuple(sorted({2 * max(1, round(win * f / 2)) for f in (0.75, 0.5, 0.25, 0.125)}, reverse=True))
+    ``win`` x ``win`` window once the cells still needed fit: 3/4 and 1/2 of its side. On the
+    recorded solves of easy val episodes these leave 25.5 whole-window sweeps of the plain 48.7 on
+    average; a box of 1/4 more would leave 24.0, for one more compiled loop."""
+    return tuple(sorted({2 * max(1, round(win * f / 2)) for f in (0.75, 0.5)}, reverse=True))
 
 
 def _cells_within(window_rc: jax.Array, win: int, radius: int) -> jax.Array:
