@@ -73,11 +73,14 @@ def test_frontier_cells_on_a_hand_drawn_map():
 
 
 def test_box_sum_equals_brute_force():
+    """Small boxes (shifted adds) and large ones (prefix sums), clipped at the edges."""
     mask = np.random.default_rng(0).uniform(size=(20, 24)) < 0.3
-    got = np.asarray(box_sum(jnp.asarray(mask), 2))
-    pad = np.pad(mask, 2)
-    ref = np.array([[pad[i:i + 5, j:j + 5].sum() for j in range(24)] for i in range(20)])
-    np.testing.assert_array_equal(got, ref)
+    for radius in (2, 9):
+        got = np.asarray(box_sum(jnp.asarray(mask), radius))
+        pad = np.pad(mask, radius)
+        side = 2 * radius + 1
+        ref = np.array([[pad[i:i + side, j:j + side].sum() for j in range(24)] for i in range(20)])
+        np.testing.assert_array_equal(got, ref, err_msg=f"radius {radius}")
 
 
 def test_disc_any_equals_brute_force_and_is_rounder_than_the_box():
@@ -927,7 +930,7 @@ def _planning_grids(batch: int = 8, size: int = 48, seed: int = 5):
 
 
 def test_compact_solve_equals_the_plain_one_bit_for_bit():
-    """Under vmap, grids leave the compact solve as they stop (stages of 8, then 2 grids here),
+    """Under vmap, grids leave the compact solve as they stop (stages of 8, 4, then 2 grids here),
     and each grid's field is the plain solve's, bit for bit: with a watch, without one, with
     an argument shared by the batch, and called alone. It compiles once for new inputs."""
     import chex
@@ -935,7 +938,7 @@ def test_compact_solve_equals_the_plain_one_bit_for_bit():
     from ecl_jax.geodesic import _stage_sizes
 
     free, source, watch = _planning_grids()
-    assert _stage_sizes(8) == [8, 2]
+    assert _stage_sizes(8) == [8, 4, 2] and _stage_sizes(8, 4) == [8, 2] and _stage_sizes(1024, 4) == [1024, 256, 64, 16, 4]
     for check_every in (4, 16):
         plain = jax.vmap(lambda f, s, w: geodesic_distance(f, s, 0.1, 512, check_every, watch=w))(free, source, watch)
         def solve(f, s, w):
@@ -965,6 +968,40 @@ def test_watched_cells_are_exact_with_checks_every_eight_sweeps():
     np.testing.assert_array_equal(early[w], full[w])
     assert np.all(early >= full)
 
+
+
+def test_cropped_solve_keeps_the_watched_cells_bit_for_bit():
+    """``crops``: the grids whose plain loop stops by the watch rule (found by a breadth-first
+    search, checked here against scipy's dilations: hop counts, the check F that first reaches
+    the watched cells, a cell beyond 2 F hops) are swept in shrinking boxes; the watched cells hold
+    the plain compact solve's values bit for bit, the others no smaller (up to float rounding).
+    Grid 1's watched cells are walled off from its source, so it gets the plain solve."""
+    from ecl_jax.geodesic import _watch_stops
+
+    free, source, watch = _planning_grids(seed=8)
+    eligible, stop = jax.jit(lambda *a: _watch_stops(*a, jnp.ones(8, bool), 8, 512))(free, source, watch)
+    for b in range(8):  # the hop counts by scipy's dilations (8-connected, through free cells)
+        hops, reach, n = np.full(free.shape[1:], -1), np.asarray(source[b] & free[b]), 0
+        while True:
+            hops[reach & (hops < 0)] = n
+            grown = ndimage.binary_dilation(reach, np.ones((3, 3), bool), mask=np.asarray(free[b]))
+            if (grown == reach).all():
+                break
+            reach, n = grown, n + 1
+        w = np.asarray(watch[b])
+        reached = (hops[w] >= 0).all()
+        first = max(1, math.ceil(hops[w].max() / 8)) * 8 if reached else 0
+        assert bool(eligible[b]) == (reached and hops.max() > 2 * first and 2 * first + 16 <= 512), b
+        assert int(stop[b]) == (2 * first + 16 if eligible[b] else -1)
+    assert 0 < int(eligible.sum()) < 8 and not eligible[1]
+    solve = lambda crops: jax.jit(jax.vmap(lambda f, s, w: geodesic_distance(f, s, 0.1, 512, 8, watch=w, compact=True,
+                                                                             crops=crops)))
+    plain, cropped = (np.asarray(solve(c)(free, source, watch)) for c in ((), (32, 16, 8)))
+    w = np.asarray(watch)
+    np.testing.assert_array_equal(cropped[w], plain[w])
+    assert np.all((cropped >= plain - 1e-5) | np.isinf(plain))
+    with pytest.raises(ValueError, match="crops="):
+        geodesic_distance(free[0], source[0], 0.1, watch=watch[0], compact=True, crops=(8, 16))
 
 
 def _walk(agent, maps_at, poses, steps, starts=()):
@@ -997,7 +1034,7 @@ def _walk(agent, maps_at, poses, steps, starts=()):
 def test_kept_plans_and_the_fast_planner_steer_as_the_reference():
     """Three agents walking toward frontiers 2.5 m away round a wall, under vmap, one of them
     starting an episode mid-walk: the default planner (checks every 8 sweeps, compact solves,
-    resets selected only on steps where some env starts) plays the reference planner's
+    resets selected only on steps where some env starts, unchanged solves reused) plays the reference planner's
     actions; with ``replan_every=4`` the agent steers by kept plans on most steps (their age
     climbs to 3) and plays the same actions, and a wall that appears across agent 0's way at
     step 6 makes it replan at once (a local change), as the reference does."""
@@ -1011,7 +1048,8 @@ def test_kept_plans_and_the_fast_planner_steer_as_the_reference():
     poses = np.asarray([[0.0, 0.2, 0.0], [-0.5, -1.0, 0.5], [0.3, 1.5, 3.0]])
     starts = [(), (), (), (), (), (1,)]
     runs = {name: _walk(make_modular_agent(env, "fbe", _hand_map_rules(**options)), maps_at, poses, 9, starts)
-            for name, options in (("reference", {"plan_check_every": 16, "compact_planning": False}),
+            for name, options in (("reference", {"plan_check_every": 16, "compact_planning": False,
+                                                 "reuse_unchanged_plan": False}),
                                   ("default", {}), ("kept", {"replan_every": 4}))}
     reference = runs["reference"][0]
     assert len(np.unique(reference)) >= 2, reference  # the agents walk and turn
@@ -1035,3 +1073,48 @@ def test_inactive_grids_are_not_solved_and_the_others_are_the_plain_solve():
         on = np.asarray(active)
         np.testing.assert_array_equal(some[on], plain[on])
         np.testing.assert_array_equal(some[~on], unsolved[~on])
+
+
+def test_a_solve_with_the_last_solves_inputs_keeps_its_field():
+    """``reuse_unchanged_plan``: an agent that turns in place on an unchanged map keeps the field of
+    its last solve, bit for bit (a field marked in a far cell stays marked, so no solve ran), and
+    steers as the reference, which solves again; a step onto another cell, or a map whose goal
+    cells moved, solves again."""
+    from ecl_jax.agents.modular import make_modular_agent
+
+    env, m2 = _agent_world([], unexplored=[(2.5, 4.0, -4.0, 4.0)])
+    _, moved = _agent_world([], unexplored=[(2.0, 4.0, -4.0, 4.0)])
+    reuse, reference = (make_modular_agent(env, "fbe", _hand_map_rules(reuse_unchanged_plan=r, crop_planning=False))
+                        for r in (True, False))
+    act = jax.jit(reuse.act)
+    key = jax.random.PRNGKey(0)
+    carry, action = act(reuse.init(key), _agent_obs(m2, pose=(0.0, 0.0, 1.0)), key)
+    marked = carry.replace(plan=carry.plan.at[0, 0].set(123.0))
+    for obs, kept in ((_agent_obs(m2, pose=(0.0, 0.0, 1.5)), True), (_agent_obs(m2, pose=(0.3, 0.0, 1.0)), False),
+                      (_agent_obs(moved, pose=(0.0, 0.0, 1.0)), False)):
+        after, action = act(marked, obs, key)
+        _, expected = jax.jit(reference.act)(reference.init(key).replace(last_action=marked.last_action,
+                                                                          last_xy=marked.last_xy), obs, key)
+        assert int(action) == int(expected)
+        assert (float(after.plan[0, 0]) == 123.0) == kept
+
+
+def test_window_channels_pool_the_fresh_cells_of_the_window():
+    """The modular agents' map layers in the planning window (obstacle, explored, one class and the
+    strongest class, max-pooled 2 x 2) against numpy on a random map with stale cells."""
+    from ecl_jax.agents.modular import _window_channels
+    from ecl_jax.mapping import MapConfig, init_map2d
+    from ecl_jax.mapping import map2d as map2d_lib
+
+    cfg = MapConfig(size=96)
+    rng = np.random.default_rng(1)
+    cells = rng.integers(0, 256, (96, 96, cfg.num_channels), dtype=np.uint8)
+    stamp = rng.integers(0, 3, (96, 96), dtype=np.uint8)
+    m2 = map2d_lib.with_channels(init_map2d(cfg), jnp.asarray(cells)).replace(stamp=jnp.asarray(stamp))
+    channels = jnp.asarray([map2d_lib.OBSTACLE, map2d_lib.EXPLORED, map2d_lib.FIRST_CLASS + 4])
+    got = np.asarray(jax.jit(lambda m, c: _window_channels(m, c, 16, 2, channels, class_max=True))(
+        m2, jnp.asarray([5, 21])))
+    fresh = np.where((stamp == 1)[..., None], cells, 0)[10:42, 42:74]
+    layers = np.concatenate([fresh[..., np.asarray(channels)], fresh[..., map2d_lib.FIRST_CLASS:].max(-1, keepdims=True)], -1)
+    want = layers.reshape(16, 2, 16, 2, 4).max(axis=(1, 3)).transpose(2, 0, 1) / 255.0
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-7)
