@@ -68,8 +68,10 @@ def test_mapping_suite_prints_the_goal_pair_first(tmp_path, capsys):
     from ecl_jax.mapping.config import MapConfig
 
     # The default map size, as the agent suite's: the two share the mapped env's reset program.
+    # The neighbour queries on one of the final clouds: the brute force over a whole cloud (8,192
+    # slots) takes seconds a call here, and it runs three times.
     result = run_suite(tmp_path, "mapping", f"--map-batches={TOY['batch']}", f"--map-res={TOY['res']}",
-                       f"--map-steps={TOY['steps']}", f"--map-scenes={TOY['scenes']}")
+                       f"--map-steps={TOY['steps']}", f"--map-scenes={TOY['scenes']}", "--map-knn-batch=1")
     (row,) = result["rows"]
     assert list(row) == ["batch", "res", "map", "env_steps_per_s", "mapped_steps_per_s", "overhead",
                          "map_updates_per_s", "segment_per_s", "map2d_per_s", "map3d_per_s", "knn_grid_per_s",

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 
 import bench_common  # sibling module (experiments/benchmarks/ is on sys.path)
+from ecl_jax import cli
 
 
 def run(batches, resolutions, steps: int = 16, num_scenes: int = 5, split: str = "train", map_size=None,
@@ -197,6 +198,9 @@ def add_flags(p: argparse.ArgumentParser) -> None:
                    help="CloudConfig.neighbours_every_step: 8-neighbour search at every fused step")
     g.add_argument("--no-knn", action="store_true", help="skip timing the neighbour queries")
     g.add_argument("--no-brute", action="store_true", help="skip the brute-force neighbour reference")
+    g.add_argument("--map-knn-batch", dest="map_knn_batch", type=cli.positive_int, default=128,
+                   help="final clouds the neighbour queries time (the first of the batch; the brute force's "
+                   "memory is this x 128 x 512 floats)")
     g.add_argument("--map-variant", dest="map_variant", action="append", default=[], metavar="NAME:FIELD=VALUE[,...]",
                    help="also time env + mapping and M2D alone with these MapConfig fields, in the same run "
                    "(e.g. bytes:packed_window=False, the reference byte layout); repeatable")
@@ -208,7 +212,7 @@ def run_from_args(args: argparse.Namespace) -> list[dict]:
                [tuple(int(v) for v in r.lower().split("x")) for r in args.map_res.split(",")],
                args.map_steps, args.map_scenes, map_size=args.map_size, segmenter=args.segmenter,
                neighbours_every_step=args.neighbours_every_step, knn=not args.no_knn, brute=not args.no_brute,
-               min_time=args.min_time,
+               knn_batch=args.map_knn_batch, min_time=args.min_time,
                variants=dict(bench_common.parse_variant(v, "--map-variant") for v in args.map_variant))
 
 
