@@ -193,7 +193,10 @@ def test_tiny_run_learns_logs_and_exports(tmp_path, capsys):
     from ecl_jax.rl.configs import override_config
     from ecl_jax.rl.ppo import Transition
 
-    t, b = cfg.ppo.rollout_length, cfg.ecl.rv_group_envs
+    # The rollouts' shape of the policies scored above (2 episodes cut into T-step chunks), whose
+    # reward program these switches leave the same: it is loaded from the compilation cache.
+    t = cfg.ppo.rollout_length
+    b = 2 * (cfg.env.max_steps // t)
     rollout = Transition(obs={"rgb": np.zeros((t, b, cfg.env.height, cfg.env.width, 3), np.uint8),
                               "aug_seed": np.arange(t * b, dtype=np.uint32).reshape(t, b)},
                          action=np.ones((t, b), np.int32), log_prob=None, value=None, reward=None,

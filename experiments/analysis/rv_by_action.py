@@ -219,6 +219,8 @@ def main(argv=None) -> int:
     if args.checkpoint:
         saved_config, saved_state = _read_checkpoint(args.checkpoint)     # a clear error before any work
 
+    from flax.core import unfreeze
+
     from ecl_jax.pretrain import build_env, config_from_saved, get_preset
     from ecl_jax.pretrain.network import make_network
     from ecl_jax.rl.configs import override_config
@@ -241,11 +243,18 @@ def main(argv=None) -> int:
         print("| T | group N | R_V forward (moved) | R_V forward (collided) | R_V turn "
               "| frames (moved / collided / turn) | confusable share |")
         print("|---|---|---|---|---|---|---|")
-    params = _init_params(network, env, args.seed)
-    if args.encoders:
-        params = _with_trained_f_theta(params, args.encoders)
+    # The variables' shapes first: a run of another shape is refused before anything compiles,
+    # and a checkpoint gives every variable (nothing to initialise).
+    init_inputs = _init_inputs(env, args.seed)
+    shapes = jax.eval_shape(network.init, *init_inputs)
+    f_theta = _trained_f_theta(shapes, args.encoders) if args.encoders else None
     if args.checkpoint:
-        params = _checkpoint_params(params, saved_state, args.checkpoint)
+        params = _checkpoint_params(shapes, saved_state, args.checkpoint)
+    else:
+        params = jax.jit(network.init)(*init_inputs)
+        if f_theta is not None:
+            params = unfreeze(params)
+            params["params"]["f_theta"] = f_theta
     rv_fn = per_frame_rv_fn(base, network)
     for t in lengths:
         num_envs = max(base.ecl.rv_group_envs, args.frames // t)
@@ -332,19 +341,16 @@ def _mean_and_se(x: np.ndarray) -> str:
     return f"{x.mean():+.2f} ± {_se(x):.2f}"
 
 
-def _with_trained_f_theta(params, directory: str):
-    """``params`` with F_theta's variables read from a run's ``encoders`` directory."""
-    from flax.core import unfreeze
-
+def _trained_f_theta(shapes, directory: str):
+    """F_theta's parameters read from a run's ``encoders`` directory, checked against this
+    config's (``shapes``: the network's variables, or their shapes)."""
     from ecl_jax.pretrain import load_encoders
 
     _, variables = load_encoders(directory)["f_theta"]
-    params = unfreeze(params)
-    if not _same_shapes(variables["params"], params["params"]["f_theta"]):
+    if not _same_shapes(variables["params"], shapes["params"]["f_theta"]):
         raise ValueError(f"--encoders={directory!r}: its F_theta does not match this config's "
                          "(pass the run's model overrides)")
-    params["params"]["f_theta"] = variables["params"]
-    return params
+    return variables["params"]
 
 
 def _read_checkpoint(run_dir: str):
@@ -364,21 +370,22 @@ def _same_shapes(a, b) -> bool:
     return shapes(a) == shapes(b)
 
 
-def _checkpoint_params(params, saved_state, run_dir: str):
-    """The network variables of a checkpoint's state (shapes checked against ``params``)."""
-    if not _same_shapes(saved_state["params"], params):
+def _checkpoint_params(shapes, saved_state, run_dir: str):
+    """The network variables of a checkpoint's state (shapes checked against ``shapes``: the
+    network's variables, or their shapes)."""
+    if not _same_shapes(saved_state["params"], shapes):
         raise ValueError(f"--checkpoint={run_dir!r}: its network does not match this config's "
                          "(pass the run's overrides)")
     return jax.tree.map(jnp.asarray, saved_state["params"])
 
 
-def _init_params(network, env, seed: int):
-    """The network's initial variables for ``env``'s observations (batch 1). Jitted, on zeros
-    of the observation's shapes: the same values as initialising eagerly on a real reset, five
-    times faster on the CPU (eager runs compile every op)."""
+def _init_inputs(env, seed: int) -> tuple:
+    """The arguments of ``network.init`` for ``env``'s observations (batch 1): zeros of the
+    observation's shapes. Initialising jitted on them gives the same values as eagerly on a
+    real reset, five times faster on the CPU (eager runs compile every op)."""
     shapes = jax.eval_shape(env.reset, jax.random.key(0)).obs
     obs = jax.tree.map(lambda s: jnp.zeros((1,) + s.shape, s.dtype), shapes)
-    return jax.jit(network.init)(jax.random.key(seed), (), obs, jnp.ones(1, bool))
+    return jax.random.key(seed), (), obs, jnp.ones(1, bool)
 
 
 if __name__ == "__main__":
