@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import subprocess
@@ -103,7 +104,20 @@ QUICK_COMPILE_FILES = (
     "test_benchmarks.py", "test_models.py", "test_perception.py", "test_planning.py", "test_ppo.py",
     "test_pretrain.py", "test_render.py", "test_render_camera.py", "test_rl_loop.py", "test_scenes.py", "test_tools.py",
     "test_mapping_wrapper.py", "test_recognition.py", "test_distributed.py", "test_explorer.py", "test_discriminator.py",
+    "test_losses.py", "test_mapping.py", "test_probe.py",
 )
+
+
+@contextlib.contextmanager
+def _most_optimizations_off():
+    import jax
+
+    old = jax.config.values["jax_disable_most_optimizations"]
+    jax.config.update("jax_disable_most_optimizations", True)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_disable_most_optimizations", old)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -112,12 +126,16 @@ def quick_compiles_for_compile_bound_files(request):
     if request.path.name not in QUICK_COMPILE_FILES:
         yield
         return
-    import jax
+    with _most_optimizations_off():
+        yield
 
-    old = jax.config.values["jax_disable_most_optimizations"]
-    jax.config.update("jax_disable_most_optimizations", True)
-    yield
-    jax.config.update("jax_disable_most_optimizations", old)
+
+@pytest.fixture
+def quick_compiles():
+    """Most XLA optimisations off for one test, in a file whose other tests run long programs
+    (not one of :data:`QUICK_COMPILE_FILES`)."""
+    with _most_optimizations_off():
+        yield
 
 
 def pytest_collection_modifyitems(items):

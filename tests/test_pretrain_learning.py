@@ -17,7 +17,7 @@ from ecl_jax.pretrain import (build_env, checkpoint_encoders, export_encoders, l
 from ecl_jax.pretrain.report import format_summary
 
 
-def test_coverage_reward_pays_the_newly_seen_floor():
+def test_coverage_reward_pays_the_newly_seen_floor(quick_compiles):
     """The optional coverage term (not in the paper): reward = coverage_reward x the floor
     the step's frame saw first (the explored_area gain, less the start frame's), 0 by default;
     a negative weight is refused."""
@@ -48,7 +48,7 @@ def test_coverage_reward_pays_the_newly_seen_floor():
         ExplorationEnv(env.env, env.segmenter, coverage_reward=-0.1)
 
 
-def test_rgbd_env_keeps_each_frames_depth_for_f_theta():
+def test_rgbd_env_keeps_each_frames_depth_for_f_theta(quick_compiles):
     """``env.rgbd`` (not in the paper): every frame also carries its z-depth as uint8 over
     [0, max_depth], the rendered depth's own rounding; F_theta's input is RGB then depth."""
     from ecl_jax.pretrain.network import encoder_input
