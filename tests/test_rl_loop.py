@@ -75,21 +75,23 @@ def test_kill_and_resume_is_bitwise(tmp_path):
 
 
 def test_mismatched_checkpoint_fails_loudly(tmp_path):
-    cfg, env = tiny_config(num_updates=2), TMaze(3)
+    # The run of test_kill_and_resume_is_bitwise: its compiled update is loaded from the cache.
+    cfg, env = tiny_config(), TMaze(3)
     run(cfg, tmp_path, env, tiny_net())
     ckpt_dir = tmp_path / "checkpoints"
-    other = tiny_config(num_updates=2)
+    other = tiny_config()
     other.ppo.lr = 5e-4
     with pytest.raises(ValueError, match=r"config does not match[\s\S]*ppo.lr: checkpoint=0.001"):
         run(other, tmp_path, env, tiny_net())
     # A different network: same config, another tree.
     bigger = Trainer(cfg, env, tiny_net(core_size=16))
     target = bigger.init(jax.random.key(0))
+    latest = cfg.ppo.num_updates
     with pytest.raises(ValueError, match=r"state tree does not match[\s\S]*\(8, 16\)"):
-        Checkpointer(ckpt_dir, cfg).restore(2, target)
+        Checkpointer(ckpt_dir, cfg).restore(latest, target)
     # Extra (e.g. env) config is saved and compared too.
     with pytest.raises(ValueError, match=r"env.length: checkpoint='<missing>', config=3"):
-        Checkpointer(ckpt_dir, cfg, extra_config={"env": {"length": 3}}).restore(2, target)
+        Checkpointer(ckpt_dir, cfg, extra_config={"env": {"length": 3}}).restore(latest, target)
 
 
 def test_zero_size_arrays_round_trip(tmp_path):
