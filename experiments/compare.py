@@ -27,6 +27,9 @@ from ecl_jax.files import write_json
 from ecl_jax.sim.metrics import bootstrap_interval, paired_difference
 
 EPISODE_SET_KEYS = ("episode", "goal", "optimal_length")  # what identifies the episodes a run played
+# Shortest paths (m) computed on two GPU models differ in float32's last bits (7.6e-6 m between
+# an H100's and an H200's geodesic); a millimetre still tells two episode sets apart.
+OPTIMAL_LENGTH_TOLERANCE_M = 1e-3
 
 
 def load_run(run_dir: str) -> dict:
@@ -42,6 +45,12 @@ def load_run(run_dir: str) -> dict:
     return {"name": os.path.basename(os.path.normpath(run_dir)), "results": results, "episodes": episodes}
 
 
+def same_values(key: str, a: np.ndarray, b: np.ndarray) -> bool:
+    if key == "optimal_length":
+        return bool(np.all(np.abs(a.astype(np.float64) - b) <= OPTIMAL_LENGTH_TOLERANCE_M))
+    return bool(np.array_equal(a, b))
+
+
 def check_same_episodes(runs: list[dict]) -> None:
     """Raises ``ValueError`` naming the first run whose episode set differs from the first run's."""
     first = runs[0]
@@ -55,7 +64,7 @@ def check_same_episodes(runs: list[dict]) -> None:
                 break
             if a is None or b is None:
                 why = f"no {key!r} in episodes.npz"
-            elif a.shape != b.shape or not np.array_equal(a, b):
+            elif a.shape != b.shape or not same_values(key, a, b):
                 why = f"{key} differs ({a.size} against {b.size} episodes)"
         if why:
             raise ValueError(f"runs {first['name']!r} and {run['name']!r} did not play the same episodes: {why}; "

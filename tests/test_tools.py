@@ -170,7 +170,7 @@ def test_bootstrap_intervals_cover_a_known_proportion_at_the_nominal_rate():
     assert abs(paired_covered / trials - 0.9) < 3 * sigma + 0.02, paired_covered / trials
 
 
-def _fake_run(directory, agent, success, spl, goal=None, pool="abc", total=None):
+def _fake_run(directory, agent, success, spl, goal=None, pool="abc", total=None, length_shift=0.0):
     """An eval run of the first len(success) episodes of a set of ``total`` (default: as many)."""
     import json
 
@@ -179,7 +179,7 @@ def _fake_run(directory, agent, success, spl, goal=None, pool="abc", total=None)
     with open(os.path.join(directory, "results.json"), "w") as f:
         json.dump({"agent": agent, "segmenter": "persistent", "pool": pool}, f)
     np.savez(os.path.join(directory, "episodes.npz"), episode=np.arange(n), goal=np.zeros(n) if goal is None else goal,
-             optimal_length=np.linspace(3, 9, total or n)[:n], success=np.asarray(success, float), spl=np.asarray(spl, float))
+             optimal_length=np.linspace(3, 9, total or n)[:n] + length_shift, success=np.asarray(success, float), spl=np.asarray(spl, float))
     return str(directory)
 
 
@@ -196,6 +196,11 @@ def test_compare_pairs_runs_on_the_same_episodes_and_refuses_others(tmp_path, ca
     assert cli.run(compare.main, [a, other]) == 2
     assert "did not play the same episodes: goal differs" in capsys.readouterr().err
     assert cli.run(compare.main, [a, _fake_run(tmp_path / "pool", "fbe", [1] * 8, [1] * 8, pool="xyz")]) == 2
+    # Shortest paths from another GPU model differ in float32's last bits: they still pair; a
+    # centimetre does not.
+    assert compare.main([a, _fake_run(tmp_path / "h200", "fbe", [1] * 8, [1] * 8, length_shift=7.6e-6), "--resamples=50"]) == 0
+    assert cli.run(compare.main, [a, _fake_run(tmp_path / "cm", "fbe", [1] * 8, [1] * 8, length_shift=0.01)]) == 2
+    assert "optimal_length differs (8 against 8 episodes)" in capsys.readouterr().err
     # --common: a run of the first 5 episodes pairs with the 8-episode runs on those 5.
     first = _fake_run(tmp_path / "first5", "explorer", [1, 1, 1, 1, 1], [1] * 5, total=8)
     assert cli.run(compare.main, [a, first]) == 2

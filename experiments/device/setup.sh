@@ -46,7 +46,8 @@ pack_run() {  # WORKDIR: a training run's top-level files (config, metrics, curv
   # into $out/<name>_ckpt.tar.gz, so a later call on a fresh machine can carry it back (unpack_run)
   local dir=$1 name last
   name=$(basename "$dir")
-  last=$(ls -d "$dir"/checkpoints/* 2>/dev/null | sort -V | tail -1)
+  # the last finished checkpoint: a run stopped by its timeout may leave "<step>.orbax-checkpoint-tmp"
+  last=$(ls -d "$dir"/checkpoints/* 2>/dev/null | grep -E '/[0-9]+$' | sort -V | tail -1)
   [ -n "$last" ] && (cd "$(dirname "$dir")" && find "$name" -maxdepth 1 -type f -print0 \
     | tar -czf "$out/${name}_ckpt.tar.gz" --null -T - "$name/checkpoints/$(basename "$last")")
 }
