@@ -109,11 +109,11 @@ QUICK_COMPILE_FILES = (
 
 
 @contextlib.contextmanager
-def _most_optimizations_off():
+def _most_optimizations_off(off: bool = True):
     import jax
 
     old = jax.config.values["jax_disable_most_optimizations"]
-    jax.config.update("jax_disable_most_optimizations", True)
+    jax.config.update("jax_disable_most_optimizations", off)
     try:
         yield
     finally:
@@ -135,6 +135,15 @@ def quick_compiles():
     """Most XLA optimisations off for one test, in a file whose other tests run long programs
     (not one of :data:`QUICK_COMPILE_FILES`)."""
     with _most_optimizations_off():
+        yield
+
+
+@pytest.fixture
+def optimized_compiles():
+    """XLA's optimisations on for one test of a :data:`QUICK_COMPILE_FILES` file whose programs
+    another file compiles with them on: the test loads them from the run's compilation cache
+    (or compiles them for the other), one compile in the suite instead of two."""
+    with _most_optimizations_off(False):
         yield
 
 

@@ -20,25 +20,20 @@ TOY = {"batch": "4", "res": "16x16", "steps": "1", "scenes": "1"}
 
 
 @pytest.fixture(scope="module", autouse=True)
-def shared_compile_cache(tmp_path_factory):
+def shared_compile_cache():
     """These programs run a few steps, so compiling is nearly all of their time: this file is one
     of conftest.py's QUICK_COMPILE_FILES (most XLA optimisations off), and the suites share the
-    programs they have in common (the same env's reset and rollout) through a persistent
-    compilation cache in a temporary folder, of every program however quick to compile. The
-    settings are put back after this module."""
-    from jax.experimental.compilation_cache import compilation_cache
-
-    settings = {"jax_compilation_cache_dir": str(tmp_path_factory.mktemp("jax_cache")),
-                "jax_persistent_cache_min_compile_time_secs": 0.0,
+    programs they have in common (the same env's reset and rollout) through the run's persistent
+    compilation cache (conftest.py's folder), which keeps every program of this module however
+    quick to compile. The settings are put back after this module."""
+    settings = {"jax_persistent_cache_min_compile_time_secs": 0.0,
                 "jax_persistent_cache_min_entry_size_bytes": 0}
     old = {name: jax.config.values[name] for name in settings}
     for name, value in settings.items():
         jax.config.update(name, value)
-    compilation_cache.reset_cache()
     yield
     for name, value in old.items():
         jax.config.update(name, value)
-    compilation_cache.reset_cache()
 
 
 def run_suite(tmp_path, suite: str, *flags: str) -> dict:
@@ -123,21 +118,25 @@ def test_ppo_suite(tmp_path):
         assert_speeds(row, ["train_frames_per_s", "env_frames_per_s", "update_s"])
 
 
-# test_pretrain.py's toy network (the pretraining and scaling suites).
+# test_pretrain.py's toy network (the scaling suite's).
 TOY_NETWORK = {"model.stage_sizes": "(1,)", "model.num_groups": 2, "model.policy_hidden": "(16,)",
                "model.ba_hidden": "(32,)", "model.pointnet": "(16,16)", "model.proj_hidden": 16, "model.embed_dim": 8}
 
 
-def test_pretrain_suite(tmp_path):
-    # tiny_config's small house and points, test_pretrain.py's toy network.
-    config = {"env.max_rooms": 3, "env.num_episodes": 32, "env.points_per_frame": 64, "ecl.rv_group_envs": 2,
-              **TOY_NETWORK}
-    result = run_suite(tmp_path, "pretrain", "--pretrain-envs=4", f"--pretrain-res={TOY['res']}", "--pretrain-width=4",
-                       f"--pretrain-scenes={TOY['scenes']}", "--pretrain-rollout=12", "--pretrain-epochs=1",
-                       "--pretrain-minibatches=1", "--pretrain-updates=1",
-                       *(f"--pretrain-config={k}={v}" for k, v in config.items()))
+def test_pretrain_suite(tmp_path, optimized_compiles):
+    """The tiny preset's update as tests/test_pretrain_learning.py trains it (its batch, frames,
+    network and PPO passes, XLA's optimisations on as there): the trainer's two programs are
+    that test's, compiled once in a run of the suite and loaded from the cache by the other."""
+    from ecl_jax.pretrain import tiny_config
+
+    tiny = tiny_config()
+    result = run_suite(tmp_path, "pretrain", "--pretrain-preset=tiny", f"--pretrain-envs={tiny.ppo.num_envs}",
+                       f"--pretrain-res={tiny.env.height}x{tiny.env.width}", f"--pretrain-width={tiny.model.width}",
+                       f"--pretrain-scenes={tiny.env.num_scenes}", f"--pretrain-rollout={tiny.ppo.rollout_length}",
+                       f"--pretrain-epochs={tiny.ppo.num_epochs}", f"--pretrain-minibatches={tiny.ppo.num_minibatches}",
+                       f"--pretrain-segmenter={tiny.env.segmenter}", "--pretrain-updates=1")
     (row,) = result["rows"]
-    assert (row["envs"], row["res"], row["encoder"]) == (4, "16x16", "resnet18/w4")
+    assert (row["envs"], row["res"], row["encoder"]) == (8, "16x16", "resnet18/w8")
     assert_speeds(row, ["train_fps", "env_fps", "explore_env_fps", "update_s", "s_819k", "compile_s"])
     assert math.isfinite(row["loss"])
 

@@ -3,10 +3,8 @@ L_CE + L_ECL) against the environment alone, measured in the same run.
 
     python experiments/benchmarks/benchmark_pretrain.py          # paper config: 256 envs, 128x128, R18/w32
     python experiments/benchmarks/benchmark_pretrain.py --envs=256,512 --width=32,64
-    python experiments/benchmarks/benchmark_pretrain.py --envs=8 --res=16x16 --width=8 --scenes=1 \
-        --rollout=16 --minibatches=1 --config.env.max_rooms=3 --config.ecl.rv_group_envs=2 \
-        --config.env.points_per_frame=64 --config.model.stage_sizes="(1,1)" \
-        --config.model.num_groups=4                  # CPU smoke run (the tests' tiny size)
+    python experiments/benchmarks/benchmark_pretrain.py --preset=tiny --envs=8 --res=16x16 --width=8 \
+        --scenes=1 --rollout=16 --minibatches=1      # CPU smoke run (the tests' tiny size)
 
 Registered in ``experiments/benchmark.py`` as ``--suite=pretrain`` (``add_flags`` /
 ``run_from_args``; flags there are prefixed ``--pretrain-``). Columns: ``train_fps`` frames/s
@@ -61,13 +59,14 @@ def _env_fps(env, states, num_envs: int, steps: int, reps: int) -> float:
 
 def run(num_envs: int, res=(128, 128), rollout_length: int = 32, resnet: str = "resnet18",
         width: int = 32, num_epochs: int = 2, num_minibatches: int = 8, updates: int = 3,
-        num_scenes: int = 25, segmenter: str = "noisy", overrides=()) -> dict:
-    """Times one configuration (the paper config with these fields and ``overrides``)."""
-    from ecl_jax.pretrain import E2CLNetwork, build_env, default_config, make_trainer
+        num_scenes: int = 25, segmenter: str = "noisy", overrides=(), preset: str = "paper") -> dict:
+    """Times one configuration (the ``preset``'s config, the paper's by default, with these
+    fields and ``overrides``)."""
+    from ecl_jax.pretrain import E2CLNetwork, build_env, get_preset, make_trainer
     from ecl_jax.rl.configs import override_config
 
     h, w = res
-    cfg = override_config(default_config(), {
+    cfg = override_config(get_preset(preset), {
         "ppo.num_envs": num_envs, "ppo.rollout_length": rollout_length,
         "ppo.num_epochs": num_epochs, "ppo.num_minibatches": num_minibatches,
         "env.height": h, "env.width": w, "env.num_scenes": num_scenes,
@@ -136,13 +135,15 @@ def add_flags(p: argparse.ArgumentParser, prefix: str = "pretrain-") -> None:
     g.add_argument(f"--{prefix}updates", type=int, default=3, help="timed updates after the compiling one")
     g.add_argument(f"--{prefix}scenes", type=int, default=25, help="training scenes in the pool")
     g.add_argument(f"--{prefix}segmenter", default="noisy", help="oracle or noisy: labels of the points fed to F_phi")
+    g.add_argument(f"--{prefix}preset", default="paper",
+                   help="the config the flags above change (ecl_jax.pretrain's presets: paper, tiny, small, ...)")
 
 
 def run_from_args(args, prefix: str = "pretrain_", overrides=()) -> list[dict]:
     a = lambda name: getattr(args, prefix + name)
     h, w = (int(x) for x in a("res").lower().split("x"))
     return [run(envs, (h, w), a("rollout"), a("resnet"), width, a("epochs"), a("minibatches"),
-                a("updates"), a("scenes"), a("segmenter"), overrides)
+                a("updates"), a("scenes"), a("segmenter"), overrides, a("preset"))
             for envs in _ints(a("envs")) for width in _ints(a("width"))]
 
 
