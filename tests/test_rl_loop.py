@@ -15,7 +15,9 @@ from ecl_jax.rl.train_loop import NonFiniteError, check_finite, run
 from ecl_jax.rl.toy_envs import TMaze
 
 
-def tiny_config(num_updates=6):
+def tiny_config(num_updates=4):
+    """The toy run (TMaze): 4 updates, as tests/test_distributed.py's two processes and their
+    one-process reference train it, whose compiled update the tests here load from the cache."""
     cfg = default_config()
     cfg.ppo.num_envs = 8
     cfg.ppo.rollout_length = 8
@@ -45,28 +47,28 @@ def test_kill_and_resume_is_bitwise(tmp_path):
     assert first.update == 3
     assert sorted(os.listdir(tmp_path / "resumed" / "checkpoints")) == ["2", "3"]
     resumed = run(cfg, tmp_path / "resumed", env, net)
-    assert resumed.update == full.update == 6 and int(resumed.state.update) == 6
+    assert resumed.update == full.update == 4 and int(resumed.state.update) == 4
     a, b = _leaves(full.state), _leaves(resumed.state)
     assert len(a) == len(b)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x, y)          # params, optimiser, RNG, env states
     assert full.metrics == resumed.metrics
     # The last k = 2 checkpoints are kept; logs continue across the restart.
-    assert sorted(os.listdir(tmp_path / "resumed" / "checkpoints")) == ["4", "6"]
+    assert sorted(os.listdir(tmp_path / "resumed" / "checkpoints")) == ["3", "4"]
     rows = [json.loads(line) for line in open(tmp_path / "resumed" / "metrics.jsonl")]
-    assert [r["update"] for r in rows] == [1, 2, 3, 4, 5, 6]
-    assert rows[-1]["env_steps"] == 6 * 8 * 8 and "perf/steps_per_sec" in rows[-1]
+    assert [r["update"] for r in rows] == [1, 2, 3, 4]
+    assert rows[-1]["env_steps"] == 4 * 8 * 8 and "perf/steps_per_sec" in rows[-1]
     assert {"loss/policy", "loss/value", "loss/entropy", "reward/env", "grad_norm"} <= set(rows[0])
     assert os.listdir(tmp_path / "resumed" / "tb")
     # Tools read the latest checkpoint without a target: its step, config and params as saved.
     step, saved_cfg, saved = read_latest(tmp_path / "full" / "checkpoints")
-    assert step == 6 and saved_cfg["trainer"]["ppo"]["lr"] == cfg.ppo.lr
+    assert step == 4 and saved_cfg["trainer"]["ppo"]["lr"] == cfg.ppo.lr
     with pytest.raises(ValueError, match="no checkpoint in"):
         read_latest(tmp_path / "full" / "tb")
     # A params-only copy (to evaluate elsewhere) reads back the same params and config.
-    assert export_params(tmp_path / "full" / "checkpoints", tmp_path / "slim") == 6
+    assert export_params(tmp_path / "full" / "checkpoints", tmp_path / "slim") == 4
     step, slim_cfg, slim = read_latest(tmp_path / "slim")
-    assert step == 6 and slim_cfg == saved_cfg and set(slim) == {"params"}
+    assert step == 4 and slim_cfg == saved_cfg and set(slim) == {"params"}
     for tree in (saved, slim):
         for x, y in zip(jax.tree.leaves(tree["params"]), jax.tree.leaves(full.state.params)):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
@@ -75,7 +77,7 @@ def test_kill_and_resume_is_bitwise(tmp_path):
 
 
 def test_mismatched_checkpoint_fails_loudly(tmp_path):
-    # The run of test_kill_and_resume_is_bitwise: its compiled update is loaded from the cache.
+    # The toy run of test_kill_and_resume_is_bitwise: its compiled update is loaded from the cache.
     cfg, env = tiny_config(), TMaze(3)
     run(cfg, tmp_path, env, tiny_net())
     ckpt_dir = tmp_path / "checkpoints"
