@@ -17,8 +17,8 @@
 # decisions/s (perf/steps_per_sec) x env steps per decision (episode/steps / episode/length), median
 # over the updates after the first (which compiles), in $work/train_speed.json. Everything lands in
 # $OUT/explorer.tar.gz (re-packed after each step); the tables also go to stdout. Train also writes the
-# run's config and last checkpoint to $OUT/explorer_ckpt.tar.gz; eval on a fresh machine unpacks
-# $IN/explorer_ckpt.tar.gz (carried) when $work/explorer is missing.
+# run's config and last checkpoint to $OUT/explorer_ckpt.tar.gz.part-*; eval on a fresh machine unpacks
+# $IN/explorer_ckpt.tar.gz or its .part-* (carried) when $work/explorer is missing.
 # Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 TRAIN_SCENES=1 VAL_SCENES=1 WORKERS=1 EPISODES=2 BATCH=2 \
 #   RES=16x16 MAX_STEPS=12 ENVS=4 ROLLOUT=2 UPDATES=2 CKPT=1 TRAIN_SECONDS=900 TRAIN_ARGS="--preset=tiny" \
 #   EPISODE_FILE=/tmp/ex_episodes.npz HARD_BASELINES= OUT=/tmp/ex_out bash experiments/device/explorer.sh

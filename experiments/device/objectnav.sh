@@ -15,13 +15,13 @@
 # decisions an update, UPDATES=200 at most, a checkpoint every CKPT=5 updates, stopped by timeout;
 # TRAIN_ARGS adds flags to both (e.g. --preset=tiny), DISC_ARGS to the discriminator's alone (e.g.
 # --pretrained=DIR for ECL's encoders); each run's curves.png, and its last checkpoint in
-# $OUT/<run>_ckpt.tar.gz), eval (VAL_SCENES=20 hard val houses, the first EPISODES=2000 of
+# $OUT/<run>_ckpt.tar.gz.part-*), eval (VAL_SCENES=20 hard val houses, the first EPISODES=2000 of
 # EPISODE_FILE (default: setup.sh's HARD_VAL_EPISODES), eval_objectnav.py for ecl (and
 # BASELINE_AGENTS, none by default: the saved runs serve) with the persistent segmenter at
 # RES=128x128 in batches of BATCH=500, then compare.py --common with HARD_BASELINES first), ablate
 # (ecl with use_recog3d, use_proposal2d, use_frontiers, use_guides off in turn; R_d and R_n need
 # retraining the explorer, train_explorer.py). On a fresh machine eval and ablate unpack the runs
-# from $IN/<run>_ckpt.tar.gz (carried). Env frames/s of training: decisions/s x env steps per
+# from $IN/<run>_ckpt.tar.gz or its .part-* (carried). Env frames/s of training: decisions/s x env steps per
 # decision, median over the updates after the first, in $work/train_speed.json. Everything lands
 # in $OUT/objectnav.tar.gz (re-packed after each step); the tables also go to stdout.
 # Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 TRAIN_SCENES=1 VAL_SCENES=1 WORKERS=1 EPISODES=2 BATCH=2 \

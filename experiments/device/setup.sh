@@ -43,17 +43,24 @@ compare_finished() {  # NAME JSON [--FLAG...] RUN_DIR...: compare.py (with the f
     --json="$json"
 }
 pack_run() {  # WORKDIR: a training run's top-level files (config, metrics, curves) and last checkpoint
-  # into $out/<name>_ckpt.tar.gz, so a later call on a fresh machine can carry it back (unpack_run)
+  # into $out/<name>_ckpt.tar.gz.part-aa, -ab, ... (15 MB each: a larger file of $OUT does not come
+  # back), so a later call on a fresh machine can carry it back (unpack_run)
   local dir=$1 name last
   name=$(basename "$dir")
   # the last finished checkpoint: a run stopped by its timeout may leave "<step>.orbax-checkpoint-tmp"
   last=$(ls -d "$dir"/checkpoints/* 2>/dev/null | grep -E '/[0-9]+$' | sort -V | tail -1)
-  [ -n "$last" ] && (cd "$(dirname "$dir")" && find "$name" -maxdepth 1 -type f -print0 \
-    | tar -czf "$out/${name}_ckpt.tar.gz" --null -T - "$name/checkpoints/$(basename "$last")")
+  [ -n "$last" ] && rm -f "$out/${name}_ckpt.tar.gz".part-* && (cd "$(dirname "$dir")" && find "$name" -maxdepth 1 -type f -print0 \
+    | tar -czf - --null -T - "$name/checkpoints/$(basename "$last")" | split -b 15M - "$out/${name}_ckpt.tar.gz.part-")
 }
-unpack_run() {  # WORKDIR: unpacks $IN/<name>_ckpt.tar.gz (carried) there when a fresh machine lacks the run
-  local dir=$1 name
+unpack_run() {  # WORKDIR: unpacks $IN/<name>_ckpt.tar.gz, or its .part-* pieces (carried), there when a
+  # fresh machine lacks the run
+  local dir=$1 name packed
   name=$(basename "$dir")
-  [ -d "$dir" ] || [ ! -f "${IN:-run_in}/${name}_ckpt.tar.gz" ] \
-    || { mkdir -p "$(dirname "$dir")" && tar -xzf "${IN:-run_in}/${name}_ckpt.tar.gz" -C "$(dirname "$dir")"; }
+  packed=${IN:-run_in}/${name}_ckpt.tar.gz
+  [ -d "$dir" ] && return 0
+  mkdir -p "$(dirname "$dir")"
+  if [ -f "$packed" ]; then tar -xzf "$packed" -C "$(dirname "$dir")"
+  elif compgen -G "$packed.part-*" > /dev/null; then cat "$packed".part-* | tar -xzf - -C "$(dirname "$dir")"
+  fi
 }
+
