@@ -18,7 +18,9 @@
 # over the updates after the first (which compiles), in $work/train_speed.json. Everything lands in
 # $OUT/explorer.tar.gz (re-packed after each step); the tables also go to stdout. Train also writes the
 # run's config and last checkpoint to $OUT/explorer_ckpt.tar.gz.part-*; eval on a fresh machine unpacks
-# $IN/explorer_ckpt.tar.gz or its .part-* (carried) when $work/explorer is missing.
+# $IN/explorer_ckpt.tar.gz or its .part-* (carried) when $work/explorer is missing, and train resumes
+# from it (a full checkpoint; the trainer refuses a changed config: set WORK and ROLLOUT to the run's,
+# e.g. WORK=/tmp/objectnav_device ROLLOUT=8 for objectnav.sh's explorer).
 # Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 TRAIN_SCENES=1 VAL_SCENES=1 WORKERS=1 EPISODES=2 BATCH=2 \
 #   RES=16x16 MAX_STEPS=12 ENVS=4 ROLLOUT=2 UPDATES=2 CKPT=1 TRAIN_SECONDS=900 TRAIN_ARGS="--preset=tiny" \
 #   EPISODE_FILE=/tmp/ex_episodes.npz HARD_BASELINES= OUT=/tmp/ex_out bash experiments/device/explorer.sh
@@ -34,6 +36,7 @@ for part in ${PARTS:-train eval}; do
   case $part in
     train)
       scenes_once "$work/hard_train" 300 --preset=hard --split=train --num="${TRAIN_SCENES:-25}" --workers="${WORKERS:-16}"
+      unpack_run "$work/explorer"     # a carried run goes on from its checkpoint (the same config, more updates)
       step train "${TRAIN_SECONDS:-420}" $PY experiments/train_explorer.py --workdir="$work/explorer" ${TRAIN_ARGS:-} \
         --config.env.scenes="$work/hard_train" --config.env.height="${res%x*}" --config.env.width="${res#*x}" \
         --config.env.max_steps="${MAX_STEPS:-500}" --config.ppo.num_envs="${ENVS:-128}" \
