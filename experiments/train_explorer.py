@@ -37,34 +37,48 @@ TINY = {"ppo.num_envs": 4, "ppo.rollout_length": 2, "ppo.num_updates": 2, "ppo.n
 PRESETS = {"default": {}, "tiny": TINY}
 
 
-def build_parser():
-    parser = cli.parser(__doc__)
+def add_run_flags(parser, what: str):
+    """The flags every PPO launcher of the agents' parts shares: --workdir, --preset (over
+    :data:`PRESETS`' names) and --stop-at-update; ``what`` names the default preset's contents."""
     parser.add_argument("--workdir", required=True, help="the run's directory (a run there resumes from its latest "
                                                          "checkpoint)")
     parser.add_argument("--preset", default="default", choices=sorted(PRESETS),
-                        help="default (hard houses, the paper's explorer) or tiny (CPU smoke run)")
+                        help=f"default ({what}) or tiny (CPU smoke run)")
     parser.add_argument("--stop-at-update", type=cli.positive_int, default=None,
                         help="stop (with a checkpoint) after this many updates in total, to resume later")
     return parser
 
 
-def main(argv=None) -> int:
-    parser = build_parser()
-    args, rest = cli.parse_with_overrides(parser, argv)
-
+def train_from_flags(args, overrides, trainer, presets: dict, flags: dict | None = None) -> int:
+    """``trainer`` a module with ``default_config``, ``validate`` and ``train``: its default
+    config, then ``presets[args.preset]``, ``flags`` and the --config overrides; checked before
+    any work, trained in --workdir, its curves drawn and its last episode, reward and loss
+    metrics printed."""
     import jax
 
-    from ecl_jax.explorer.train import default_config, train, validate
     from ecl_jax.rl.configs import override_config
 
-    cfg = override_config(override_config(default_config(), PRESETS[args.preset]), rest)
-    validate(cfg, jax.device_count())          # a bad value fails here, before any work
+    cfg = trainer.default_config()
+    for layer in (presets[args.preset], flags or {}, overrides):
+        cfg = override_config(cfg, layer)
+    trainer.validate(cfg, jax.device_count())          # a bad value fails here, before any work
     cli.work_dir(args.workdir)
-    result = train(cfg, args.workdir, stop_at_update=args.stop_at_update)
+    result = trainer.train(cfg, args.workdir, stop_at_update=args.stop_at_update)
     write_curves(args.workdir)
     print(json.dumps({k: v for k, v in result.metrics.items() if k.startswith(("episode/", "reward/", "loss/"))},
                      indent=1, sort_keys=True))
     return 0
+
+
+def build_parser():
+    return add_run_flags(cli.parser(__doc__), "hard houses, the paper's explorer")
+
+
+def main(argv=None) -> int:
+    args, rest = cli.parse_with_overrides(build_parser(), argv)
+    from ecl_jax.explorer import train as trainer
+
+    return train_from_flags(args, rest, trainer, PRESETS)
 
 
 if __name__ == "__main__":

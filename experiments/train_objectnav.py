@@ -22,12 +22,11 @@ Evaluate with eval_objectnav.py --agent=ecl --agent-option=checkpoint=WORKDIR.
 
 from __future__ import annotations
 
-import json
 import sys
 
 from ecl_jax import cli
-from plot_training import write_curves
 from train_explorer import TINY as EXPLORER_TINY
+from train_explorer import add_run_flags, train_from_flags
 
 # The CPU smoke preset: the explorer's tiny run, a short walk and few points.
 TINY = {**{k: v for k, v in EXPLORER_TINY.items() if not k.startswith("explorer.")},
@@ -36,38 +35,20 @@ PRESETS = {"default": {}, "tiny": TINY}
 
 
 def build_parser():
-    parser = cli.parser(__doc__)
-    parser.add_argument("--workdir", required=True, help="the run's directory (a run there resumes from its latest "
-                                                         "checkpoint)")
-    parser.add_argument("--preset", default="default", choices=sorted(PRESETS),
-                        help="default (hard houses, the paper's discriminator) or tiny (CPU smoke run)")
+    parser = add_run_flags(cli.parser(__doc__), "hard houses, the paper's discriminator")
     parser.add_argument("--pretrained", default="", help="an ECL run or encoders directory whose F_theta and F_phi "
                                                          "the discriminator starts from ('': from scratch)")
     parser.add_argument("--explorer-run", default="", help="the train_explorer.py workdir whose explorer the ecl "
                                                            "agent uses ('': FBE's nearest frontier)")
-    parser.add_argument("--stop-at-update", type=cli.positive_int, default=None,
-                        help="stop (with a checkpoint) after this many updates in total, to resume later")
     return parser
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    args, rest = cli.parse_with_overrides(parser, argv)
-
-    import jax
-
-    from ecl_jax.discriminator.train import default_config, train, validate
-    from ecl_jax.rl.configs import override_config
+    args, rest = cli.parse_with_overrides(build_parser(), argv)
+    from ecl_jax.discriminator import train as trainer
 
     flags = {k: v for k, v in (("network.pretrained", args.pretrained), ("explorer_run", args.explorer_run)) if v}
-    cfg = override_config(override_config(override_config(default_config(), PRESETS[args.preset]), flags), rest)
-    validate(cfg, jax.device_count())          # a bad value fails here, before any work
-    cli.work_dir(args.workdir)
-    result = train(cfg, args.workdir, stop_at_update=args.stop_at_update)
-    write_curves(args.workdir)
-    print(json.dumps({k: v for k, v in result.metrics.items() if k.startswith(("episode/", "reward/", "loss/"))},
-                     indent=1, sort_keys=True))
-    return 0
+    return train_from_flags(args, rest, trainer, PRESETS, flags)
 
 
 if __name__ == "__main__":
