@@ -10,11 +10,11 @@
 set -uo pipefail
 out=${OUT:-bench_out}
 work=/tmp/bench
+# Only the small result files travel back (setup.sh's pack; checkpoints stay on the machine).
+pack_name=bench pack_files=(-name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name '*.txt' -o -name '*.png'
+                            -o -name '*.md' -o -name '*.py')
 source experiments/device/setup.sh
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$work/gpu.txt" || true
-# Only the small result files travel back (checkpoints stay on the machine).
-pack() { (cd "$work" && find . -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name '*.txt' \
-  -o -name '*.png' -o -name '*.md' -o -name '*.py' \) -size -4M -print0 | tar -czf "$out/bench.tar.gz" --null -T -); }
 # bench SUITE SECONDS NAME WHAT: one suite from the current directory's tree into $work/NAME.{json,log}.
 bench() {
   echo "=== suite $1, $4 (timeout $2s) ===" | tee "$work/$3.log"
