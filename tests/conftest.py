@@ -22,7 +22,11 @@ CACHE_DIR = pytest.StashKey[str]()
 # LLVM's level-1 pipeline for the CPU programs of the tests: 15-35% less compile time than the
 # default for the tiny env's reset, the trainer's init and its update, and a few per cent more
 # run time. Compiling is most of the suite's time on 2 cores.
-TEST_XLA_FLAGS = ("--xla_backend_optimization_level=1",)
+# One thread per program run and per compile: `make test`'s two workers already keep both cores
+# busy, and a process's thread pools, each as large as the machine, only wait on each other's
+# threads there (two test files side by side: 8-15% less wall time, 5-8% less CPU time).
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=1", "--xla_cpu_multi_thread_eigen=false",
+                  "--xla_cpu_parallel_codegen_split_count=1")
 
 # The slowest files, slowest first (seconds of test time on 2 cores). `make test`
 # hands whole files to two workers in collection order (--dist loadfile --no-loadscope-reorder),
