@@ -42,19 +42,7 @@ for part in ${PARTS:-train eval}; do
         --config.env.max_steps="${MAX_STEPS:-500}" --config.ppo.num_envs="${ENVS:-128}" \
         --config.ppo.rollout_length="${ROLLOUT:-16}" --config.ppo.num_updates="${UPDATES:-200}" \
         --config.run.checkpoint_every="${CKPT:-5}" --config.run.progress_bar=False
-      $PY - "$work/explorer/metrics.jsonl" "$work/train_speed.json" <<'PYEOF' | tee "$work/train_speed.log"
-import json, statistics, sys
-rows = [json.loads(line) for line in open(sys.argv[1])]
-frames = [r["perf/steps_per_sec"] * r["episode/steps"] / r["episode/length"] for r in rows[1:]
-          if r.get("episode/length") and "perf/steps_per_sec" in r]
-last = rows[-1] if rows else {}
-out = {"updates": len(rows), "env_frames_per_s_median": statistics.median(frames) if frames else None,
-       "decisions_per_s_median": statistics.median([r["perf/steps_per_sec"] for r in rows[1:]]) if len(rows) > 1 else None,
-       **{k: last.get(k) for k in ("episode/success", "episode/spl", "episode/coverage", "episode/reward/progress",
-                                    "episode/reward/novelty", "episode/reward/slack", "env_steps")}}
-json.dump(out, open(sys.argv[2], "w"), indent=1)
-print(json.dumps(out, indent=1))
-PYEOF
+      train_speed "$work/explorer"
       $PY experiments/plot_training.py "$work/explorer" > /dev/null 2>&1 || true   # the timeout cut the launcher's own
       pack_run "$work/explorer"
       pack ;;

@@ -34,23 +34,6 @@ work=${WORK:-/tmp/objectnav_device}
 pack_name=objectnav pack_files=(-name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name '*.png' -o -name 'episodes.npz')  # pack and step: setup.sh
 source experiments/device/setup.sh
 PY=${PY:-python3}
-speed() {  # the env frames/s of the runs named, from their metrics.jsonl
-  $PY - "$work/train_speed.json" "$@" <<'PYEOF' | tee "$work/train_speed.log"
-import json, os, statistics, sys
-out = {}
-for run in sys.argv[2:]:
-    path = os.path.join(run, "metrics.jsonl")
-    rows = [json.loads(line) for line in open(path)] if os.path.exists(path) else []
-    frames = [r["perf/steps_per_sec"] * r["episode/steps"] / r["episode/length"] for r in rows[1:]
-              if r.get("episode/length") and "perf/steps_per_sec" in r]
-    last = rows[-1] if rows else {}
-    out[os.path.basename(run)] = {"updates": len(rows), "env_frames_per_s_median": statistics.median(frames) if frames else None,
-        **{k: last.get(k) for k in ("episode/success", "episode/spl", "episode/accepts", "episode/rejects_true",
-                                    "episode/rejects_false", "episode/coverage", "env_steps") if k in last}}
-json.dump(out, open(sys.argv[1], "w"), indent=1)
-print(json.dumps(out, indent=1))
-PYEOF
-}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$work/gpu.log" 2>&1 || true
 res=${RES:-128x128}
 explorer_run=${EXPLORER_RUN:-$work/explorer}
@@ -83,7 +66,7 @@ for part in ${PARTS:-train eval ablate}; do
         --workdir="$explorer_run" ${TRAIN_ARGS:-} "${common[@]}"
       step train_objectnav "${DISC_SECONDS:-240}" $PY experiments/train_objectnav.py --workdir="$work/objectnav" \
         --explorer-run="$explorer_run" ${TRAIN_ARGS:-} ${DISC_ARGS:-} "${common[@]}"
-      speed "$explorer_run" "$work/objectnav"
+      train_speed "$explorer_run" "$work/objectnav"
       for run in "$explorer_run" "$work/objectnav"; do
         $PY experiments/plot_training.py "$run" > /dev/null 2>&1 || true   # a run cut by its step's timeout
         pack_run "$run"

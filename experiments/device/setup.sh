@@ -63,4 +63,23 @@ unpack_run() {  # WORKDIR: unpacks $IN/<name>_ckpt.tar.gz, or its .part-* pieces
   elif compgen -G "$packed.part-*" > /dev/null; then cat "$packed".part-* | tar -xzf - -C "$(dirname "$dir")"
   fi
 }
-
+train_speed() {  # RUN_DIR...: each training run's env frames/s (decisions/s x env steps per decision, median
+  # over the updates after the first, which compiles) and last episode metrics, into $work/train_speed.json
+  ${PY:-python3} - "$work/train_speed.json" "$@" <<'PYEOF' | tee "$work/train_speed.log"
+import json, os, statistics, sys
+out = {}
+for run in sys.argv[2:]:
+    path = os.path.join(run, "metrics.jsonl")
+    rows = [json.loads(line) for line in open(path)] if os.path.exists(path) else []
+    timed = [r for r in rows[1:] if r.get("episode/length") and "perf/steps_per_sec" in r]
+    last = rows[-1] if rows else {}
+    out[os.path.basename(run)] = {
+        "updates": len(rows),
+        "env_frames_per_s_median": statistics.median(
+            r["perf/steps_per_sec"] * r["episode/steps"] / r["episode/length"] for r in timed) if timed else None,
+        "decisions_per_s_median": statistics.median(r["perf/steps_per_sec"] for r in timed) if timed else None,
+        **{k: v for k, v in last.items() if k.startswith("episode/") or k == "env_steps"}}
+json.dump(out, open(sys.argv[1], "w"), indent=1)
+print(json.dumps(out, indent=1))
+PYEOF
+}
