@@ -46,6 +46,8 @@ def load_run(run_dir: str) -> dict:
 
 
 def same_values(key: str, a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two runs' ``key`` rows (same shape) name the same episodes: shortest paths to
+    :data:`OPTIMAL_LENGTH_TOLERANCE_M`, the rest exactly."""
     if key == "optimal_length":
         return bool(np.all(np.abs(a.astype(np.float64) - b) <= OPTIMAL_LENGTH_TOLERANCE_M))
     return bool(np.array_equal(a, b))

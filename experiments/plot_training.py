@@ -16,14 +16,18 @@ import sys
 from ecl_jax import cli
 
 
-def write_curves(workdir: str, out: str = "") -> str:
-    """``<workdir>/curves.png`` (or ``out``) of one run; returns its path."""
+def write_curves(workdir: str) -> str:
+    """``<workdir>/curves.png`` of one run; returns its path."""
+    return write_figure({os.path.basename(os.path.normpath(workdir)): workdir}, os.path.join(workdir, "curves.png"))
+
+
+def write_figure(runs: dict, out: str) -> str:
+    """The curves of ``runs`` ({label: workdir}) overlaid in ``out``, written atomically; returns it."""
     from ecl_jax.files import atomic_path
     from ecl_jax.rl.curves import plot_training_curves
 
-    out = out or os.path.join(workdir, "curves.png")
     with atomic_path(out) as tmp:
-        plot_training_curves({os.path.basename(os.path.normpath(workdir)): workdir}, tmp)
+        plot_training_curves(runs, tmp)
     return out
 
 
@@ -39,25 +43,17 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
 
-    from ecl_jax.files import atomic_path
-    from ecl_jax.rl.curves import plot_training_curves
-
-    if len(args.runs) == 1 and "=" not in args.runs[0]:
-        if not os.path.exists(os.path.join(args.runs[0], "metrics.jsonl")):
-            parser.error(f"{args.runs[0]}: no metrics.jsonl (not a training run's workdir)")
-        print(write_curves(args.runs[0], args.out and cli.output_file(args.out)))
-        return 0
+    single = len(args.runs) == 1 and "=" not in args.runs[0]
     bad = [item for item in args.runs if "=" not in item]
-    if bad:
+    if bad and not single:
         parser.error(f"{bad[0]!r}: give one run's workdir, or label=workdir pairs")
-    runs = dict(item.rsplit("=", 1) for item in args.runs)
+    runs = ({os.path.basename(os.path.normpath(args.runs[0])): args.runs[0]} if single
+            else dict(item.rsplit("=", 1) for item in args.runs))
     missing = [d for d in runs.values() if not os.path.exists(os.path.join(d, "metrics.jsonl"))]
     if missing:
         parser.error(f"{missing[0]}: no metrics.jsonl (not a training run's workdir)")
-    out = args.out or "curves.png"
-    with atomic_path(cli.output_file(out)) as tmp:
-        plot_training_curves(runs, tmp)
-    print(out)
+    default = os.path.join(args.runs[0], "curves.png") if single else "curves.png"
+    print(write_figure(runs, cli.output_file(args.out) if args.out else default))
     return 0
 
 
