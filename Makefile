@@ -16,8 +16,8 @@ $(VENV)/.installed: pyproject.toml
 .PHONY: install demo test clean
 install: $(VENV)/.installed
 
-# The demo: 2 hard val houses, and the paper's agent (`ecl` from the small checkpoints in demo/,
-# trained at toy size: RESULTS.md section 4) beside `fbe_paper` on the same 4 episodes (one episode
+# The demo: 2 hard val houses, and the paper's agent (`ecl` from the checkpoints in demo/, trained
+# on an H100: RESULTS.md section 5) beside `fbe_paper` on the same 4 episodes (one episode
 # file), with the persistent segmenter, then their paired table (compare.py); each run writes its
 # results, episode_0.gif and trajectories.png. About 3 minutes on 2 CPU cores.
 DEMO_SCENES := $(OUT)/scenes/hard_val

@@ -210,7 +210,7 @@ def test_the_demo_checkpoint_plays_an_episode():
                          make_segmenter("oracle"), MapConfig(size=192))
     agent = get_agent("ecl", env, checkpoint=os.path.join(DEMO, "ecl_objectnav"),
                       explorer=os.path.join(DEMO, "ecl_explorer"))
-    assert agent.settings["update"] == 2 and agent.settings["explorer"] and agent.plan_every == 3
+    assert agent.settings["update"] == 15 and agent.settings["explorer"] and agent.plan_every == 20
     reset, step = jax.jit(env.reset_to), jax.jit(env.step)
     plan, act = jax.jit(agent.plan), jax.jit(agent.act)
     state, carry = reset(0, jax.random.PRNGKey(0)), agent.init(jax.random.PRNGKey(1))

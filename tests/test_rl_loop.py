@@ -10,7 +10,7 @@ import pytest
 
 from ecl_jax.models import ActorCritic, FlatEncoder
 from ecl_jax.rl import Trainer, default_config, maybe_initialize_distributed
-from ecl_jax.rl.checkpoint import Checkpointer, export_params, keys_to_data, read_latest
+from ecl_jax.rl.checkpoint import Checkpointer, export_params, keys_to_data, params_in_float32, read_latest
 from ecl_jax.rl.train_loop import NonFiniteError, check_finite, run
 from ecl_jax.rl.toy_envs import TMaze
 
@@ -74,6 +74,17 @@ def test_kill_and_resume_is_bitwise(tmp_path):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     with pytest.raises(ValueError, match="already holds"):
         export_params(tmp_path / "full" / "checkpoints", tmp_path / "slim")
+    # In half precision (a checkpoint kept in the repository): the float32 params rounded to
+    # float16, widened back to float32 when the agents load them.
+    assert export_params(tmp_path / "full" / "checkpoints", tmp_path / "half", dtype="float16") == 4
+    _, half_cfg, half = read_latest(tmp_path / "half")
+    assert half_cfg == saved_cfg
+    widened = params_in_float32(half["params"])
+    for x, y, z in zip(jax.tree.leaves(half["params"]), jax.tree.leaves(widened), jax.tree.leaves(full.state.params)):
+        assert np.asarray(x).dtype == np.float16 and np.asarray(y).dtype == np.float32
+        np.testing.assert_array_equal(np.asarray(y), np.asarray(z).astype(np.float16).astype(np.float32))
+    with pytest.raises(ValueError, match="dtype='bfloat16': must be one of float32, float16"):
+        export_params(tmp_path / "full" / "checkpoints", tmp_path / "bf16", dtype="bfloat16")
 
 
 def test_mismatched_checkpoint_fails_loudly(tmp_path):

@@ -171,11 +171,12 @@ def load_explorer(run_dir: str):
 
 def read_run(run_dir: str, base):
     """``(update, config, params)`` of the latest checkpoint under ``<run_dir>/checkpoints``:
-    the config is ``base`` with the checkpoint's saved values of its fields."""
-    from ecl_jax.rl.checkpoint import read_latest
+    the config is ``base`` with the checkpoint's saved values of its fields; params in float32
+    (a half-precision export widened)."""
+    from ecl_jax.rl.checkpoint import params_in_float32, read_latest
 
     update, saved, state = read_latest(os.path.join(os.fspath(run_dir), "checkpoints"))
     fields = rl_configs.flatten(base.to_dict())
     cfg = rl_configs.override_config(base, {k: tuple(v) if isinstance(fields[k], tuple) else v
                                             for k, v in rl_configs.flatten(saved["trainer"]).items() if k in fields})
-    return update, cfg, state["params"]
+    return update, cfg, params_in_float32(state["params"])

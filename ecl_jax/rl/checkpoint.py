@@ -7,7 +7,8 @@ the environment's). Orbax writes to a temporary folder and renames it when compl
 checkpoint is either whole or absent; the last ``max_to_keep`` are kept.
 
 :func:`read_latest` reads the latest checkpoint without a target (for tools), and
-:func:`export_params` copies its params and config alone, to evaluate a run elsewhere.
+:func:`export_params` copies its params and config alone (in float32 or float16), to evaluate
+a run elsewhere.
 
 Restoring checks the saved tree (paths, shapes, dtypes) and config against the current ones
 and raises ``ValueError`` listing every difference. ``ppo.num_updates`` may be raised (the run
@@ -32,6 +33,7 @@ from typing import Any, Callable, Mapping, Optional
 
 import jax
 import ml_collections
+import numpy as np
 import orbax.checkpoint as ocp
 
 from ecl_jax.rl.configs import RESUMABLE_FIELDS, config_diff
@@ -265,22 +267,38 @@ def read_latest(directory: str | os.PathLike) -> tuple[int, dict, Any]:
     return step, dict(saved["config"]), saved["state"]
 
 
-def export_params(directory: str | os.PathLike, destination: str | os.PathLike) -> int:
+EXPORT_DTYPES = ("float32", "float16")
+
+
+def export_params(directory: str | os.PathLike, destination: str | os.PathLike, dtype: str = "float32") -> int:
     """Copy the params and config of the latest checkpoint in ``directory`` into a new
     checkpoint in ``destination`` that holds nothing else (no optimiser or actor state), so
     that a run trained on one machine can be evaluated on another (a ResNet-18's Adam state
-    triples what travels). :func:`read_latest` reads the copy, whose state is
-    ``{"params": ...}``; :meth:`Checkpointer.restore` cannot resume from it. Returns the step.
+    triples what travels). ``dtype="float16"`` stores the float32 params rounded to half
+    precision (half the bytes, for a checkpoint kept in the repository); :func:`params_in_float32`
+    widens them again for the networks, which compute in float32. :func:`read_latest` reads
+    the copy, whose state is ``{"params": ...}``; :meth:`Checkpointer.restore` cannot resume
+    from it. Returns the step.
 
-    Raises ``ValueError`` if ``directory`` holds no checkpoint or ``destination`` already does.
+    Raises ``ValueError`` if ``directory`` holds no checkpoint, ``destination`` already does,
+    or ``dtype`` is not one of :data:`EXPORT_DTYPES`.
     """
+    if dtype not in EXPORT_DTYPES:
+        raise ValueError(f"dtype={dtype!r}: must be one of {', '.join(EXPORT_DTYPES)}")
     step, config, state = read_latest(directory)
+    params = jax.tree.map(lambda x: x.astype(dtype) if x.dtype == np.float32 else x, state["params"])
     destination = os.path.abspath(os.fspath(destination))
     with ocp.CheckpointManager(destination, item_handlers=_item_handlers()) as manager:
         if manager.latest_step() is not None:
             raise ValueError(f"{destination} already holds a checkpoint")
         manager.save(step, args=ocp.args.Composite(
-            state=ocp.args.StandardSave({"params": state["params"]}),
+            state=ocp.args.StandardSave({"params": params}),
             config=ocp.args.JsonSave(config)))
         manager.wait_until_finished()
     return step
+
+
+def params_in_float32(params: Any) -> Any:
+    """``params`` with every float16 leaf (a half-precision :func:`export_params` copy) widened
+    to float32; other leaves as they are."""
+    return jax.tree.map(lambda x: np.asarray(x, np.float32) if x.dtype == np.float16 else x, params)
