@@ -105,6 +105,11 @@ def test_one_compile_per_epoch_with_hooks_and_info_mask():
         assert float(metrics["aux/update"]) == update
         assert float(metrics["episode/invalid_action"]) == 0.0
         assert float(metrics["episode/count"]) == 8 * 8 / 4          # 4-step episodes
+        # Only the junction, one step in four, leaves a choice (of two turns); the corridor's
+        # forced FORWARDs have entropy 0, so the choices' entropy is 4x the mean.
+        assert float(metrics["ppo/choice_fraction"]) == 0.25
+        np.testing.assert_allclose(metrics["loss/entropy_at_choices"], 4 * metrics["loss/entropy"], rtol=1e-5)
+        assert 0.0 < float(metrics["loss/entropy_at_choices"]) <= np.log(2) + 1e-6
     assert int(state.update) == 3
     assert "aux/value_sq" in metrics and "loss/aux" in metrics
 

@@ -55,7 +55,7 @@ def plot_training_curves(runs: Mapping[str, str], path: str) -> None:
         terms = sorted({k for r in rows for k in r if k.startswith("episode/reward/")})
         for j, key in enumerate(terms):
             curve(axes[1, 0], key, key.rsplit("/", 1)[1], ls=styles[j % len(styles)])
-        for j, key in enumerate(("loss/policy", "loss/value", "loss/entropy")):
+        for j, key in enumerate(("loss/policy", "loss/value", "loss/entropy", "loss/entropy_at_choices")):
             curve(axes[1, 1], key, key.split("/")[1], episodes_only=False, ls=styles[j])
         pts = _points(rows[1:], "perf/steps_per_sec", False)
         if pts:

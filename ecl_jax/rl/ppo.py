@@ -178,8 +178,9 @@ class Trainer:
     Attributes:
       init(key) -> TrainState, jitted.
       epoch(state) -> (state, metrics), jitted; donates ``state``. ``metrics`` are scalars:
-        ``loss/*`` (``loss/entropy`` is the mean policy entropy in nats), ``ppo/approx_kl``,
-        ``ppo/clip_fraction``, ``grad_norm`` (before clipping), ``reward/*`` (mean per step
+        ``loss/*`` (``loss/entropy`` is the mean policy entropy in nats over all transitions,
+        ``loss/entropy_at_choices`` over those whose mask leaves more than one action, the share
+        of which is ``ppo/choice_fraction``), ``ppo/approx_kl``, ``ppo/clip_fraction``, ``grad_norm`` (before clipping), ``reward/*`` (mean per step
         and env), ``episode/*`` (return, length and each env metric summed over an episode,
         averaged over the episodes that ended in this update; 0 if none did) with
         ``episode/count``, and ``lr``. Means over all minibatch steps and devices.
@@ -351,9 +352,15 @@ class Trainer:
                                                      batch["advantages"], cfg.clip_eps)
         v_loss = losses.value_loss(values, traj.value, batch["returns"],
                                    cfg.value_clip_eps if cfg.clip_value else None)
-        ent = jnp.mean(losses.entropy(logits))
+        entropies = losses.entropy(logits)
+        ent = jnp.mean(entropies)
         total = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * ent
+        # Where the mask leaves one action the entropy is 0 and dilutes the mean: an agent that
+        # decides on a few of its transitions (the discriminator) shows its choices' entropy here.
+        choice = jnp.sum(traj.action_mask, axis=-1) > 1
+        choice_entropy = jnp.sum(jnp.where(choice, entropies, 0.0)) / jnp.maximum(jnp.sum(choice), 1)
         metrics = {"loss/policy": pg_loss, "loss/value": v_loss, "loss/entropy": ent,
+                   "loss/entropy_at_choices": choice_entropy, "ppo/choice_fraction": jnp.mean(choice),
                    "ppo/approx_kl": pg_metrics["approx_kl"],
                    "ppo/clip_fraction": pg_metrics["clip_fraction"]}
         if self.aux_loss_fn is not None:
