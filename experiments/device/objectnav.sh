@@ -8,6 +8,8 @@
 #   PARTS=train bash experiments/device/objectnav.sh    # scenes (under a minute), explorer, discriminator
 #   PARTS=eval bash experiments/device/objectnav.sh     # val scenes, ecl on 2,000 episodes, compare
 #   PARTS=ablate bash experiments/device/objectnav.sh   # the four ablation rows of ecl, compare with all
+#   PARTS=eval EPISODES=2000 bash ...; PARTS=ablate EPISODES=1000 bash ...   # both in one call: ecl on
+#     2,000 episodes (compare_eval.json), the ablations on the first 1,000 (compare_ablate.json)
 # Parts: train (TRAIN_SCENES=25 hard train houses by make_scenes.py with WORKERS=16 processes; the
 # explorer by train_explorer.py in $work/explorer for EXPLORER_SECONDS=150, unless EXPLORER_RUN names
 # a finished one (e.g. explorer.sh's /tmp/explorer_device/explorer); the discriminator by
@@ -50,11 +52,12 @@ evaluate() {  # NAME AGENT OPTIONS...: one agent on the val episodes, its run ad
     --max-steps="${MAX_STEPS:-500}" --no-video --plots=0 \
     --out="$work/runs/$name" --overwrite
 }
-compare() {  # the saved baselines first, then this call's runs (compare.py --common)
+compare() {  # PART: the saved baselines first, then this call's runs (compare.py --common), into
+  # $work/compare_PART.json (eval's over its episodes, ablate's over its own, which may be fewer)
   local runs=() name
   for name in fbe_paper fbe ecl ecl_no_recog3d ecl_no_proposal2d ecl_no_guid_f ecl_no_guid_g; do runs+=("$work/runs/$name"); done
   # shellcheck disable=SC2086
-  compare_finished compare "$work/compare.json" --common $HARD_BASELINES "${runs[@]}"
+  compare_finished "compare_$1" "$work/compare_$1.json" --common $HARD_BASELINES "${runs[@]}"
 }
 ecl=(--agent-option=checkpoint="$work/objectnav")
 for part in ${PARTS:-train eval ablate}; do
@@ -77,7 +80,7 @@ for part in ${PARTS:-train eval ablate}; do
       unpack_run "$explorer_run"; unpack_run "$work/objectnav"
       for agent in ${BASELINE_AGENTS:-}; do evaluate "$agent" "$agent"; done
       evaluate ecl ecl "${ecl[@]}"
-      compare ;;
+      compare eval ;;
     ablate)
       scenes_once "$work/hard_val" 240 --preset=hard --split=val --num="${VAL_SCENES:-20}" --workers="${WORKERS:-16}"
       unpack_run "$explorer_run"; unpack_run "$work/objectnav"
@@ -85,7 +88,7 @@ for part in ${PARTS:-train eval ablate}; do
       evaluate ecl_no_proposal2d ecl "${ecl[@]}" --agent-option=use_proposal2d=False
       evaluate ecl_no_guid_f ecl "${ecl[@]}" --agent-option=use_frontiers=False
       evaluate ecl_no_guid_g ecl "${ecl[@]}" --agent-option=use_guides=False
-      compare ;;
+      compare ablate ;;
     *) echo "unknown part $part (train, eval, ablate)"; exit 2 ;;
   esac
 done
