@@ -113,7 +113,8 @@ QUICK_COMPILE_FILES = (
 
 
 @contextlib.contextmanager
-def _most_optimizations_off(off: bool = True):
+def most_optimizations_off(off: bool = True):
+    """XLA's most optimisations off (``off``) or on inside the block; the setting is put back after it."""
     import jax
 
     old = jax.config.values["jax_disable_most_optimizations"]
@@ -130,7 +131,7 @@ def quick_compiles_for_compile_bound_files(request):
     if request.path.name not in QUICK_COMPILE_FILES:
         yield
         return
-    with _most_optimizations_off():
+    with most_optimizations_off():
         yield
 
 
@@ -138,7 +139,7 @@ def quick_compiles_for_compile_bound_files(request):
 def quick_compiles():
     """Most XLA optimisations off for one test, in a file whose other tests run long programs
     (not one of :data:`QUICK_COMPILE_FILES`)."""
-    with _most_optimizations_off():
+    with most_optimizations_off():
         yield
 
 
@@ -146,8 +147,15 @@ def quick_compiles():
 def optimized_compiles():
     """XLA's optimisations on for one test of a :data:`QUICK_COMPILE_FILES` file whose programs
     another file compiles with them on: the test loads them from the run's compilation cache
-    (or compiles them for the other), one compile in the suite instead of two."""
-    with _most_optimizations_off(False):
+    (or compiles them for the other), one compile in the suite instead of two. JAX's in-memory
+    caches are emptied first: the eager ops and small programs that build scenes and episodes, if
+    this process compiled them with the optimisations off, give the scene's constants other last
+    bits (the switch is not part of JAX's in-memory cache key), and the programs holding them
+    would then miss the other file's entries in the compilation cache."""
+    import jax
+
+    jax.clear_caches()
+    with most_optimizations_off(False):
         yield
 
 

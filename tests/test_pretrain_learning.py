@@ -16,26 +16,37 @@ from ecl_jax.pretrain import (build_env, checkpoint_encoders, export_encoders, l
                               tiny_config, train)
 from ecl_jax.pretrain.report import format_summary
 
+from conftest import most_optimizations_off
 
-def test_coverage_reward_pays_the_newly_seen_floor(quick_compiles):
+
+@pytest.fixture(scope="module")
+def coverage_rgbd_rollout():
+    """``(env, start state, [16 states])``: 3 envs of the tiny config with both optional switches
+    (``ecl.coverage_reward=0.5``, ``env.rgbd``), each switch's test reading its own fields: one
+    reset and one step program for the two, compiled with most XLA optimisations off."""
+    from ecl_jax.rl.configs import override_config
+    from ecl_jax.sim import motion
+
+    env = build_env(override_config(tiny_config(), {"ecl.coverage_reward": 0.5, "env.rgbd": True}))
+    with most_optimizations_off():
+        reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+        state = start = reset(jax.random.split(jax.random.key(0), 3))
+        states = []
+        for a in [motion.MOVE_FORWARD, motion.TURN_LEFT, motion.TURN_LEFT, motion.MOVE_FORWARD] * 4:
+            state = step(state, np.full(3, a, np.int32))
+            states.append(state)
+    return env, start, states
+
+
+def test_coverage_reward_pays_the_newly_seen_floor(coverage_rgbd_rollout):
     """The optional coverage term (not in the paper): reward = coverage_reward x the floor
     the step's frame saw first (the explored_area gain, less the start frame's), 0 by default;
     a negative weight is refused."""
     from ecl_jax.pretrain.env import ExplorationEnv
-    from ecl_jax.rl.configs import override_config
-    from ecl_jax.sim import motion
 
-    cfg = override_config(tiny_config(), {"ecl.coverage_reward": 0.5})
-    env = build_env(cfg)
-    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
-    state = start = reset(jax.random.split(jax.random.key(0), 3))
-    actions = [motion.MOVE_FORWARD, motion.TURN_LEFT, motion.TURN_LEFT, motion.MOVE_FORWARD] * 4
-    rewards, gains = [], []
-    for a in actions:
-        state = step(state, np.full(3, a, np.int32))
-        rewards.append(np.asarray(state.reward))
-        gains.append(np.asarray(state.metrics["explored_area"]))
-    rewards, gains = np.stack(rewards), np.stack(gains)
+    env, start, states = coverage_rgbd_rollout
+    rewards = np.stack([np.asarray(s.reward) for s in states])
+    gains = np.stack([np.asarray(s.metrics["explored_area"]) for s in states])
     # The metric's first step also counts the start frame; the reward pays only the new cells.
     first_frame = np.asarray(start.info["area"])
     assert first_frame.min() > 0
@@ -48,19 +59,14 @@ def test_coverage_reward_pays_the_newly_seen_floor(quick_compiles):
         ExplorationEnv(env.env, env.segmenter, coverage_reward=-0.1)
 
 
-def test_rgbd_env_keeps_each_frames_depth_for_f_theta(quick_compiles):
+def test_rgbd_env_keeps_each_frames_depth_for_f_theta(coverage_rgbd_rollout):
     """``env.rgbd`` (not in the paper): every frame also carries its z-depth as uint8 over
     [0, max_depth], the rendered depth's own rounding; F_theta's input is RGB then depth."""
     from ecl_jax.pretrain.network import encoder_input
-    from ecl_jax.rl.configs import override_config
-    from ecl_jax.sim import motion
 
-    env = build_env(override_config(tiny_config(), {"env.rgbd": True}))
+    env, _, states = coverage_rgbd_rollout
     assert env.observation_size["depth"] == env.observation_size["rgb"][:2] + (1,)
-    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
-    state = reset(jax.random.split(jax.random.key(1), 2))
-    for a in (motion.MOVE_FORWARD, motion.TURN_LEFT, motion.MOVE_FORWARD):
-        state = step(state, np.full(2, a, np.int32))
+    for state in states:
         metres = np.asarray(state.pipeline_state.obs["depth"], np.float64)      # [B, H, W, 1]
         expected = np.round(np.clip(metres / env.camera.max_depth, 0, 1) * 255).astype(np.uint8)
         depth = np.asarray(state.obs["depth"])
