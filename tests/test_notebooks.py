@@ -21,6 +21,10 @@ def run_notebook(name: str, path, monkeypatch) -> str:
 
 
 def test_quickstart_notebook_runs(tmp_path, monkeypatch):
+    # Its programs (the env, the maps and FBE, one episode then a batch of four) compile for most
+    # of its time and run 40 steps: most XLA optimisations off, as the ObjectNav agent's notebook.
+    # Not the pretraining notebook's, which load the learning test's programs from the cache.
+    monkeypatch.setenv("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
     outputs = run_notebook("quickstart.ipynb", tmp_path, monkeypatch)
     assert "SR %" in outputs and "success" in outputs
     assert os.path.exists(tmp_path / "out" / "quickstart_episode.gif")

@@ -103,8 +103,9 @@ def toy_rollout(t=12, b=4, key=0):
 
 
 def init_params(net, obs, key=0):
+    """The network's variables, initialised jitted: one program, not one per op of the network."""
     first = jax.tree.map(lambda x: x[0, :1], obs)
-    return net.init(jax.random.key(key), (), first, jnp.ones(1, bool))
+    return jax.jit(net.init)(jax.random.key(key), (), first, jnp.ones(1, bool))
 
 
 # --------------------------------------------------------------------------------------------
@@ -255,9 +256,10 @@ def test_rgbd_frames_reach_f_theta_the_policy_and_r_v():
                if x.ndim == 4]
     assert kernels[0].shape[2] == 4                              # the stem sees RGB-D
     other = obs | {"depth": (255 - obs["depth"]).astype(jnp.uint8)}
-    logits = lambda o: net.apply(params, (), jax.tree.map(lambda x: x[0], o), jnp.zeros(4, bool))[1][0]
+    # Jitted: one program each for both observations, not one per op of the network.
+    logits = jax.jit(lambda o: net.apply(params, (), jax.tree.map(lambda x: x[0], o), jnp.zeros(4, bool))[1][0])
     assert float(jnp.abs(logits(obs) - logits(other)).max()) > 1e-4
-    reward_fn = make_intrinsic_reward_fn(cfg, net, axis_name=None)
+    reward_fn = jax.jit(make_intrinsic_reward_fn(cfg, net, axis_name=None))
     rv = reward_fn(params, ro.replace(obs=obs))["rv"]
     assert float(jnp.abs(rv - reward_fn(params, ro.replace(obs=other))["rv"]).max()) > 1e-4
 
