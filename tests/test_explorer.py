@@ -106,8 +106,9 @@ def test_the_explorer_learns_to_pick_the_candidate_that_leads_to_the_goal():
         right.append(float(metrics["episode/right"]) / max(float(metrics["episode/count"]), 1.0))
     assert np.mean(success[-5:]) > 0.95, success
     # The right candidate is picked on most decisions (a random pick among three valid: 1/3).
-    obs, targets = jax.vmap(env._obs)(jnp.full((256,), 4), jax.random.split(jax.random.PRNGKey(1), 256))
+    # Jitted: one program each, not one per op.
+    obs, targets = jax.jit(jax.vmap(env._obs))(jnp.full((256,), 4), jax.random.split(jax.random.PRNGKey(1), 256))
     net = trainer.network
-    _, (logits, _, _) = net.apply(state.params, net.initialize_carry(256), obs, jnp.ones(256, bool))
+    _, (logits, _, _) = jax.jit(net.apply)(state.params, net.initialize_carry(256), obs, jnp.ones(256, bool))
     picked = np.asarray(targets)[np.arange(256), np.asarray(jnp.argmax(logits, -1))]
     assert np.mean(picked == env.length - 1) > 0.9
