@@ -82,13 +82,6 @@ def pytest_configure(config):
     each run and removed after it; a JAX_COMPILATION_CACHE_DIR already set is kept."""
     global _compile_totals
     os.environ["XLA_FLAGS"] = with_test_xla_flags(os.environ.get("XLA_FLAGS", ""))
-    # Every program goes into the cache, however quick to compile (JAX's default keeps those of
-    # 1 s or more): the eager ops and small programs that several files, both workers and the
-    # notebook kernels compile are then compiled once in the run.
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-    if "jax" in sys.modules:
-        sys.modules["jax"].config.update("jax_persistent_cache_min_compile_time_secs",
-                                         float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
     if os.environ.get(compile_report.ENV_VAR):
         _compile_totals = compile_report.start_counting()
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):

@@ -11,11 +11,29 @@ from __future__ import annotations
 import json
 import math
 
+import jax
 import pytest
 
 import benchmark  # experiments/benchmark.py (tests/conftest.py puts experiments/ on the path)
 
 TOY = {"batch": "4", "res": "16x16", "steps": "1", "scenes": "1"}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def shared_compile_cache():
+    """These programs run a few steps, so compiling is nearly all of their time: this file is one
+    of conftest.py's QUICK_COMPILE_FILES (most XLA optimisations off), and the suites share the
+    programs they have in common (the same env's reset and rollout) through the run's persistent
+    compilation cache (conftest.py's folder), which keeps every program of this module however
+    quick to compile. The settings are put back after this module."""
+    settings = {"jax_persistent_cache_min_compile_time_secs": 0.0,
+                "jax_persistent_cache_min_entry_size_bytes": 0}
+    old = {name: jax.config.values[name] for name in settings}
+    for name, value in settings.items():
+        jax.config.update(name, value)
+    yield
+    for name, value in old.items():
+        jax.config.update(name, value)
 
 
 def run_suite(tmp_path, suite: str, *flags: str) -> dict:
