@@ -17,10 +17,12 @@ from ecl_jax import cli
 
 
 def build_parser():
+    from ecl_jax.rl.checkpoint import EXPORT_DTYPES
+
     parser = cli.parser(__doc__)
     parser.add_argument("run", help="the run's workdir (holding checkpoints/)")
     parser.add_argument("out", help="the new workdir; OUT/checkpoints receives the copy")
-    parser.add_argument("--dtype", default="float32", choices=("float32", "float16"),
+    parser.add_argument("--dtype", default="float32", choices=EXPORT_DTYPES,
                         help="the stored params' precision (float16: half the bytes)")
     cli.add_overwrite(parser, "OUT")
     return parser

@@ -133,14 +133,15 @@ def config_from_saved(saved_trainer: dict, base=None):
 
 def read_run(run_dir: str):
     """``(update, config, network, params)`` of the latest checkpoint of a run directory
-    (``<workdir>/<run>``): the whole E2-CL network (pi_theta included) and its variables."""
+    (``<workdir>/<run>``): the whole E2-CL network (pi_theta included) and its variables, in
+    float32 (a half-precision export widened)."""
     from ecl_jax.pretrain.network import make_network
-    from ecl_jax.rl.checkpoint import read_latest
+    from ecl_jax.rl.checkpoint import params_in_float32, read_latest
 
     update, saved, state = read_latest(os.path.join(os.fspath(run_dir), "checkpoints"))
     cfg = config_from_saved(saved["trainer"])
     network = make_network(cfg, (cfg.env.height, cfg.env.width))
-    return update, cfg, network, state["params"]
+    return update, cfg, network, params_in_float32(state["params"])
 
 
 def checkpoint_encoders(run_dir: str):
