@@ -371,12 +371,14 @@ def _same_shapes(a, b) -> bool:
 
 
 def _checkpoint_params(shapes, saved_state, run_dir: str):
-    """The network variables of a checkpoint's state (shapes checked against ``shapes``: the
-    network's variables, or their shapes)."""
+    """The network variables of a checkpoint's state in float32 (a half-precision export
+    widened; shapes checked against ``shapes``: the network's variables, or their shapes)."""
+    from ecl_jax.rl.checkpoint import params_in_float32
+
     if not _same_shapes(saved_state["params"], shapes):
         raise ValueError(f"--checkpoint={run_dir!r}: its network does not match this config's "
                          "(pass the run's overrides)")
-    return jax.tree.map(jnp.asarray, saved_state["params"])
+    return jax.tree.map(jnp.asarray, params_in_float32(saved_state["params"]))
 
 
 def _init_inputs(env, seed: int) -> tuple:
