@@ -118,11 +118,6 @@ def test_ppo_suite(tmp_path):
         assert_speeds(row, ["train_frames_per_s", "env_frames_per_s", "update_s"])
 
 
-# test_pretrain.py's toy network (the scaling suite's).
-TOY_NETWORK = {"model.stage_sizes": "(1,)", "model.num_groups": 2, "model.policy_hidden": "(16,)",
-               "model.ba_hidden": "(32,)", "model.pointnet": "(16,16)", "model.proj_hidden": 16, "model.embed_dim": 8}
-
-
 def test_pretrain_suite(tmp_path, optimized_compiles):
     """The tiny preset's update as tests/test_pretrain_learning.py trains it (its batch, frames,
     network and PPO passes, XLA's optimisations on as there): the trainer's two programs are
@@ -154,19 +149,17 @@ def test_scatter_suite(tmp_path):
         benchmark.main(["--suite=scatter", "--scatter-cells=300", "--scatter-distinct=400"])
 
 
-def test_scaling_suite_on_two_cpu_devices(run_on_two_cpu_devices):
-    """The scaling suite on 2 host devices at the tiny pretraining config: the replicas stay
-    identical. Only the 2-device row: a 1-device row (the efficiency's reference) would compile
-    the whole trainer a second time, and the one-device trainer is tested elsewhere; without
-    it the row says so. The pretraining suite's toy network, without the voxel fusion of GC's
-    clouds (local to each device; the trainer's tests have it), is a smaller program to
-    compile than the tiny config's."""
-    # Compiled with most XLA optimisations off, as the other suites here (QUICK_COMPILE_FILES).
-    config = {**TOY_NETWORK, "model.width": 4, "ecl.fuse": False}
-    stdout = run_on_two_cpu_devices(["experiments/benchmarks/benchmark_scaling.py", "--tiny", "--devices=2", "--updates=1",
-                                     *(f"--config.{k}={v}" for k, v in config.items())],
-                                    timeout=600, JAX_DISABLE_MOST_OPTIMIZATIONS="1")
-    rows = [line for line in stdout.splitlines() if line.startswith("scaling ")]
-    assert len(rows) == 1 and rows[0].startswith("scaling 2 device(s), 8 envs"), rows
-    assert "efficiency n/a (no 1-device run)" in rows[0], rows
-    assert rows[0].endswith("parameters identical on all devices: True"), rows
+def test_scaling_suite(tmp_path, capsys, optimized_compiles):
+    """The scaling suite's row on this process's one device, at the tiny preset with 8 envs:
+    the trainer of tests/test_pretrain_learning.py (XLA's optimisations on as there), loaded
+    from the run's compilation cache rather than compiled again. Several devices are the
+    trainers' tests' (test_ppo.py, test_pretrain.py and test_distributed.py train on two);
+    here the suite's row is tested, whose efficiency is 1 by definition on one device."""
+    result = run_suite(tmp_path, "scaling", "--scaling-devices=1", "--scaling-tiny", "--scaling-envs-per-device=8",
+                       "--scaling-updates=1")
+    (row,) = result["rows"]
+    assert list(row) == ["devices", "envs", "frames_per_s", "efficiency", "params_identical"]
+    assert (row["devices"], row["envs"], row["efficiency"], row["params_identical"]) == (1, 8, 1.0, True)
+    assert_speeds(row, ["frames_per_s"])
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("scaling ")]
+    assert lines and lines[0].startswith("scaling 1 device(s), 8 envs") and "efficiency 100%" in lines[0], lines

@@ -354,3 +354,19 @@ def test_train_objectnav_resumes_exactly(tmp_path, monkeypatch):
     for x, y in zip(jax.tree.leaves(full), jax.tree.leaves(resumed)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(full["params"]))
+
+
+def test_the_recog3d_table_counts_each_level():
+    """experiments/analysis/recog3d_decisions.py's table from hand-made sums: 4 right and 2
+    wrong arrivals; level 0 accepts all, level 1 keeps 3 right and turns away 1 wrong."""
+    import recog3d_decisions
+
+    sums = {"arrivals_right": 4, "arrivals_wrong": 2, "accepts_right": np.array([4, 3]),
+            "accepts_wrong": np.array([2, 1]), "chosen_right": np.array([4, 0]), "chosen_wrong": np.array([1, 1]),
+            "success": 3}
+    lines = recog3d_decisions.format_table(sums, [0.5, 0.75]).splitlines()
+    assert lines[0] == "4 arrivals where a STOP succeeds, 2 where it fails; 3 episodes succeeded"
+    assert lines[-2] == "| 0 | 0.500 | 100.0 | 0.0 | 4 | 1 |"
+    assert lines[-1] == "| 1 | 0.750 | 75.0 | 50.0 | 0 | 1 |"
+    none = dict(sums, arrivals_wrong=0, accepts_wrong=np.zeros(2), chosen_wrong=np.zeros(2))
+    assert recog3d_decisions.format_table(none, [0.5, 0.75]).splitlines()[-1] == "| 1 | 0.750 | 75.0 | n/a | 0 | 0 |"

@@ -470,6 +470,21 @@ def test_invalid_action_raises_at_the_boundary(room_env):
         room_env.reset_to(99)
 
 
+def test_a_rollout_tally_sums_over_the_steps_each_episode_plays(room_env):
+    """make_rollout's ``tally``: the agent STOPs on its 4th step, so each of the 3 episodes
+    plays 4 steps; the carry after each act counts 1, 2, 3, 4 (a sum of 10), and finished
+    episodes add nothing while the loop runs on."""
+    from ecl_jax.agents.registry import Agent
+    from ecl_jax.sim.evaluate import make_rollout
+
+    counter = Agent("counter", lambda key: jnp.zeros((), jnp.int32),
+                    lambda t, obs, key: (t + 1, jnp.where(t >= 3, motion.STOP, motion.TURN_LEFT).astype(jnp.int32)))
+    tally = lambda state, carry, live: {"live": live.sum(dtype=jnp.int32), "carry": jnp.where(live, carry, 0).sum()}
+    final, _, out = make_rollout(room_env, counter, 8, tally=tally)(jnp.arange(3), jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(final["steps"], [4, 4, 4])
+    assert {k: int(v) for k, v in out["tally"].items()} == {"live": 12, "carry": 30}
+
+
 def test_bad_env_config_raises():
     with pytest.raises(ValueError, match="forward_step"):
         EnvConfig(forward_step=-1.0)

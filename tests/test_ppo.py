@@ -212,9 +212,19 @@ TWO_DEVICE_SCRIPT = textwrap.dedent("""
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     for k, v in out[1][1].items():
         np.testing.assert_allclose(out[2][1][k], v, rtol=1e-4, atol=1e-6, err_msg=k)
+    # The scaling benchmark's replica check: true of these parameters, false of shards that differ.
+    import sys
+    sys.path.insert(0, "experiments/benchmarks")
+    from benchmark_scaling import _replicas_identical
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    assert _replicas_identical(state.params)
+    split = jax.device_put(np.arange(4.0), NamedSharding(Mesh(np.array(jax.devices()), ("d",)), PartitionSpec("d")))
+    assert not _replicas_identical(split)
     print("OK")
 """)
 
 
 def test_two_devices_match_one_device(run_on_two_cpu_devices):
+    """PPO on two devices trains as on one with the same global batch; the parameters stay
+    identical on both (also by experiments/benchmarks/benchmark_scaling.py's check)."""
     assert run_on_two_cpu_devices(["-c", TWO_DEVICE_SCRIPT]).strip().endswith("OK")

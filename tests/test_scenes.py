@@ -165,9 +165,14 @@ def test_no_object_intersects_a_wall_or_another_object(houses):
         solid = [g for g in range(house.num_geoms)
                  if house.geom_type[g] != GEOM_TYPES["plane"] and house.geom_class[g] != class_id("ceiling")]
         boxes = {g: _obb(house, g) for g in solid}
-        for g, h in itertools.combinations(solid, 2):
+        # Boxes whose bounding spheres are apart cannot overlap: only the others go to the
+        # separating-axis test.
+        centre = np.array([boxes[g][0] for g in solid])
+        radius = np.array([np.linalg.norm(boxes[g][2]) for g in solid])
+        near = np.linalg.norm(centre[:, None] - centre[None], axis=-1) <= radius[:, None] + radius[None]
+        for (i, g), (j, h) in itertools.combinations(enumerate(solid), 2):
             ig, ih = house.geom_instance[g], house.geom_instance[h]
-            if ig == ih:  # parts of one object (or two wall pieces) may touch
+            if ig == ih or not near[i, j]:  # parts of one object (or two wall pieces) may touch
                 continue
             assert not _obb_overlap(boxes[g], boxes[h]), (house.seed, g, h)
 

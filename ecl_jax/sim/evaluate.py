@@ -29,7 +29,8 @@ def agent_view(state) -> dict:
     return view
 
 
-def make_rollout(env, agent, num_steps: int, record: bool = False, record_actions: bool = False):
+def make_rollout(env, agent, num_steps: int, record: bool = False, record_actions: bool = False,
+                 tally=None):
     """Returns ``rollout(episode_indices (B,), key) -> (metrics {k: (B,)}, invalid (B,), frames)``.
 
     A ``lax.while_loop`` that stops as soon as every episode of the batch has
@@ -38,7 +39,10 @@ def make_rollout(env, agent, num_steps: int, record: bool = False, record_action
     (T, H, W, 1), ``semantic`` (T, H, W), and every environment's world position
     ``xy`` (T, B, 2) and ``done`` (T, B) (steps after the loop stopped repeat the
     last values, with ``done`` set); otherwise it is empty. With ``record_actions`` it also holds
-    every environment's ``actions`` (T, B) int8, -1 once its episode ended.
+    every environment's ``actions`` (T, B) int8, -1 once its episode ended. With ``tally``, a
+    function ``tally(state, carry, live) -> pytree`` of the batch's state, the agent's carry after
+    its act on it (before the env steps) and the (B,) bool episodes still playing, ``frames`` also
+    holds ``"tally"``: its values summed over the steps (counts of the agent's decisions, say).
     """
     step = jax.vmap(env.step)
 
@@ -61,9 +65,11 @@ def make_rollout(env, agent, num_steps: int, record: bool = False, record_action
                                   snapshot(state, jnp.ones((batch,), bool)))
 
         actions = jnp.full((num_steps if record_actions else 0, batch), -1, jnp.int8)
+        sums = None if tally is None else jax.tree.map(
+            lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(tally, state, carry, finished))
 
         def body(loop):
-            t, key, state, carry, finished, final, invalid, frames, actions = loop
+            t, key, state, carry, finished, final, invalid, frames, actions, sums = loop
             key, sub = jax.random.split(key)
             view = agent_view(state)
             if getattr(agent, "plan", None) is not None:  # every episode of the batch starts at t = 0: t is its step
@@ -71,6 +77,8 @@ def make_rollout(env, agent, num_steps: int, record: bool = False, record_action
                 carry = jax.lax.cond(t % agent.plan_every == 0, lambda c: jax.vmap(agent.plan)(c, view, plan_keys),
                                      lambda c: c, carry)
             carry_next, action = jax.vmap(agent.act)(carry, view, jax.random.split(sub, batch))
+            if tally is not None:
+                sums = jax.tree.map(jnp.add, sums, tally(state, carry_next, ~finished))
             new = step(state, action)
             keep = lambda old, nxt: jnp.where(finished.reshape(finished.shape + (1,) * (nxt.ndim - 1)), old, nxt)
             state_next = jax.tree.map(keep, state, new)
@@ -84,19 +92,21 @@ def make_rollout(env, agent, num_steps: int, record: bool = False, record_action
                                       frames, snapshot(state_next, done))
             if record_actions:
                 actions = actions.at[t].set(jnp.where(finished, -1, action).astype(jnp.int8))
-            return t + 1, key, state_next, carry_next, done, final, invalid, frames, actions
+            return t + 1, key, state_next, carry_next, done, final, invalid, frames, actions, sums
 
         def cond(loop):
             t, finished = loop[0], loop[4]
             return (t < num_steps) & ~jnp.all(finished)
 
-        loop = (jnp.zeros((), jnp.int32), key, state, carry, finished, final, invalid, frames, actions)
-        t_end, _, _, _, finished, final, invalid, frames, actions = jax.lax.while_loop(cond, body, loop)
+        loop = (jnp.zeros((), jnp.int32), key, state, carry, finished, final, invalid, frames, actions, sums)
+        t_end, _, _, _, finished, final, invalid, frames, actions, sums = jax.lax.while_loop(cond, body, loop)
         if record:  # rows after the loop stopped repeat the last step
             frames = jax.tree.map(lambda buf: jnp.where(
                 (jnp.arange(num_steps) >= t_end).reshape((-1,) + (1,) * (buf.ndim - 1)), buf[jnp.maximum(t_end - 1, 0)][None], buf),
                 frames)
-        return final, invalid, {**frames, "actions": actions} if record_actions else frames
+        if record_actions:
+            frames = {**frames, "actions": actions}
+        return final, invalid, frames if tally is None else {**frames, "tally": sums}
 
     return jax.jit(rollout)
 
