@@ -6,6 +6,7 @@ rewards and zeroing) over a static stand-in world, and train_objectnav.py resumi
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import types
@@ -211,6 +212,14 @@ def test_the_demo_checkpoint_plays_an_episode():
     agent = get_agent("ecl", env, checkpoint=os.path.join(DEMO, "ecl_objectnav"),
                       explorer=os.path.join(DEMO, "ecl_explorer"))
     assert agent.settings["update"] == 15 and agent.settings["explorer"] and agent.plan_every == 20
+    # Other rules for the local policy at evaluation: fbe_paper's, or a clear error.
+    paper = get_agent("ecl", env, checkpoint=os.path.join(DEMO, "ecl_objectnav"),
+                      explorer=os.path.join(DEMO, "ecl_explorer"), rules="fbe_paper")
+    assert {k: v for k, v in paper.settings.items() if k.startswith("rules.")} == {
+        f"rules.{k}": v for k, v in dataclasses.asdict(ModularConfig(**PAPER_RULES)).items()}
+    assert agent.settings["rules.verify_goal_pixels"] != paper.settings["rules.verify_goal_pixels"]
+    with pytest.raises(ValueError, match="rules='tuned'"):
+        get_agent("ecl", env, checkpoint=os.path.join(DEMO, "ecl_objectnav"), rules="tuned")
     reset, step = jax.jit(env.reset_to), jax.jit(env.step)
     plan, act = jax.jit(agent.plan), jax.jit(agent.act)
     state, carry = reset(0, jax.random.PRNGKey(0)), agent.init(jax.random.PRNGKey(1))

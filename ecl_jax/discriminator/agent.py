@@ -156,14 +156,18 @@ def make_ecl_agent(env, cfg: DiscriminatorConfig, modular, explorer=None, discri
 @register_agent("ecl")
 def ecl_agent(env, checkpoint: str = "", explorer: "str | None" = None, level: int = 0, greedy: bool = True,
               use_recog3d: bool = True, use_proposal2d: bool = True, use_frontiers: bool = True,
-              use_guides: bool = True) -> Agent:
+              use_guides: bool = True, rules: str = "") -> Agent:
     """The ECL agent: ``checkpoint`` an experiments/train_objectnav.py workdir (its threshold
     policy, and the explorer of its ``explorer_run``); ``explorer`` another train_explorer.py
     workdir ('' for FBE's frontiers); without ``checkpoint`` the fixed ``level``, FBE's rules.
     Table VII's switches: ``use_recog3d``, ``use_proposal2d``, ``use_frontiers`` (Guid-F),
-    ``use_guides`` (Guid-G)."""
+    ``use_guides`` (Guid-G). ``rules`` ('fbe' or 'fbe_paper') gives the local policy other
+    rules than the checkpoint trained with ('': the checkpoint's), at evaluation only."""
     from ecl_jax.discriminator.train import default_config, discriminator_config, load_discriminator
-    from ecl_jax.explorer.train import explorer_config, load_explorer, modular_rules
+    from ecl_jax.explorer.train import RULES, explorer_config, load_explorer, modular_rules
+
+    if rules and rules not in RULES:
+        raise ValueError(f"rules={rules!r}: must be one of {RULES}, or '' for the checkpoint's")
 
     if checkpoint:
         cfg, net, params, update = load_discriminator(checkpoint)
@@ -180,6 +184,6 @@ def ecl_agent(env, checkpoint: str = "", explorer: "str | None" = None, level: i
         raise ValueError("use_frontiers / use_guides switch the explorer's candidates: the ecl agent has no explorer "
                          "(pass explorer=<a train_explorer.py workdir> or a checkpoint whose explorer_run names one)")
     d_cfg = dataclasses.replace(discriminator_config(cfg), use_recog3d=use_recog3d, use_proposal2d=use_proposal2d)
-    agent = make_ecl_agent(env, d_cfg, modular_rules(cfg.rules), loaded, discriminator, level, greedy)
+    agent = make_ecl_agent(env, d_cfg, modular_rules(rules or cfg.rules), loaded, discriminator, level, greedy)
     settings = dict(agent.settings, checkpoint=checkpoint, explorer_run=run, update=update)
     return dataclasses.replace(agent, settings=settings)
