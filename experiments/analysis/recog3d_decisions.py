@@ -78,6 +78,8 @@ def build_parser():
     parser.add_argument("--segmenter", default="persistent", help="the segmenter the agent maps with")
     parser.add_argument("--rules", default="", choices=("", "fbe", "fbe_paper"),
                         help="the local policy's rules, if not the checkpoint's (the ecl agent's rules option)")
+    parser.add_argument("--no-recog3d", action="store_true",
+                        help="accept every arrival (Table VII's row): the table still shows each level's answer")
     parser.add_argument("--res", type=cli.resolution, default="128x128", help="camera image HxW in pixels")
     parser.add_argument("--max-steps", type=cli.positive_int, default=500, help="steps before an episode ends")
     parser.add_argument("--batch", type=cli.positive_int, default=16, help="episodes played at once")
@@ -114,7 +116,8 @@ def main(argv=None) -> int:
     map_cfg = MapConfig(size=max(map_size_for(house_cfg, MapConfig().cell_size), MapConfig().size))
     base = ObjectNavEnv(pool, episodes, env_cfg, render_config=RenderConfig(texture_cell=house_cfg.texture_cell))
     env = MappingWrapper(base, segment, map_cfg)
-    agent = get_agent("ecl", env, checkpoint=args.checkpoint, explorer=args.explorer, rules=args.rules)
+    agent = get_agent("ecl", env, checkpoint=args.checkpoint, explorer=args.explorer, rules=args.rules,
+                      use_recog3d=not args.no_recog3d)
     d_cfg = DiscriminatorConfig(**{k.split(".", 1)[1]: v for k, v in agent.settings.items()
                                    if k.startswith("discriminator.")})
     rollout = make_rollout(env, agent, args.max_steps, tally=arrival_tally(env, d_cfg.num_levels))
