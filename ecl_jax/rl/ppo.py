@@ -183,7 +183,8 @@ class Trainer:
         of which is ``ppo/choice_fraction``), ``ppo/approx_kl``, ``ppo/clip_fraction``,
         ``grad_norm`` (before clipping), ``reward/*`` (mean per step and env), ``episode/*``
         (return, length and each env metric summed over an episode, averaged over the episodes
-        that ended in this update; 0 if none did) with ``episode/count``, and ``lr``. Means over all minibatch steps and devices.
+        that ended in this update; 0 if none did) with ``episode/count``, and ``lr``. Means over
+        all minibatch steps and devices.
     """
 
     def __init__(self, config: ml_collections.ConfigDict, env: Any, network: Any, *,

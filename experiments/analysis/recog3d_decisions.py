@@ -68,6 +68,8 @@ def format_table(sums: dict, etas) -> str:
 
 
 def build_parser():
+    from ecl_jax.explorer.train import RULES
+
     parser = cli.parser(__doc__)
     parser.add_argument("--scenes", required=True, help="a make_scenes.py output directory")
     parser.add_argument("--episode-file", required=True, help="an episode set of those scenes")
@@ -76,7 +78,7 @@ def build_parser():
     parser.add_argument("--checkpoint", required=True, help="the threshold policy's run (train_objectnav.py)")
     parser.add_argument("--explorer", required=True, help="the explorer's run (train_explorer.py)")
     parser.add_argument("--segmenter", default="persistent", help="the segmenter the agent maps with")
-    parser.add_argument("--rules", default="", choices=("", "fbe", "fbe_paper"),
+    parser.add_argument("--rules", default="", choices=("",) + RULES,
                         help="the local policy's rules, if not the checkpoint's (the ecl agent's rules option)")
     parser.add_argument("--no-recog3d", action="store_true",
                         help="accept every arrival (Table VII's row): the table still shows each level's answer")
