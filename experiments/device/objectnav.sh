@@ -8,6 +8,8 @@
 #   PARTS=train bash experiments/device/objectnav.sh    # scenes (under a minute), explorer, discriminator
 #   PARTS=eval bash experiments/device/objectnav.sh     # val scenes, ecl on 2,000 episodes, compare
 #   PARTS=ablate bash experiments/device/objectnav.sh   # the four ablation rows of ecl, compare with all
+#   PARTS=runs RUNS="ecl_learned:learned: ecl_learned_no_recog3d:learned:use_recog3d=False" \
+#     SEGMENTER_CHECKPOINT=/tmp/learned_segmenter/ft/hard bash ...  # named ecl variants, side by side
 #   PARTS=eval EPISODES=2000 bash ...; PARTS=ablate EPISODES=1000 bash ...   # both in one call: ecl on
 #     2,000 episodes (compare_eval.json), the ablations on the first 1,000 (compare_ablate.json)
 # Parts: train (TRAIN_SCENES=25 hard train houses by make_scenes.py with WORKERS=16 processes; the
@@ -22,7 +24,9 @@
 # BASELINE_AGENTS, none by default: the saved runs serve) with the persistent segmenter at
 # RES=128x128 in batches of BATCH=500, then compare.py --common with HARD_BASELINES first), ablate
 # (ecl with use_recog3d, use_proposal2d, use_frontiers, use_guides off in turn; R_d and R_n need
-# retraining the explorer, train_explorer.py). On a fresh machine eval and ablate unpack the runs
+# retraining the explorer, train_explorer.py), runs (the ecl variants of RUNS, each NAME:SEGMENTER:OPTIONS
+# with OPTIONS the agent options joined by commas; a learned segmenter reads SEGMENTER_CHECKPOINT; at
+# most PARALLEL=2 play at once on the card, each cut at RUN_TIMEOUT; compare_runs.json). On a fresh machine eval and ablate unpack the runs
 # from $IN/<run>_ckpt.tar.gz or its .part-* (carried). Env frames/s of training: decisions/s x env steps per
 # decision, median over the updates after the first, in $work/train_speed.json. Everything lands
 # in $OUT/objectnav.tar.gz (re-packed after each step); the tables also go to stdout.
@@ -43,21 +47,23 @@ common=(--config.env.scenes="$work/hard_train" --config.env.height="${res%x*}" -
         --config.env.max_steps="${MAX_STEPS:-500}" --config.ppo.num_envs="${ENVS:-128}"
         --config.ppo.rollout_length="${ROLLOUT:-8}" --config.ppo.num_updates="${UPDATES:-200}"
         --config.run.checkpoint_every="${CKPT:-5}" --config.run.progress_bar=False)
-evaluate() {  # NAME AGENT OPTIONS...: one agent on the val episodes, its run added to $work/runs
+evaluate() {  # NAME AGENT OPTIONS...: one agent on the val episodes, its run added to $work/runs (the
+  # persistent segmenter unless OPTIONS name another)
   local name=$1 agent=$2; shift 2
   local scenes=$work/hard_val
-  step "$name" "${RUN_TIMEOUT:-400}" $PY experiments/eval_objectnav.py --agent="$agent" "$@" \
-    --segmenter=persistent --scenes="$scenes" --episodes="${EPISODES:-2000}" \
+  step "$name" "${RUN_TIMEOUT:-400}" $PY experiments/eval_objectnav.py --agent="$agent" --segmenter=persistent "$@" \
+    --scenes="$scenes" --episodes="${EPISODES:-2000}" \
     --episode-file="${EPISODE_FILE:-$HARD_VAL_EPISODES}" --res="$res" --batch="${BATCH:-500}" \
     --max-steps="${MAX_STEPS:-500}" --no-video --plots=0 \
     --out="$work/runs/$name" --overwrite
 }
-compare() {  # PART: the saved baselines first, then this call's runs (compare.py --common), into
+compare() {  # PART [NAME...]: the saved baselines first, then this call's runs (compare.py --common), into
   # $work/compare_PART.json (eval's over its episodes, ablate's over its own, which may be fewer)
-  local runs=() name
-  for name in fbe_paper fbe ecl ecl_no_recog3d ecl_no_proposal2d ecl_no_guid_f ecl_no_guid_g; do runs+=("$work/runs/$name"); done
+  local part=$1 runs=() name; shift
+  local names=("$@"); [ $# -gt 0 ] || names=(ecl_no_recog3d ecl_no_proposal2d ecl_no_guid_f ecl_no_guid_g)
+  for name in fbe_paper fbe ecl "${names[@]}"; do runs+=("$work/runs/$name"); done
   # shellcheck disable=SC2086
-  compare_finished "compare_$1" "$work/compare_$1.json" --common $HARD_BASELINES "${runs[@]}"
+  compare_finished "compare_$part" "$work/compare_$part.json" --common $HARD_BASELINES "${runs[@]}"
 }
 ecl=(--agent-option=checkpoint="$work/objectnav")
 for part in ${PARTS:-train eval ablate}; do
@@ -89,7 +95,22 @@ for part in ${PARTS:-train eval ablate}; do
       evaluate ecl_no_guid_f ecl "${ecl[@]}" --agent-option=use_frontiers=False
       evaluate ecl_no_guid_g ecl "${ecl[@]}" --agent-option=use_guides=False
       compare ablate ;;
-    *) echo "unknown part $part (train, eval, ablate)"; exit 2 ;;
+    runs)
+      scenes_once "$work/hard_val" 240 --preset=hard --split=val --num="${VAL_SCENES:-20}" --workers="${WORKERS:-16}"
+      unpack_run "$explorer_run"; unpack_run "$work/objectnav"
+      names=() playing=0
+      for run in ${RUNS:?PARTS=runs needs RUNS=\"NAME:SEGMENTER:OPTIONS ...\"}; do
+        IFS=: read -r name seg options <<< "$run"
+        flags=(--segmenter="$seg"); [ "$seg" = learned ] && flags+=(--segmenter-checkpoint="${SEGMENTER_CHECKPOINT:?a learned segmenter needs SEGMENTER_CHECKPOINT}")
+        IFS=, read -ra list <<< "$options"
+        for option in "${list[@]}"; do flags+=(--agent-option="$option"); done
+        [ "$playing" -ge "${PARALLEL:-2}" ] && { wait -n; playing=$((playing - 1)); }
+        evaluate "$name" ecl "${ecl[@]}" "${flags[@]}" & playing=$((playing + 1))
+        names+=("$name")
+      done
+      wait
+      compare runs "${names[@]}" ;;
+    *) echo "unknown part $part (train, eval, ablate, runs)"; exit 2 ;;
   esac
 done
 pack
