@@ -211,3 +211,12 @@ def test_segmenter_stats_summary_is_hand_computed_accuracy_and_recall():
     assert out["recall"]["1 m"][chair] == pytest.approx(0.75) and out["recall"]["2 m"][chair] == 1.0
     assert out["recall"]["4 m"][couch] == 0.5 and out["recall"]["1 m"][couch] is None
     assert out["recall"]["2 m"]["background"] == 1.0 and out["bins_m"] == list(bins)
+
+
+def test_segmenter_stats_refuses_house_seeds_of_another_count():
+    """segmenter_stats.py --split passes the split's scene seeds; a list that does not hold
+    ``num_houses`` seeds is refused before any house is generated."""
+    import segmenter_stats
+
+    with pytest.raises(ValueError, match="num_houses=2"):
+        segmenter_stats.render_frames(2, 4, 8, 8, house_seeds=[1])

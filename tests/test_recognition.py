@@ -188,6 +188,28 @@ def test_a_tiny_fine_tune_lowers_the_loss():
         assert np.mean(last[term]) < np.mean(first[term])
 
 
+def test_goal_fraction_draws_that_share_of_each_batch_from_frames_holding_a_goal_instance(tmp_path):
+    from ecl_jax.recognition.config import tiny_config, validate
+    from ecl_jax.recognition.finetune import batch_index, device_frames, goal_batch_size, train_and_evaluate
+    from ecl_jax.rl.configs import override_config
+
+    frames = _rectangle_frames(10)
+    frames["slot_class"][[0, 1, 2, 4, 5, 6, 8, 9]] = -1               # goal instances in frames 3 and 7 only
+    data = device_frames(frames, rgbd=False, goal_frames=True)
+    np.testing.assert_array_equal(data["goal_frames"], [3, 7])
+    cfg = override_config(tiny_config(), {"train.batch_size": 16, "train.goal_fraction": 0.5})
+    assert goal_batch_size(cfg) == 8
+    picks = np.stack([np.asarray(batch_index(data, jax.random.key(k), 16, 8)) for k in range(8)])
+    assert set(picks[:, :8].ravel()) == {3, 7}                         # the goal half
+    assert len(set(picks[:, 8:].ravel())) > 5                         # the rest from all ten frames
+    assert set(np.asarray(batch_index(data, jax.random.key(0), 16)).ravel()) - {3, 7}   # 0: all frames alike
+    with pytest.raises(ValueError, match="train.goal_fraction"):
+        validate(override_config(tiny_config(), {"train.goal_fraction": 1.5}))
+    frames["slot_class"][:] = -1
+    with pytest.raises(ValueError, match="no training frame holds a goal-category instance"):
+        train_and_evaluate(cfg, frames, {}, "scratch", str(tmp_path))
+
+
 def test_learned_segmenter_gives_probabilities_of_the_pixels_in_the_other_segmenters_shape(tmp_path):
     from ecl_jax.recognition.backbones import init_detector
 

@@ -68,6 +68,8 @@ def default_config() -> ml_collections.ConfigDict:
     t.weight_decay = 1e-4
     t.max_grad_norm = 5.0
     t.flip = True                      # random horizontal flip of frame and instances
+    t.goal_fraction = 0.0              # share of each batch drawn from the frames holding a goal-category
+                                       # instance (0: every frame alike)
     t.chunk = 50                       # steps per compiled call
 
     cfg.loss = ml_collections.ConfigDict()
@@ -138,6 +140,8 @@ def validate(cfg: ml_collections.ConfigDict) -> None:
     _check(_num(t.weight_decay) and t.weight_decay >= 0, "train.weight_decay", t.weight_decay, "a number >= 0")
     _check(t.schedule in SCHEDULES, "train.schedule", t.schedule, f"one of {SCHEDULES}")
     _check(isinstance(t.flip, bool), "train.flip", t.flip, "True or False")
+    _check(_num(t.goal_fraction) and 0 <= t.goal_fraction <= 1, "train.goal_fraction", t.goal_fraction,
+           "a number in [0, 1]")
     for name in ("heatmap", "size", "offset", "mask", "semantic"):
         _check(_num(w[name]) and w[name] >= 0, f"loss.{name}", w[name], "a number >= 0")
     for name in ("every", "curve_frames", "batch_size"):

@@ -64,10 +64,21 @@ def make_optimizer(cfg: ml_collections.ConfigDict) -> optax.GradientTransformati
     return optax.chain(optax.clip_by_global_norm(t.max_grad_norm), optax.adamw(lr, weight_decay=t.weight_decay))
 
 
-def device_frames(frames: dict, rgbd: bool) -> dict:
-    """The arrays a training step reads, on the device (``depth`` only for an RGB-D model)."""
+def device_frames(frames: dict, rgbd: bool, goal_frames: bool = False) -> dict:
+    """The arrays a training step reads, on the device (``depth`` only for an RGB-D model;
+    ``goal_frames`` [G] int32, the indices of the frames holding a goal-category instance,
+    when ``goal_frames``)."""
     keys = ("rgb", "labels", "slots", "slot_class") + (("depth",) if rgbd else ())
-    return {k: jnp.asarray(frames[k]) for k in keys}
+    data = {k: jnp.asarray(frames[k]) for k in keys}
+    if goal_frames:
+        data["goal_frames"] = jnp.asarray(np.flatnonzero(np.any(np.asarray(frames["slot_class"]) >= 0, axis=1)),
+                                          jnp.int32)
+    return data
+
+
+def goal_batch_size(cfg: ml_collections.ConfigDict) -> int:
+    """Frames of each training batch drawn from the frames holding a goal-category instance."""
+    return int(round(cfg.train.batch_size * cfg.train.goal_fraction))
 
 
 def batch_inputs(data: dict, index: jax.Array, flip: jax.Array, config: DetectorConfig):
@@ -86,6 +97,17 @@ def batch_inputs(data: dict, index: jax.Array, flip: jax.Array, config: Detector
     return image_input(frame, config), targets, pick(data["labels"])
 
 
+def batch_index(data: dict, key: jax.Array, batch: int, goal_batch: int = 0) -> jax.Array:
+    """``[batch]`` frame indices drawn with replacement: the first ``goal_batch`` from
+    ``data["goal_frames"]`` (:func:`device_frames`), the rest from all frames."""
+    k_all, k_goal = jax.random.split(key)
+    index = jax.random.randint(k_all, (batch - goal_batch,), 0, data["rgb"].shape[0])
+    if goal_batch:
+        goal = jax.random.randint(k_goal, (goal_batch,), 0, data["goal_frames"].shape[0])
+        index = jnp.concatenate([data["goal_frames"][goal], index])
+    return index
+
+
 def make_train_chunk(config: DetectorConfig, cfg: ml_collections.ConfigDict,
                      optimizer: optax.GradientTransformation) -> Callable:
     """``chunk(state, data) -> (state, metrics)``: ``train.chunk`` steps (jitted, the state
@@ -93,6 +115,7 @@ def make_train_chunk(config: DetectorConfig, cfg: ml_collections.ConfigDict,
     model = Detector(config)
     weights = LossWeights(**cfg.loss.to_dict())
     batch, steps, flip = cfg.train.batch_size, cfg.train.chunk, cfg.train.flip
+    goal_batch = goal_batch_size(cfg)
 
     def loss_fn(params, images, targets, labels):
         return detector_loss(model.apply({"params": params}, images), targets, labels, config, weights)
@@ -100,7 +123,7 @@ def make_train_chunk(config: DetectorConfig, cfg: ml_collections.ConfigDict,
     def step(carry, key):
         state, data = carry
         k_index, k_flip = jax.random.split(key)
-        index = jax.random.randint(k_index, (batch,), 0, data["rgb"].shape[0])
+        index = batch_index(data, k_index, batch, goal_batch)
         mirror = jax.random.bernoulli(k_flip, 0.5, (batch,)) if flip else jnp.zeros(batch, bool)
         images, targets, labels = batch_inputs(data, index, mirror, config)
         (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, images, targets, labels)
@@ -193,6 +216,10 @@ def train_and_evaluate(cfg: ml_collections.ConfigDict, train_frames: dict, eval_
     (module docstring). ``progress(total)`` returns a tqdm-like bar (``update(n)``,
     ``set_postfix``, ``close``). Returns the metrics written to ``metrics.json``."""
     validate(cfg)
+    sample_goals = goal_batch_size(cfg) > 0
+    if sample_goals and not np.any(np.asarray(train_frames["slot_class"]) >= 0):
+        raise ValueError(f"train.goal_fraction={cfg.train.goal_fraction}: no training frame holds a goal-category "
+                         "instance to draw (set it to 0)")
     hw = tuple(train_frames["rgb"].shape[1:3])
     for name, frames in eval_sets.items():
         if tuple(frames["rgb"].shape[1:3]) != hw:
@@ -206,7 +233,7 @@ def train_and_evaluate(cfg: ml_collections.ConfigDict, train_frames: dict, eval_
     optimizer = make_optimizer(cfg)
     params = variables["params"]
     state = TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=optimizer.init(params), key=k_train)
-    data = device_frames(train_frames, config.rgbd)
+    data = device_frames(train_frames, config.rgbd, goal_frames=sample_goals)
     chunk = make_train_chunk(config, cfg, optimizer)
     predict = make_predict(config)
     e = cfg.eval

@@ -3,12 +3,14 @@
     python experiments/analysis/segmenter_stats.py --segmenter=noisy --houses=2 --frames=64 --res=64x64
     python experiments/analysis/segmenter_stats.py --config='{"error_far": 0.6}'     # NoisySegmenterConfig overrides
     python experiments/analysis/segmenter_stats.py --segmenter=persistent --preset=hard --houses=2
-    python experiments/analysis/segmenter_stats.py --segmenter=learned --checkpoint=runs/recog/ecl --preset=hard
+    python experiments/analysis/segmenter_stats.py --segmenter=learned --checkpoint=runs/recog/ecl --preset=hard --split=val
 
 Prints, per depth bin, the error rate of object pixels (with the configured rate at the
 bin centre), the share of missed objects and of spurious labels on background and the pixel
 accuracy, then each label's recall at 1, 2 and 4 m and the confusion matrix of (true label,
-argmax label). ``--preset`` picks the houses (``HouseConfig.preset``: easy or hard);
+argmax label). ``--preset`` picks the houses (``HouseConfig.preset``: easy or hard), ``--split``
+the first ``--houses`` of a split's scene seeds (default: seeds ``--seed``, ``--seed`` + 1, ...,
+which mix the splits; a learned segmenter is measured on ``--split=val``);
 ``--config`` overrides the noisy segmenter's rates, which the persistent one shares; the learned
 one reads the RGB frames (textured as the preset's houses are) through ``--checkpoint``, a
 fine-tuning run's output (``experiments/finetune_recognition.py``). ``--json`` writes the
@@ -27,8 +29,10 @@ import numpy as np
 from ecl_jax import cli
 
 
-def render_frames(num_houses: int, frames: int, height: int, width: int, seed: int = 0, preset: str = "easy"):
-    """Frames from random navigable poses of generated houses of ``preset``: a dict of (N, ...)
+def render_frames(num_houses: int, frames: int, height: int, width: int, seed: int = 0, preset: str = "easy",
+                  house_seeds: "list[int] | None" = None):
+    """Frames from random navigable poses of generated houses of ``preset`` (``house_seeds``,
+    default ``seed``, ``seed`` + 1, ...; ``num_houses`` of them): a dict of (N, ...)
     arrays, ``semantic`` (N, H, W), ``depth`` (N, H, W) and the privileged entries of the env's
     observation (``instance``, ``ray_yaw``, ``world_pose``, ``scene``; ``ObjectNavEnv``)."""
     from ecl_jax.render import Camera, RenderConfig, make_renderer
@@ -38,7 +42,10 @@ def render_frames(num_houses: int, frames: int, height: int, width: int, seed: i
 
     cfg = HouseConfig.preset(preset)
     camera = Camera(height=height, width=width)
-    pool = make_pool([generate_house(seed + k, cfg) for k in range(num_houses)], cfg)
+    house_seeds = [seed + k for k in range(num_houses)] if house_seeds is None else list(house_seeds)
+    if len(house_seeds) != num_houses:
+        raise ValueError(f"house_seeds={house_seeds}: must hold num_houses={num_houses} seeds")
+    pool = make_pool([generate_house(s, cfg) for s in house_seeds], cfg)
     render = jax.jit(jax.vmap(make_renderer(camera, pool.geometry.geom_type, RenderConfig(texture_cell=cfg.texture_cell))))
     bearing = np.arctan(camera.pixel_tangents()[0][0])
     rng = np.random.default_rng(seed)
@@ -72,6 +79,8 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=None, help="also write accuracy and recall at 1, 2 and 4 m here")
     parser.add_argument("--config", default=None, help="JSON object of NoisySegmenterConfig overrides")
     parser.add_argument("--preset", default="easy", help="house preset (HouseConfig.preset): easy or hard")
+    parser.add_argument("--split", default=None, choices=("train", "val", "test"),
+                        help="measure on this split's first --houses scenes (default: seeds --seed, --seed + 1, ...)")
     parser.add_argument("--houses", type=int, default=2)
     parser.add_argument("--frames", type=int, default=64, help="frames per house")
     parser.add_argument("--repeats", type=int, default=4,
@@ -87,7 +96,11 @@ def main(argv=None) -> int:
     cfg = None
     if args.segmenter in ("noisy", "persistent"):
         cfg = NoisySegmenterConfig(**json.loads(args.config)) if args.config else NoisySegmenterConfig()
-    frames = render_frames(args.houses, args.frames, h, w, args.seed, args.preset)
+    house_seeds = None
+    if args.split is not None:
+        from ecl_jax.scenes.splits import scene_seeds
+        house_seeds = scene_seeds(args.split, args.houses)
+    frames = render_frames(args.houses, args.frames, h, w, args.seed, args.preset, house_seeds)
     key = jax.random.PRNGKey(args.seed)
     if args.segmenter == "persistent":  # its draws ignore the key: one detector seed per repeat
         stats = merge_stats([measure(make_segmenter("persistent", PersistentSegmenterConfig(noise=cfg, seed=r)), frames,
@@ -98,7 +111,8 @@ def main(argv=None) -> int:
         stats = measure(make_segmenter(args.segmenter, cfg), frames, key, repeats=args.repeats)
     print(f"{args.segmenter} segmenter on {len(frames['semantic'])} frames {h}x{w} x {args.repeats} "
           f"{'detector seeds' if args.segmenter == 'persistent' else 'keys'} "
-          f"({args.houses} {args.preset} houses from seed {args.seed})")
+          f"({args.houses} {args.preset} houses: " +
+          (f"the first of the {args.split} split)" if args.split else f"seeds from {args.seed})"))
     print(format_stats(stats, cfg))
     if args.json:
         from ecl_jax.files import write_json

@@ -10,7 +10,7 @@
 # Environment: SPLITS (easy hard), AGENTS (fbe_paper fbe), EXTRA_RUNS (AGENT:SEGMENTER... more hard
 # val runs played beside the fine-tuning, e.g. random_sample:persistent), FRAMES_ARGS (collect_frames.py
 # flags, default --envs=256 --steps=400 --stride=4), FT_ARGS (more finetune_recognition.py flags),
-# STATS_ARGS (segmenter_stats.py flags, default --houses=4 --frames=128 --res=128x128), RES, BATCH,
+# STATS_ARGS (segmenter_stats.py flags, default --split=val --houses=4 --frames=128 --res=128x128), RES, BATCH,
 # HARD_TRAIN (hard training houses for the frames, default 25), DEADLINE (default 560 s).
 # Everything small lands in $OUT/learned_segmenter.tar.gz (re-packed after each step), the
 # detectors in $OUT/detectors.tar.gz; the tables go to stdout.
@@ -93,7 +93,7 @@ for split in $SPLITS; do
     ckpt=(); [ "$seg" = learned ] && ckpt=(--checkpoint="$work/ft/$split")
     # shellcheck disable=SC2086
     bg stats "stats_${split}_$seg" $PY experiments/analysis/segmenter_stats.py --segmenter="$seg" "${ckpt[@]}" --preset="$preset" \
-      ${STATS_ARGS:---houses=4 --frames=128 --res=128x128} --json="$work/stats_${split}_$seg.json"
+      ${STATS_ARGS:---split=val --houses=4 --frames=128 --res=128x128} --json="$work/stats_${split}_$seg.json"
   done
 done
 if [[ " $SPLITS " == *" hard "* ]] && [ -d "$work/ft/hard/detector" ]; then

@@ -9,7 +9,7 @@
 #   PARTS=eval bash experiments/device/objectnav.sh     # val scenes, ecl on 2,000 episodes, compare
 #   PARTS=ablate bash experiments/device/objectnav.sh   # the four ablation rows of ecl, compare with all
 #   PARTS=runs RUNS="ecl_learned:learned: ecl_learned_no_recog3d:learned:use_recog3d=False" \
-#     SEGMENTER_CHECKPOINT=/tmp/learned_segmenter/ft/hard bash ...  # named ecl variants, side by side
+#     SEGMENTER_CHECKPOINT=/tmp/learned_segmenter/ft/hard bash ...  # named ecl variants
 #   PARTS=eval EPISODES=2000 bash ...; PARTS=ablate EPISODES=1000 bash ...   # both in one call: ecl on
 #     2,000 episodes (compare_eval.json), the ablations on the first 1,000 (compare_ablate.json)
 # Parts: train (TRAIN_SCENES=25 hard train houses by make_scenes.py with WORKERS=16 processes; the
@@ -26,9 +26,11 @@
 # (ecl with use_recog3d, use_proposal2d, use_frontiers, use_guides off in turn; R_d and R_n need
 # retraining the explorer, train_explorer.py), runs (the ecl variants of RUNS, each NAME:SEGMENTER:OPTIONS
 # with OPTIONS the agent options joined by commas; a learned segmenter reads SEGMENTER_CHECKPOINT; at
-# most PARALLEL=2 play at once on the card, each cut at RUN_TIMEOUT; compare_runs.json). On a fresh machine eval and ablate unpack the runs
-# from $IN/<run>_ckpt.tar.gz or its .part-* (carried). Env frames/s of training: decisions/s x env steps per
-# decision, median over the updates after the first, in $work/train_speed.json. Everything lands
+# most PARALLEL=1 play at once, each cut at RUN_TIMEOUT: two side by side on one card each compiled and
+# played about half as fast (docs/notes/learned_segmenter.md); compare_runs.json). On a fresh machine
+# eval, ablate and runs unpack the runs from $IN/<run>_ckpt.tar.gz or its .part-* (carried). Env
+# frames/s of training: decisions/s x env steps per decision, median over the updates after the first,
+# in $work/train_speed.json. Everything lands
 # in $OUT/objectnav.tar.gz (re-packed after each step); the tables also go to stdout.
 # Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 TRAIN_SCENES=1 VAL_SCENES=1 WORKERS=1 EPISODES=2 BATCH=2 \
 #   RES=16x16 MAX_STEPS=12 ENVS=4 ROLLOUT=2 UPDATES=2 CKPT=1 EXPLORER_SECONDS=900 DISC_SECONDS=900 \
@@ -104,7 +106,7 @@ for part in ${PARTS:-train eval ablate}; do
         flags=(--segmenter="$seg"); [ "$seg" = learned ] && flags+=(--segmenter-checkpoint="${SEGMENTER_CHECKPOINT:?a learned segmenter needs SEGMENTER_CHECKPOINT}")
         IFS=, read -ra list <<< "$options"
         for option in "${list[@]}"; do flags+=(--agent-option="$option"); done
-        [ "$playing" -ge "${PARALLEL:-2}" ] && { wait -n; playing=$((playing - 1)); }
+        [ "$playing" -ge "${PARALLEL:-1}" ] && { wait -n; playing=$((playing - 1)); }
         evaluate "$name" ecl "${ecl[@]}" "${flags[@]}" & playing=$((playing + 1))
         names+=("$name")
       done
