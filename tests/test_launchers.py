@@ -93,7 +93,7 @@ def test_bad_flags_values_and_files_give_one_line_and_status_2(tmp_path, capsys)
         (plot_pretrain, [str(missing)], "no e2cl/ or random_walk/ run"),
         (plot_training, [str(missing)], "no metrics.jsonl (not a training run's workdir)"),
         (plot_training, [f"a={missing}", f"--out={out}/c.png"], "no metrics.jsonl"),
-        (export_params, [str(missing), str(out)], "no checkpoints/ (not a training run's workdir)"),
+        (export_params, [str(missing), str(out)], "no checkpoints/ or detector/"),
         (export_params, [str(missing), str(out), "--dtype=bfloat16"], "argument --dtype: invalid choice: 'bfloat16'"),
         (export_maps, [f"--out={out}", "--map-size=0"], "argument --map-size: '0': must be an integer >= 1"),
         (import_mesh, [f"--mesh={missing}.glb", f"--out={out}"], "does not exist"),

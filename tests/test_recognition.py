@@ -241,6 +241,32 @@ def test_learned_segmenter_gives_probabilities_of_the_pixels_in_the_other_segmen
         make_segmenter("noisy", checkpoint=str(tmp_path))
 
 
+def test_a_half_precision_detector_export_is_half_the_bytes_and_segments_alike(tmp_path):
+    import export_params
+    from ecl_jax.perception.detector import load_detector
+    from ecl_jax.recognition.backbones import init_detector
+
+    config = DetectorConfig(**TINY)
+    variables = init_detector(config, jax.random.key(0), HW)
+    save_detector(str(tmp_path / "run" / "detector"), config, variables, {"backbone": "scratch"})
+    (tmp_path / "run" / "metrics.json").write_text("{}")
+    assert export_params.main([str(tmp_path / "run"), str(tmp_path / "half"), "--dtype=float16"]) == 0
+    full, half = (tmp_path / "run" / "detector" / "params.msgpack"), (tmp_path / "half" / "detector" / "params.msgpack")
+    assert half.stat().st_size < 0.6 * full.stat().st_size and (tmp_path / "half" / "metrics.json").exists()
+    loaded_config, widened = load_detector(str(tmp_path / "half" / "detector"))
+    assert loaded_config == config
+    for a, b in zip(jax.tree.leaves(variables), jax.tree.leaves(widened)):
+        assert b.dtype == a.dtype
+        np.testing.assert_allclose(b, np.asarray(a, np.float16).astype(a.dtype))     # rounded once, widened back
+    frame = {"rgb": np.random.default_rng(0).integers(0, 256, (*HW, 3), np.uint8),
+             "depth": np.full((*HW, 1), 2.0, np.float32)}
+    probs = [np.asarray(jax.jit(make_segmenter("learned", checkpoint=str(tmp_path / run)))(frame))
+             for run in ("run", "half")]
+    np.testing.assert_allclose(probs[1], probs[0], atol=2e-3)
+    with pytest.raises(ValueError, match="dtype='bfloat16'"):
+        save_detector(str(tmp_path / "bf16"), config, variables, dtype="bfloat16")
+
+
 def test_nt_xent_is_simclr_loss_by_hand():
     from ecl_jax.recognition.simclr import nt_xent
 

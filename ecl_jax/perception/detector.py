@@ -310,12 +310,22 @@ def image_input(frame: dict, config: DetectorConfig) -> jnp.ndarray:
 # On disk: <dir>/detector.json (DetectorConfig) and <dir>/params.msgpack ({"params": ...}).
 
 
-def save_detector(directory: str, config: DetectorConfig, variables: Any, extra: "dict | None" = None) -> None:
-    """Writes a trained detector (``extra``: more JSON, e.g. the training config)."""
+DETECTOR_DTYPES = ("float32", "float16")
+
+
+def save_detector(directory: str, config: DetectorConfig, variables: Any, extra: "dict | None" = None,
+                  dtype: str = "float32") -> None:
+    """Writes a trained detector (``extra``: more JSON, e.g. the training config).
+    ``dtype="float16"`` stores its float32 weights rounded to half precision (half the bytes,
+    for a detector that must travel); :func:`load_detector` widens them again."""
+    if dtype not in DETECTOR_DTYPES:
+        raise ValueError(f"dtype={dtype!r}: must be one of {', '.join(DETECTOR_DTYPES)}")
     os.makedirs(directory, exist_ok=True)
     with open(os.path.join(directory, "detector.json"), "w", encoding="utf-8") as f:
-        json.dump({"config": config.to_dict(), **(extra or {})}, f, indent=1)
-    data = serialization.msgpack_serialize(serialization.to_state_dict(jax.tree.map(np.asarray, variables)))
+        json.dump({"config": config.to_dict(), **(extra or {}), "stored_dtype": dtype}, f, indent=1)
+    stored = jax.tree.map(lambda x: np.asarray(x).astype(dtype) if np.asarray(x).dtype == np.float32 else np.asarray(x),
+                          variables)
+    data = serialization.msgpack_serialize(serialization.to_state_dict(stored))
     tmp = os.path.join(directory, "params.msgpack.tmp")
     with open(tmp, "wb") as f:
         f.write(data)
@@ -323,8 +333,9 @@ def save_detector(directory: str, config: DetectorConfig, variables: Any, extra:
 
 
 def load_detector(directory: str) -> tuple[DetectorConfig, Any]:
-    """``(config, variables)`` written by :func:`save_detector`; ``ValueError`` names a
-    directory that holds none."""
+    """``(config, variables)`` written by :func:`save_detector`, half-precision weights widened
+    to float32 (the model computes in its config's dtype); ``ValueError`` names a directory that
+    holds none."""
     spec = os.path.join(os.fspath(directory), "detector.json")
     if not os.path.exists(spec):
         raise ValueError(f"{spec}: no detector saved in {directory!r} (finetune_recognition.py writes "
@@ -333,4 +344,4 @@ def load_detector(directory: str) -> tuple[DetectorConfig, Any]:
         config = DetectorConfig.from_dict(json.load(f)["config"])
     with open(os.path.join(directory, "params.msgpack"), "rb") as f:
         variables = serialization.msgpack_restore(f.read())
-    return config, jax.tree.map(jnp.asarray, variables)
+    return config, jax.tree.map(lambda x: jnp.asarray(x, jnp.float32 if x.dtype == np.float16 else x.dtype), variables)

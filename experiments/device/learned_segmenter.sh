@@ -11,9 +11,11 @@
 # val runs played beside the fine-tuning, e.g. random_sample:persistent), FRAMES_ARGS (collect_frames.py
 # flags, default --envs=256 --steps=400 --stride=4), FT_ARGS (more finetune_recognition.py flags),
 # STATS_ARGS (segmenter_stats.py flags, default --split=val --houses=4 --frames=128 --res=128x128), RES, BATCH,
-# HARD_TRAIN (hard training houses for the frames, default 25), DEADLINE (default 560 s).
-# Everything small lands in $OUT/learned_segmenter.tar.gz (re-packed after each step), the
-# detectors in $OUT/detectors.tar.gz; the tables go to stdout.
+# HARD_TRAIN (hard training houses for the frames, default 25), DEADLINE (default 520 s, which leaves
+# the wheels' installation room in a call of 600).
+# Everything small lands in $OUT/learned_segmenter.tar.gz (re-packed after each step), each
+# detector in half precision in $OUT/detector_<split>.tar.gz (objectnav.sh's SEGMENTER_CHECKPOINT
+# takes it); the tables go to stdout.
 # Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 HARD_BASELINES= EASY_BASELINES= HARD_VAL_EPISODES=/tmp/ls_episodes.npz IN=recog_in HARD_TRAIN=2 VAL_SCENES=2 RES=16x16 BATCH=4 \
 #   EPISODES_HARD=4 EPISODES_EASY=4 MAX_STEPS=10 FRAMES_ARGS="--envs=4 --steps=8 --stride=4" \
 #   FT_ARGS="--preset=tiny --config.backbone.width=32 --config.backbone.num_groups=32 --config.backbone.stage_sizes=()" \
@@ -25,7 +27,7 @@ pack_name=learned_segmenter pack_files=(-name '*.json' -o -name '*.log' -o -name
 source experiments/device/setup.sh
 PY=${PY:-python3}
 IN=${IN:-recog_in}
-DEADLINE=${DEADLINE:-560}
+DEADLINE=${DEADLINE:-520}
 RES=${RES:-128x128}
 start=$(date +%s)
 left() { echo $(( DEADLINE - ($(date +%s) - start) )); }
@@ -81,8 +83,9 @@ for split in $SPLITS; do
     --out="$work/ft/$split" --overwrite --config.seed=0 --config.run.progress_bar=False ${FT_ARGS:-}
 done
 join tunes; TAIL=3 summary $(for s in $SPLITS; do echo "finetune_$s"; done); pack
-for split in $SPLITS; do  # one file each: the call returns files of at most 16 MiB
-  [ -d "$work/ft/$split/detector" ] && tar -czf "$out/detector_$split.tar.gz" -C "$work/ft" "$split/detector" "$split/metrics.json"
+for split in $SPLITS; do  # one file each, in half precision: a later call carries it beside .whl and objnav_in
+  [ -d "$work/ft/$split/detector" ] && $PY experiments/export_params.py "$work/ft/$split" "$work/ft16/$split" \
+    --dtype=float16 --overwrite && tar -czf "$out/detector_$split.tar.gz" -C "$work/ft16" "$split"
 done
 
 # The agents with each split's detector, and the segmenters' pixel figures on the same frames.

@@ -25,7 +25,8 @@
 # RES=128x128 in batches of BATCH=500, then compare.py --common with HARD_BASELINES first), ablate
 # (ecl with use_recog3d, use_proposal2d, use_frontiers, use_guides off in turn; R_d and R_n need
 # retraining the explorer, train_explorer.py), runs (the ecl variants of RUNS, each NAME:SEGMENTER:OPTIONS
-# with OPTIONS the agent options joined by commas; a learned segmenter reads SEGMENTER_CHECKPOINT; at
+# with OPTIONS the agent options joined by commas; a learned segmenter reads SEGMENTER_CHECKPOINT, a
+# fine-tuning run's folder or learned_segmenter.sh's detector_<split>.tar.gz (carried); at
 # most PARALLEL=1 play at once, each cut at RUN_TIMEOUT: two side by side on one card each compiled and
 # played about half as fast (docs/notes/learned_segmenter.md); compare_runs.json). On a fresh machine
 # eval, ablate and runs unpack the runs from $IN/<run>_ckpt.tar.gz or its .part-* (carried). Env
@@ -101,6 +102,10 @@ for part in ${PARTS:-train eval ablate}; do
       scenes_once "$work/hard_val" 240 --preset=hard --split=val --num="${VAL_SCENES:-20}" --workers="${WORKERS:-16}"
       unpack_run "$explorer_run"; unpack_run "$work/objectnav"
       names=() playing=0
+      if [[ ${SEGMENTER_CHECKPOINT:-} == *.tar.gz ]]; then  # learned_segmenter.sh's detector_<split>.tar.gz
+        mkdir -p "$work/segmenter" && tar -xzf "$SEGMENTER_CHECKPOINT" -C "$work/segmenter" || exit 1
+        SEGMENTER_CHECKPOINT=$(dirname "$(find "$work/segmenter" -name detector.json | head -1)")
+      fi
       for run in ${RUNS:?PARTS=runs needs RUNS=\"NAME:SEGMENTER:OPTIONS ...\"}; do
         IFS=: read -r name seg options <<< "$run"
         flags=(--segmenter="$seg"); [ "$seg" = learned ] && flags+=(--segmenter-checkpoint="${SEGMENTER_CHECKPOINT:?a learned segmenter needs SEGMENTER_CHECKPOINT}")
