@@ -31,8 +31,8 @@
 # played about half as fast (docs/notes/learned_segmenter.md); compare_runs.json). On a fresh machine
 # eval, ablate and runs unpack the runs from $IN/<run>_ckpt.tar.gz or its .part-* (carried). Env
 # frames/s of training: decisions/s x env steps per decision, median over the updates after the first,
-# in $work/train_speed.json. Everything lands
-# in $OUT/objectnav.tar.gz (re-packed after each step); the tables also go to stdout.
+# in $work/train_speed.json. Everything lands in $OUT/objectnav.tar.gz (re-packed after each step);
+# the tables also go to stdout.
 # Toy size on a CPU: JAX_PLATFORMS=cpu NO_WHEELS=1 TRAIN_SCENES=1 VAL_SCENES=1 WORKERS=1 EPISODES=2 BATCH=2 \
 #   RES=16x16 MAX_STEPS=12 ENVS=4 ROLLOUT=2 UPDATES=2 CKPT=1 EXPLORER_SECONDS=900 DISC_SECONDS=900 \
 #   TRAIN_ARGS="--preset=tiny" EPISODE_FILE=/tmp/on_episodes.npz HARD_BASELINES= BASELINE_AGENTS=fbe_paper \
