@@ -10,6 +10,7 @@
 #   PARTS=ablate bash experiments/device/objectnav.sh   # the four ablation rows of ecl, compare with all
 #   PARTS=runs RUNS="ecl_learned:learned: ecl_learned_no_recog3d:learned:use_recog3d=False" \
 #     SEGMENTER_CHECKPOINT=/tmp/learned_segmenter/ft/hard bash ...  # named ecl variants
+#   PARTS=runs ECL_CHECKPOINT=demo/ecl_objectnav ECL_EXPLORER=demo/ecl_explorer RUNS=... bash ...  # no carry
 #   PARTS=eval EPISODES=2000 bash ...; PARTS=ablate EPISODES=1000 bash ...   # both in one call: ecl on
 #     2,000 episodes (compare_eval.json), the ablations on the first 1,000 (compare_ablate.json)
 # Parts: train (TRAIN_SCENES=25 hard train houses by make_scenes.py with WORKERS=16 processes; the
@@ -68,7 +69,10 @@ compare() {  # PART [NAME...]: the saved baselines first, then this call's runs 
   # shellcheck disable=SC2086
   compare_finished "compare_$part" "$work/compare_$part.json" --common $HARD_BASELINES "${runs[@]}"
 }
-ecl=(--agent-option=checkpoint="$work/objectnav")
+# ECL_CHECKPOINT and ECL_EXPLORER: other checkpoints for eval, ablate and runs, e.g. the repository's
+# half-precision copies of the H100 runs (demo/ecl_objectnav, demo/ecl_explorer), which need no carry
+ecl=(--agent-option=checkpoint="${ECL_CHECKPOINT:-$work/objectnav}")
+[ -n "${ECL_EXPLORER:-}" ] && ecl+=(--agent-option=explorer="$ECL_EXPLORER")
 for part in ${PARTS:-train eval ablate}; do
   case $part in
     train)
