@@ -10,6 +10,7 @@
 #   PARTS=ablate bash experiments/device/objectnav.sh   # the four ablation rows of ecl, compare with all
 #   PARTS=runs RUNS="ecl_learned:learned: ecl_learned_no_recog3d:learned:use_recog3d=False" \
 #     SEGMENTER_CHECKPOINT=/tmp/learned_segmenter/ft/hard bash ...  # named ecl variants
+#   PARTS=rewards REWARD_ROWS=no_rd EXPLORER_SECONDS=290 bash ...   # Table VII's R_d row (one row a call)
 #   PARTS=runs ECL_CHECKPOINT=demo/ecl_objectnav ECL_EXPLORER=demo/ecl_explorer RUNS=... bash ...  # no carry
 #   PARTS=eval EPISODES=2000 bash ...; PARTS=ablate EPISODES=1000 bash ...   # both in one call: ecl on
 #     2,000 episodes (compare_eval.json), the ablations on the first 1,000 (compare_ablate.json)
@@ -25,7 +26,11 @@
 # BASELINE_AGENTS, none by default: the saved runs serve) with the persistent segmenter at
 # RES=128x128 in batches of BATCH=500, then compare.py --common with HARD_BASELINES first), ablate
 # (ecl with use_recog3d, use_proposal2d, use_frontiers, use_guides off in turn; R_d and R_n need
-# retraining the explorer, train_explorer.py), runs (the ecl variants of RUNS, each NAME:SEGMENTER:OPTIONS
+# retraining the explorer: rewards), rewards (for each of REWARD_ROWS, default "no_rd no_rn", the
+# explorer trained anew on the hard train houses for EXPLORER_SECONDS without R_d
+# (explorer.use_progress=False) or R_n (explorer.use_novelty=False), its run returned as
+# ecl_explorer_<row>_ckpt.tar.gz.part-*, then ecl with it and the trained threshold policy on the
+# val episodes; compare_rewards.json), runs (the ecl variants of RUNS, each NAME:SEGMENTER:OPTIONS
 # with OPTIONS the agent options joined by commas; a learned segmenter reads SEGMENTER_CHECKPOINT, a
 # fine-tuning run's folder or learned_segmenter.sh's detector_<split>.tar.gz (carried); at
 # most PARALLEL=1 play at once, each cut at RUN_TIMEOUT: two side by side on one card each compiled and
@@ -102,6 +107,29 @@ for part in ${PARTS:-train eval ablate}; do
       evaluate ecl_no_guid_f ecl "${ecl[@]}" --agent-option=use_frontiers=False
       evaluate ecl_no_guid_g ecl "${ecl[@]}" --agent-option=use_guides=False
       compare ablate ;;
+    rewards)
+      scenes_once "$work/hard_train" 300 --preset=hard --split=train --num="${TRAIN_SCENES:-25}" --workers="${WORKERS:-16}"
+      scenes_once "$work/hard_val" 240 --preset=hard --split=val --num="${VAL_SCENES:-20}" --workers="${WORKERS:-16}"
+      unpack_run "$explorer_run"; unpack_run "$work/objectnav"
+      names=()
+      for row in ${REWARD_ROWS:-no_rd no_rn}; do
+        case $row in
+          no_rd) without=--config.explorer.use_progress=False ;;
+          no_rn) without=--config.explorer.use_novelty=False ;;
+          *) echo "unknown reward row $row (no_rd, no_rn)"; exit 2 ;;
+        esac
+        run_dir=$work/ecl_explorer_$row
+        unpack_run "$run_dir"
+        # shellcheck disable=SC2086
+        step "train_explorer_$row" "${EXPLORER_SECONDS:-150}" $PY experiments/train_explorer.py --workdir="$run_dir" \
+          $without ${TRAIN_ARGS:-} "${common[@]}"
+        $PY experiments/plot_training.py "$run_dir" > /dev/null 2>&1 || true
+        pack_run "$run_dir"
+        evaluate "ecl_$row" ecl "${ecl[@]}" --agent-option=explorer="$run_dir"
+        names+=("ecl_$row")
+      done
+      train_speed "$work"/ecl_explorer_*
+      compare rewards "${names[@]}" ;;
     runs)
       scenes_once "$work/hard_val" 240 --preset=hard --split=val --num="${VAL_SCENES:-20}" --workers="${WORKERS:-16}"
       unpack_run "$explorer_run"; unpack_run "$work/objectnav"
@@ -121,7 +149,7 @@ for part in ${PARTS:-train eval ablate}; do
       done
       wait
       compare runs "${names[@]}" ;;
-    *) echo "unknown part $part (train, eval, ablate, runs)"; exit 2 ;;
+    *) echo "unknown part $part (train, eval, ablate, rewards, runs)"; exit 2 ;;
   esac
 done
 pack
