@@ -101,16 +101,18 @@ def _episode_fn(env, num_envs: int, steps: int, act_fn=None):
 
 def policy_reward_fn(cfg, network, use_ra: bool = True):
     """The trainer's R_V / R_A hook without centring, jitted once for every policy
-    :func:`score_policy` scores. R_V and (with ``use_ra``) R_A are on whatever the run's
-    switches were (a random-walk run or a coverage-only one has neither), so every run is
-    scored on the paper's R_Exp under its own F_theta."""
+    :func:`score_policy` scores (and once in a process for each config and network). R_V and
+    (with ``use_ra``) R_A are on whatever the run's switches were (a random-walk run or a
+    coverage-only one has neither), so every run is scored on the paper's R_Exp under its own
+    F_theta."""
     from ecl_jax.pretrain.objectives import make_intrinsic_reward_fn
     from ecl_jax.rl.configs import override_config
 
     paper_terms = {"ecl.center_rewards": False, "ecl.explore": "e2cl", "ecl.use_rv": True,
                    "ecl.use_ra": use_ra}
-    return jax.jit(make_intrinsic_reward_fn(override_config(cfg, paper_terms), network,
-                                            axis_name=None))
+    cfg = override_config(cfg, paper_terms)
+    return _once(("reward_fn", _config_key(cfg), network),
+                 lambda: jax.jit(make_intrinsic_reward_fn(cfg, network, axis_name=None)))
 
 
 def score_policy(cfg, reward_fn, params, episode) -> dict:
@@ -180,7 +182,9 @@ def confusable_share(cfg, network, params, frames, seeds) -> float:
     from ecl_jax.pretrain.augment import AugmentConfig
     from ecl_jax.pretrain.objectives import group_frames, make_views_fn
 
-    z1, z2 = jax.jit(make_views_fn(network, AugmentConfig.from_config(cfg.aug)))(params, frames, seeds)
+    aug = AugmentConfig.from_config(cfg.aug)
+    views_fn = _once(("views", network, aug), lambda: jax.jit(make_views_fn(network, aug)))
+    z1, z2 = views_fn(params, frames, seeds)
     z1, z2 = (np.asarray(group_frames(z, cfg.ecl.rv_group_envs)) for z in (z1, z2))
     s = np.einsum("gnd,gmd->gnm", z1, z2)                                  # [groups, N, N]
     own = np.diagonal(s, axis1=1, axis2=2)[..., None]
@@ -221,7 +225,7 @@ def main(argv=None) -> int:
 
     from flax.core import unfreeze
 
-    from ecl_jax.pretrain import build_env, config_from_saved, get_preset
+    from ecl_jax.pretrain import config_from_saved, get_preset
     from ecl_jax.pretrain.network import make_network
     from ecl_jax.rl.configs import override_config
 
@@ -234,7 +238,7 @@ def main(argv=None) -> int:
     base = override_config(base, rest)
     starts = _starts(base, args)
     saved_walk = _read_walk_areas(args.walk_areas, starts) if args.walk_areas else None
-    env = build_env(base)
+    env = _shared_env(base)
     network = make_network(base, (base.env.height, base.env.width))
     print(f"# {base.env.height}x{base.env.width}, {base.env.num_scenes} scenes, F_theta "
           f"{base.model.resnet}/w{base.model.width} ({args.checkpoint or args.encoders or 'initial'}), "
@@ -246,12 +250,13 @@ def main(argv=None) -> int:
     # The variables' shapes first: a run of another shape is refused before anything compiles,
     # and a checkpoint gives every variable (nothing to initialise).
     init_inputs = _init_inputs(env, args.seed)
-    shapes = jax.eval_shape(network.init, *init_inputs)
+    init = _once(("init", network), lambda: jax.jit(network.init))
+    shapes = jax.eval_shape(init, *init_inputs)
     f_theta = _trained_f_theta(shapes, args.encoders) if args.encoders else None
     if args.checkpoint:
         params = _checkpoint_params(shapes, saved_state, args.checkpoint)
     else:
-        params = jax.jit(network.init)(*init_inputs)
+        params = init(*init_inputs)
         if f_theta is not None:
             params = unfreeze(params)
             params["params"]["f_theta"] = f_theta
@@ -291,6 +296,35 @@ def main(argv=None) -> int:
             with open(args.areas, "w", encoding="utf-8") as f:
                 json.dump({"starts": starts, "area_per_episode": areas}, f, indent=1)
     return 0
+
+
+# The envs and jitted functions of this process, so that a later main() call (the notebook and the
+# tests make several in one process) reuses the programs an earlier one traced and compiled:
+# :func:`_episode_fn` keeps one rollout per env object, and jax one trace per function object.
+_SHARED: dict = {}
+
+
+def _once(key, make):
+    """``make()``, called once per ``key`` in this process (held in :data:`_SHARED`)."""
+    if key not in _SHARED:
+        _SHARED[key] = make()
+    return _SHARED[key]
+
+
+def _config_key(cfg) -> str:
+    """A config's values as a string key (equal configs give the same one)."""
+    return json.dumps(cfg.to_dict(), sort_keys=True, default=repr)
+
+
+def _shared_env(cfg):
+    """``build_env(cfg)`` once per env section and coverage weight (all it reads) in this
+    process; the whole config is validated on every call, as ``build_env`` does."""
+    from ecl_jax.pretrain import build_env, validate
+
+    validate(cfg)
+    key = json.dumps({"env": cfg.env.to_dict(), "coverage_reward": cfg.ecl.coverage_reward},
+                     sort_keys=True, default=repr)
+    return _once(("env", key), lambda: build_env(cfg))
 
 
 # Env fields that change only how the frames look: a walk's path and area do not depend on them.
@@ -372,20 +406,23 @@ def _same_shapes(a, b) -> bool:
 
 def _checkpoint_params(shapes, saved_state, run_dir: str):
     """The network variables of a checkpoint's state in float32 (a half-precision export
-    widened; shapes checked against ``shapes``: the network's variables, or their shapes)."""
+    widened; shapes checked against ``shapes``: the network's variables, or their shapes), as
+    host arrays: the restored arrays are committed to a device, and jit traces its functions
+    again for committed arguments, so host arrays let the reward function traced for
+    ``--encoders`` or initial parameters serve these too."""
     from ecl_jax.rl.checkpoint import params_in_float32
 
     if not _same_shapes(saved_state["params"], shapes):
         raise ValueError(f"--checkpoint={run_dir!r}: its network does not match this config's "
                          "(pass the run's overrides)")
-    return jax.tree.map(jnp.asarray, params_in_float32(saved_state["params"]))
+    return jax.tree.map(np.asarray, params_in_float32(saved_state["params"]))
 
 
 def _init_inputs(env, seed: int) -> tuple:
     """The arguments of ``network.init`` for ``env``'s observations (batch 1): zeros of the
     observation's shapes. Initialising jitted on them gives the same values as eagerly on a
     real reset, five times faster on the CPU (eager runs compile every op)."""
-    shapes = jax.eval_shape(env.reset, jax.random.key(0)).obs
+    shapes = _once(("obs_shapes", env), lambda: jax.eval_shape(env.reset, jax.random.key(0)).obs)
     obs = jax.tree.map(lambda s: jnp.zeros((1,) + s.shape, s.dtype), shapes)
     return jax.random.key(seed), (), obs, jnp.ones(1, bool)
 
