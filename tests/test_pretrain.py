@@ -538,11 +538,16 @@ def test_coarse_navigable_area_sums_blocks():
 
 
 def test_full_step_compiles_once_and_logs_every_term():
-    cfg = toy_config()
-    net = make_network(cfg, (SIZE, SIZE))
-    trainer = Trainer(cfg, StepEnv(), net, aux_loss_fn=make_aux_loss_fn(cfg, net),
-                      intrinsic_reward_fn=make_intrinsic_reward_fn(cfg, net))
-    epoch = jax.jit(trainer.epoch_fn(wrap=chex.assert_max_traces(n=1)))
+    # The trainer of tests/test_distributed.py's one-process reference (its config, one device,
+    # the trainer's own donation of the state): its two programs, compiled once in a run of the
+    # suite, are loaded from the run's compilation cache by the other file.
+    from ecl_jax.pretrain import make_trainer
+    from ecl_jax.rl import make_mesh
+    from two_process_worker import ecl_config
+
+    cfg = ecl_config()
+    trainer = make_trainer(cfg, StepEnv(), mesh=make_mesh(jax.devices()[:1]))
+    epoch = jax.jit(trainer.epoch_fn(wrap=chex.assert_max_traces(n=1)), donate_argnums=0)
     state = trainer.init(jax.random.key(0))
     for _ in range(3):
         state, metrics = epoch(state)
