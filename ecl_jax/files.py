@@ -6,7 +6,8 @@ so a reader sees the old file or the new one, never an empty or half-written one
 process killed mid-write leaves the old file in place. :func:`digest_arrays` hashes arrays by
 content (names, dtypes, shapes and bytes), so the same arrays give the same digest whether
 they come from memory or from a file. :func:`prepare_directory` refuses to write into a
-directory another run has filled, unless told to clear it.
+directory another run has filled, unless told to clear it. :func:`stored_floats` and
+:func:`widened_floats` store a tree of weights in half precision and widen it back.
 """
 
 from __future__ import annotations
@@ -142,3 +143,24 @@ def prepare_directory(path: str | os.PathLike, overwrite: bool = False, what: st
             else:
                 os.remove(entry.path)
     return make_directory(path)
+
+
+STORED_DTYPES = ("float32", "float16")
+
+
+def stored_floats(tree: Any, dtype: str = "float32") -> Any:
+    """``tree`` with every float32 leaf rounded to ``dtype`` (one of :data:`STORED_DTYPES`;
+    float16 halves the bytes of weights that must travel or live in the repository); other
+    leaves as they are. :func:`widened_floats` undoes it up to the rounding."""
+    import jax
+
+    if dtype not in STORED_DTYPES:
+        raise ValueError(f"dtype={dtype!r}: must be one of {', '.join(STORED_DTYPES)}")
+    return jax.tree.map(lambda x: x.astype(dtype) if x.dtype == np.float32 else x, tree)
+
+
+def widened_floats(tree: Any) -> Any:
+    """``tree`` with every float16 leaf widened to a float32 numpy array; other leaves as they are."""
+    import jax
+
+    return jax.tree.map(lambda x: np.asarray(x, np.float32) if x.dtype == np.float16 else x, tree)

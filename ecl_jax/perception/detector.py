@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
+from ecl_jax.files import stored_floats, widened_floats
 from ecl_jax.models.conv import CONV_IMPLS, conv_function
 from ecl_jax.models.resnet import DTYPES, RESNETS, _group_norm, compute_dtype, make_resnet
 from ecl_jax.perception.segmenter import NUM_LABELS
@@ -310,21 +311,15 @@ def image_input(frame: dict, config: DetectorConfig) -> jnp.ndarray:
 # On disk: <dir>/detector.json (DetectorConfig) and <dir>/params.msgpack ({"params": ...}).
 
 
-DETECTOR_DTYPES = ("float32", "float16")
-
-
 def save_detector(directory: str, config: DetectorConfig, variables: Any, extra: "dict | None" = None,
                   dtype: str = "float32") -> None:
     """Writes a trained detector (``extra``: more JSON, e.g. the training config).
     ``dtype="float16"`` stores its float32 weights rounded to half precision (half the bytes,
     for a detector that must travel); :func:`load_detector` widens them again."""
-    if dtype not in DETECTOR_DTYPES:
-        raise ValueError(f"dtype={dtype!r}: must be one of {', '.join(DETECTOR_DTYPES)}")
+    stored = stored_floats(jax.tree.map(np.asarray, variables), dtype)
     os.makedirs(directory, exist_ok=True)
     with open(os.path.join(directory, "detector.json"), "w", encoding="utf-8") as f:
         json.dump({"config": config.to_dict(), **(extra or {}), "stored_dtype": dtype}, f, indent=1)
-    stored = jax.tree.map(lambda x: np.asarray(x).astype(dtype) if np.asarray(x).dtype == np.float32 else np.asarray(x),
-                          variables)
     data = serialization.msgpack_serialize(serialization.to_state_dict(stored))
     tmp = os.path.join(directory, "params.msgpack.tmp")
     with open(tmp, "wb") as f:
@@ -344,4 +339,4 @@ def load_detector(directory: str) -> tuple[DetectorConfig, Any]:
         config = DetectorConfig.from_dict(json.load(f)["config"])
     with open(os.path.join(directory, "params.msgpack"), "rb") as f:
         variables = serialization.msgpack_restore(f.read())
-    return config, jax.tree.map(lambda x: jnp.asarray(x, jnp.float32 if x.dtype == np.float16 else x.dtype), variables)
+    return config, jax.tree.map(jnp.asarray, widened_floats(variables))

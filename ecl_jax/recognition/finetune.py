@@ -216,16 +216,16 @@ def train_and_evaluate(cfg: ml_collections.ConfigDict, train_frames: dict, eval_
     (module docstring). ``progress(total)`` returns a tqdm-like bar (``update(n)``,
     ``set_postfix``, ``close``). Returns the metrics written to ``metrics.json``."""
     validate(cfg)
-    sample_goals = goal_batch_size(cfg) > 0
-    if sample_goals and not np.any(np.asarray(train_frames["slot_class"]) >= 0):
-        raise ValueError(f"train.goal_fraction={cfg.train.goal_fraction}: no training frame holds a goal-category "
-                         "instance to draw (set it to 0)")
     hw = tuple(train_frames["rgb"].shape[1:3])
     for name, frames in eval_sets.items():
         if tuple(frames["rgb"].shape[1:3]) != hw:
             raise ValueError(f"evaluation set {name!r} has {frames['rgb'].shape[1]}x{frames['rgb'].shape[2]} frames, "
                              f"the training set {hw[0]}x{hw[1]}")
     config = detector_config(cfg, hw)
+    data = device_frames(train_frames, config.rgbd, goal_frames=goal_batch_size(cfg) > 0)
+    if "goal_frames" in data and data["goal_frames"].shape[0] == 0:
+        raise ValueError(f"train.goal_fraction={cfg.train.goal_fraction}: no training frame holds a goal-category "
+                         "instance to draw (set it to 0)")
     loaded = load_backbone(backbone)
     key = jax.random.key(cfg.seed)
     k_init, k_train = jax.random.split(key)
@@ -233,7 +233,6 @@ def train_and_evaluate(cfg: ml_collections.ConfigDict, train_frames: dict, eval_
     optimizer = make_optimizer(cfg)
     params = variables["params"]
     state = TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=optimizer.init(params), key=k_train)
-    data = device_frames(train_frames, config.rgbd, goal_frames=sample_goals)
     chunk = make_train_chunk(config, cfg, optimizer)
     predict = make_predict(config)
     e = cfg.eval

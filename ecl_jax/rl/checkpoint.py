@@ -33,9 +33,9 @@ from typing import Any, Callable, Mapping, Optional
 
 import jax
 import ml_collections
-import numpy as np
 import orbax.checkpoint as ocp
 
+from ecl_jax.files import STORED_DTYPES, stored_floats, widened_floats
 from ecl_jax.rl.configs import RESUMABLE_FIELDS, config_diff
 from ecl_jax.rl.distributed import assert_same_across_processes
 
@@ -267,7 +267,7 @@ def read_latest(directory: str | os.PathLike) -> tuple[int, dict, Any]:
     return step, dict(saved["config"]), saved["state"]
 
 
-EXPORT_DTYPES = ("float32", "float16")
+EXPORT_DTYPES = STORED_DTYPES
 
 
 def export_params(directory: str | os.PathLike, destination: str | os.PathLike, dtype: str = "float32") -> int:
@@ -286,7 +286,7 @@ def export_params(directory: str | os.PathLike, destination: str | os.PathLike, 
     if dtype not in EXPORT_DTYPES:
         raise ValueError(f"dtype={dtype!r}: must be one of {', '.join(EXPORT_DTYPES)}")
     step, config, state = read_latest(directory)
-    params = jax.tree.map(lambda x: x.astype(dtype) if x.dtype == np.float32 else x, state["params"])
+    params = stored_floats(state["params"], dtype)
     destination = os.path.abspath(os.fspath(destination))
     with ocp.CheckpointManager(destination, item_handlers=_item_handlers()) as manager:
         if manager.latest_step() is not None:
@@ -301,4 +301,4 @@ def export_params(directory: str | os.PathLike, destination: str | os.PathLike, 
 def params_in_float32(params: Any) -> Any:
     """``params`` with every float16 leaf (a half-precision :func:`export_params` copy) widened
     to float32; other leaves as they are."""
-    return jax.tree.map(lambda x: np.asarray(x, np.float32) if x.dtype == np.float16 else x, params)
+    return widened_floats(params)
