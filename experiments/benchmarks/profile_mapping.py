@@ -269,7 +269,7 @@ def main(argv=None) -> int:
                                (mstate, jax.random.PRNGKey(1)), thread=True, **common)
         del mstate
     if "map2d" in programs:
-        probs = jax.jit(jax.vmap(seg))(obs["semantic"], obs["depth"], jax.random.split(jax.random.PRNGKey(4), batch))
+        probs = jax.jit(jax.vmap(seg))(obs, jax.random.split(jax.random.PRNGKey(4), batch))
         m2 = jax.jit(jax.vmap(lambda _: map2d_lib.init_map2d(map_cfg)))(jax.numpy.arange(batch))
         us["map2d"] = profile("map2d", bench_common.map2d_updates(obs, env.camera, map_cfg, steps), (m2, probs),
                               thread=True, **common)

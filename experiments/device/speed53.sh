@@ -18,8 +18,8 @@
 #      (docs/results/baselines/val_episodes.npz, its fingerprint renewed by regenerate_episodes.py
 #      when only that changed) at RES, batches of 500, noisy segmenter: today's FBE against the
 #      reference planner, the episodes and steps whose actions differ, SR/SPL of each;
-#   3. profile: experiments/benchmarks/profile_mapping.py (mapped, fbe), the per-part shares and the
-#      bytes each part writes (not in the default PARTS);
+#   3. profile: experiments/benchmarks/profile_mapping.py (PROFILE_PROGRAMS, default env, mapped, map2d,
+#      fbe), the per-part shares and the bytes each part writes (not in the default PARTS);
 #   4. agent_hard: step 1 on HARD_SCENES=10 hard houses (48 m maps; a hard house takes seconds to
 #      generate on the host), without the previous planner.
 # Every step's JSON and log land in $OUT/speed53.tar.gz (re-packed after each step); the table goes
@@ -82,7 +82,8 @@ step actions "${ACTIONS_TIMEOUT:-120}" $PY experiments/analysis/compare_actions.
   ${MAX_STEPS:+--max-steps=$MAX_STEPS} --variant="$REFERENCE" --variant=today --out="$work/actions"
 fi
 has profile && step profile "${PROFILE_TIMEOUT:-150}" $PY experiments/benchmarks/profile_mapping.py --batch="$BATCH" --res="$RES" \
-  --steps="${PROFILE_STEPS:-8}" --scenes="${PROFILE_SCENES:-5}" --programs=mapped,fbe --top=12 --out="$work/hlo"
+  --steps="${PROFILE_STEPS:-8}" --scenes="${PROFILE_SCENES:-5}" --programs="${PROFILE_PROGRAMS:-env,mapped,map2d,fbe}" \
+  --top=12 --out="$work/hlo"
 $PY - "$work" <<'EOF' | tee "$work/speed53.md"
 import json, os, sys
 work = sys.argv[1]
