@@ -49,6 +49,22 @@ def test_profile_reads_op_times_sources_and_large_copies(tmp_path):
                      "  %fusion.3 = u8[1024,912,912]{2,1,0} fusion(%copy.1), kind=kLoop"])
     assert profile_mapping.large_copies(hlo, 64e6) == [hlo.splitlines()[0].strip()]
 
+    # An in-place update writes its update, not the buffer it returns: a fusion rooted at one.
+    fused = "\n".join(["%fused_computation.1 (param_0: u8[4,100], param_1: u8[4,10]) -> u8[4,100] {",
+                       "  %param_0 = u8[4,100]{1,0} parameter(0)",
+                       "  %param_1 = u8[4,10]{1,0} parameter(1)",
+                       "  %c = s32[] constant(0)",
+                       "  ROOT %dynamic-update-slice.1 = u8[4,100]{1,0} dynamic-update-slice(%param_0, %param_1, %c, %c)",
+                       "}", "",
+                       "ENTRY %main (p: u8[4,100], q: u8[4,10]) -> u8[4,100] {",
+                       "  %p = u8[4,100]{1,0} parameter(0)",
+                       "  %q = u8[4,10]{1,0} parameter(1)",
+                       "  %add.2 = u8[4,100]{1,0} add(%p, %p)",
+                       "  ROOT %fusion.1 = u8[4,100]{1,0} fusion(%add.2, %q), kind=kLoop, calls=%fused_computation.1",
+                       "}"])
+    written = profile_mapping.op_output_bytes(fused)
+    assert written["fusion.1"] == 40 and written["add.2"] == 400
+
 
 @pytest.mark.parametrize("variant", ["split", "int32", "every_pixel", "every_pixel_split", "every_pixel_int32"])
 def test_pixel_write_variants_write_what_the_library_writes(variant):

@@ -125,19 +125,50 @@ PARTS = {"segmenter.py": "segmenter", "map2d.py": "M2D write", "projection.py": 
          "modular.py": "agent's other rules"}
 
 
+def _array_bytes(shape_text: str) -> int:
+    """Bytes of the first array shape (``u8[2,3]``) in ``shape_text``; 0 when none is known."""
+    shape = re.search(r"(\w+)\[([\d,]*)\]", shape_text)
+    if not shape or shape.group(1) not in _DTYPE_BYTES:
+        return 0
+    n = 1
+    for d in filter(None, shape.group(2).split(",")):
+        n *= int(d)
+    return n * _DTYPE_BYTES[shape.group(1)]
+
+
+_IN_PLACE = re.compile(r"\b(dynamic-update-slice|scatter)\((%?[\w.\-]+), (%?[\w.\-]+)(?:, (%?[\w.\-]+))?")
+
+
 def op_output_bytes(hlo_text: str) -> dict[str, int]:
-    """HLO op name -> bytes of its output (the first array shape after ``=``; tuples: the first)."""
-    out = {}
+    """HLO op name -> bytes it writes: its output (the first array shape after ``=``; tuples: the
+    first), except where it, or the root of the fusion it calls, updates a buffer in place
+    (``dynamic-update-slice``, ``scatter``): then the update's bytes, as only those are written."""
+    out, shapes, root_update, calls, computation = {}, {}, {}, {}, None
     for line in hlo_text.splitlines():
+        header = _COMPUTATION.match(line)
+        if header:
+            computation = header.group(1)
+            continue
         m = _INSTRUCTION.match(line)
         if not m:
             continue
-        shape = re.search(r"(\w+)\[([\d,]*)\]", m.group(2))
-        if shape and shape.group(1) in _DTYPE_BYTES:
-            n = 1
-            for d in filter(None, shape.group(2).split(",")):
-                n *= int(d)
-            out[m.group(1)] = n * _DTYPE_BYTES[shape.group(1)]
+        name, body = m.group(1), m.group(2)
+        shapes[name] = _array_bytes(body)
+        out[name] = shapes[name]
+        update = _IN_PLACE.search(body)
+        if update:  # dynamic-update-slice(operand, update, ...); scatter(operand, indices, updates)
+            arg = update.group(3) if update.group(1) == "dynamic-update-slice" else update.group(4)
+            written = shapes.get((arg or "").lstrip("%"))
+            if written is not None:
+                out[name] = written
+                if line.lstrip().startswith("ROOT") and computation:
+                    root_update[computation] = written
+        called = re.search(r"calls=%?([\w.\-]+)", body)
+        if called:
+            calls[name] = called.group(1)
+    for name, comp in calls.items():
+        if comp in root_update:
+            out[name] = root_update[comp]
     return out
 
 
