@@ -210,6 +210,38 @@ def test_goal_fraction_draws_that_share_of_each_batch_from_frames_holding_a_goal
         train_and_evaluate(cfg, frames, {}, "scratch", str(tmp_path))
 
 
+def test_label_weights_and_the_weighted_semantic_loss_by_hand():
+    from ecl_jax.perception.losses import label_weights, semantic_loss
+    from ecl_jax.recognition.config import tiny_config, validate
+    from ecl_jax.recognition.finetune import device_frames
+    from ecl_jax.rl.configs import override_config
+
+    labels = np.array([[[0, 2, 2, 2], [2, 2, 2, 2]]])                 # label 0 once, 2 seven times, 1 never
+    w = label_weights(labels, 3, 0.5)
+    counts = np.array([1, 0, 7]) + 1.0                                # one pixel added to every label
+    freq = counts / counts.sum()
+    np.testing.assert_allclose(w, freq ** -0.5 / np.sum(freq * freq ** -0.5), rtol=1e-6)
+    assert w[0] > w[2] and np.isclose(np.sum(freq * w), 1.0)
+    np.testing.assert_array_equal(label_weights(labels, 3, 0.0), np.ones(3, np.float32))
+    with pytest.raises(ValueError, match="power"):
+        label_weights(labels, 3, 1.5)
+
+    # logits at the labels' size (the upsampling is then the identity): the weighted mean by hand
+    logits = np.random.default_rng(0).normal(size=(1, 2, 4, 3)).astype(np.float32)
+    nll = -(logits - np.log(np.exp(logits).sum(-1, keepdims=True)))
+    nll = np.take_along_axis(nll, labels[..., None], -1)[..., 0]
+    np.testing.assert_allclose(semantic_loss(jnp.asarray(logits), jnp.asarray(labels)), nll.mean(), rtol=1e-5)
+    np.testing.assert_allclose(semantic_loss(jnp.asarray(logits), jnp.asarray(labels), jnp.asarray(w)),
+                               np.sum(w[labels] * nll) / np.sum(w[labels]), rtol=1e-5)
+
+    frames = _rectangle_frames(4)
+    data = device_frames(frames, rgbd=False, label_power=1.0)
+    np.testing.assert_allclose(data["label_weights"], label_weights(frames["labels"], NUM_LABELS, 1.0))
+    assert "label_weights" not in device_frames(frames, rgbd=False)
+    with pytest.raises(ValueError, match="loss.semantic_balance"):
+        validate(override_config(tiny_config(), {"loss.semantic_balance": 2.0}))
+
+
 def test_learned_segmenter_gives_probabilities_of_the_pixels_in_the_other_segmenters_shape(tmp_path):
     from ecl_jax.recognition.backbones import init_detector
 

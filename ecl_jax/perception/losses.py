@@ -8,7 +8,9 @@
 * :func:`dice_loss` of each instance's dynamic mask (CondInst) against the share of each grid
   cell its mask covers.
 * :func:`semantic_loss`: per-pixel cross-entropy of the semantic head, its logits bilinearly
-  upsampled to the frame, against the segmenter labels.
+  upsampled to the frame, against the segmenter labels; optionally each label weighted
+  (:func:`label_weights`: inverse label frequency to a power, so that rare goal classes are not
+  drowned by the background).
 
 :func:`detector_loss` sums them with :class:`LossWeights` for a batch.
 """
@@ -19,6 +21,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ecl_jax.perception.detector import DetectorConfig, dynamic_masks, gather_cells, upsample
 
@@ -61,18 +64,43 @@ def dice_loss(logits: jnp.ndarray, target: jnp.ndarray, eps: float = 1e-5) -> jn
     return 1.0 - (2 * inter + eps) / (jnp.sum(p * p, axis=(-2, -1)) + jnp.sum(target * target, axis=(-2, -1)) + eps)
 
 
-def semantic_loss(logits: jnp.ndarray, labels: jnp.ndarray) -> jnp.ndarray:
-    """Mean per-pixel cross-entropy: ``logits [B, h, w, L]`` upsampled to ``labels [B, H, W]``."""
+def semantic_loss(logits: jnp.ndarray, labels: jnp.ndarray, weights: "jnp.ndarray | None" = None) -> jnp.ndarray:
+    """Per-pixel cross-entropy: ``logits [B, h, w, L]`` upsampled to ``labels [B, H, W]``; the
+    mean over pixels, or with ``weights [L]`` the mean weighted by each pixel's label weight
+    (``sum w_y CE / sum w_y``)."""
     up = upsample(logits, labels.shape[1:3])
     log_p = jax.nn.log_softmax(up, axis=-1)
-    return -jnp.mean(jnp.take_along_axis(log_p, labels[..., None].astype(jnp.int32), axis=-1))
+    labels = labels.astype(jnp.int32)
+    nll = -jnp.take_along_axis(log_p, labels[..., None], axis=-1)[..., 0]
+    if weights is None:
+        return jnp.mean(nll)
+    w = jnp.asarray(weights, jnp.float32)[labels]
+    return jnp.sum(w * nll) / jnp.maximum(jnp.sum(w), 1e-12)
+
+
+def label_weights(labels: np.ndarray, num_labels: int, power: float) -> np.ndarray:
+    """``[num_labels]`` float32 weights ``f_c^-power`` of the label frequencies ``f_c`` of
+    ``labels`` (any shape, ints in ``[0, num_labels)``; one pixel added to every label so that
+    an absent one gets a finite weight), scaled so that the frames' mean pixel weight
+    ``sum_c f_c w_c`` is 1. ``power`` 0: all ones; 0.5: inverse square root; 1: inverse."""
+    if not 0 <= power <= 1:
+        raise ValueError(f"label_weights power={power!r}: must be in [0, 1]")
+    labels = np.asarray(labels).reshape(-1)
+    counts = np.ones(num_labels, np.float64)
+    for start in range(0, labels.size, 1 << 24):  # in slices: bincount widens its input to int64
+        counts += np.bincount(labels[start:start + (1 << 24)], minlength=num_labels)[:num_labels]
+    freq = counts / counts.sum()
+    w = freq ** -power
+    return (w / np.sum(freq * w)).astype(np.float32)
 
 
 def detector_loss(outputs: dict, targets: dict, labels: jnp.ndarray, config: DetectorConfig,
-                  weights: LossWeights = LossWeights()) -> tuple[jnp.ndarray, dict]:
+                  weights: LossWeights = LossWeights(),
+                  semantic_weights: "jnp.ndarray | None" = None) -> tuple[jnp.ndarray, dict]:
     """The weighted sum of the terms for a batch: ``outputs`` of :class:`Detector`, ``targets``
     of :func:`~ecl_jax.perception.targets.frame_targets` (batched), ``labels [B, H, W]`` the
-    segmenter labels. Returns ``(loss, {"loss/<term>": value})``."""
+    segmenter labels, ``semantic_weights [L]`` (optional) the semantic term's label weights.
+    Returns ``(loss, {"loss/<term>": value})``."""
     valid = targets["valid"].astype(jnp.float32)                                  # [B, M]
     n = jnp.maximum(jnp.sum(valid), 1.0)
     at = jax.vmap(gather_cells)
@@ -82,7 +110,7 @@ def detector_loss(outputs: dict, targets: dict, labels: jnp.ndarray, config: Det
     mask_logits = jax.vmap(lambda p, f, c: dynamic_masks(p, f, c, config))(
         at(outputs["controller"], targets["cells"]), outputs["mask_features"], targets["cells"])
     dice = jnp.sum(valid * dice_loss(mask_logits, targets["masks"])) / n
-    sem = semantic_loss(outputs["semantic"], labels)
+    sem = semantic_loss(outputs["semantic"], labels, semantic_weights)
     terms = {"heatmap": focal, "size": size, "offset": offset, "mask": dice, "semantic": sem}
     total = sum(getattr(weights, k) * v for k, v in terms.items())
     return total, {f"loss/{k}": v for k, v in terms.items()}

@@ -13,7 +13,9 @@ is refused, naming the fields that differ (set ``backbone.*`` to the checkpoint'
 * ``train``: AdamW with a linear warm-up and cosine decay, ``steps`` minibatches of
   ``batch_size`` frames drawn uniformly from the training frames (with replacement), a random
   horizontal flip (``flip``), ``chunk`` steps per compiled call (one ``lax.scan``);
-* ``loss``: :class:`~ecl_jax.perception.losses.LossWeights`;
+* ``loss``: :class:`~ecl_jax.perception.losses.LossWeights`, and ``semantic_balance``, the power of
+  the inverse label frequencies that weight the semantic term's pixels
+  (:func:`~ecl_jax.perception.losses.label_weights`; 0: every pixel alike);
 * ``eval``: every ``every`` steps the AP curve on the first ``curve_frames`` frames of each
   evaluation set; at the end all of them, detections scored at least ``min_score``.
 
@@ -79,6 +81,7 @@ def default_config() -> ml_collections.ConfigDict:
     w.offset = 1.0
     w.mask = 1.0
     w.semantic = 1.0
+    w.semantic_balance = 0.0           # semantic pixels weighted by label frequency^-this (0: unweighted)
 
     cfg.eval = ml_collections.ConfigDict()
     e = cfg.eval
@@ -144,6 +147,8 @@ def validate(cfg: ml_collections.ConfigDict) -> None:
            "a number in [0, 1]")
     for name in ("heatmap", "size", "offset", "mask", "semantic"):
         _check(_num(w[name]) and w[name] >= 0, f"loss.{name}", w[name], "a number >= 0")
+    _check(_num(w.semantic_balance) and 0 <= w.semantic_balance <= 1, "loss.semantic_balance", w.semantic_balance,
+           "a number in [0, 1]")
     for name in ("every", "curve_frames", "batch_size"):
         _check(_int(e[name]) and e[name] > 0, f"eval.{name}", e[name], "an int > 0")
     _check(_int(e.overlays) and e.overlays >= 0, "eval.overlays", e.overlays, "an int >= 0")

@@ -36,7 +36,7 @@ from flax import struct
 from ecl_jax.perception import coco
 from ecl_jax.perception.detector import (DETECTION_CLASSES, Detector, DetectorConfig, decode, image_input,
                                          save_detector, upsample)
-from ecl_jax.perception.losses import LossWeights, detector_loss
+from ecl_jax.perception.losses import LossWeights, detector_loss, label_weights
 from ecl_jax.perception.segmenter import NUM_LABELS, label_names
 from ecl_jax.perception.targets import coco_ground_truth, frame_targets
 from ecl_jax.recognition.backbones import init_detector, load_backbone
@@ -64,15 +64,18 @@ def make_optimizer(cfg: ml_collections.ConfigDict) -> optax.GradientTransformati
     return optax.chain(optax.clip_by_global_norm(t.max_grad_norm), optax.adamw(lr, weight_decay=t.weight_decay))
 
 
-def device_frames(frames: dict, rgbd: bool, goal_frames: bool = False) -> dict:
+def device_frames(frames: dict, rgbd: bool, goal_frames: bool = False, label_power: float = 0.0) -> dict:
     """The arrays a training step reads, on the device (``depth`` only for an RGB-D model;
     ``goal_frames`` [G] int32, the indices of the frames holding a goal-category instance,
-    when ``goal_frames``)."""
+    when ``goal_frames``; ``label_weights`` [L] float32, the semantic term's
+    :func:`~ecl_jax.perception.losses.label_weights` of the frames' labels, when ``label_power > 0``)."""
     keys = ("rgb", "labels", "slots", "slot_class") + (("depth",) if rgbd else ())
     data = {k: jnp.asarray(frames[k]) for k in keys}
     if goal_frames:
         data["goal_frames"] = jnp.asarray(np.flatnonzero(np.any(np.asarray(frames["slot_class"]) >= 0, axis=1)),
                                           jnp.int32)
+    if label_power > 0:
+        data["label_weights"] = jnp.asarray(label_weights(frames["labels"], NUM_LABELS, label_power))
     return data
 
 
@@ -113,12 +116,12 @@ def make_train_chunk(config: DetectorConfig, cfg: ml_collections.ConfigDict,
     """``chunk(state, data) -> (state, metrics)``: ``train.chunk`` steps (jitted, the state
     donated); ``metrics`` maps ``loss`` and ``loss/<term>`` to ``[chunk]`` arrays."""
     model = Detector(config)
-    weights = LossWeights(**cfg.loss.to_dict())
+    weights = LossWeights(**{k: v for k, v in cfg.loss.to_dict().items() if k != "semantic_balance"})
     batch, steps, flip = cfg.train.batch_size, cfg.train.chunk, cfg.train.flip
     goal_batch = goal_batch_size(cfg)
 
-    def loss_fn(params, images, targets, labels):
-        return detector_loss(model.apply({"params": params}, images), targets, labels, config, weights)
+    def loss_fn(params, images, targets, labels, label_weights):
+        return detector_loss(model.apply({"params": params}, images), targets, labels, config, weights, label_weights)
 
     def step(carry, key):
         state, data = carry
@@ -126,7 +129,8 @@ def make_train_chunk(config: DetectorConfig, cfg: ml_collections.ConfigDict,
         index = batch_index(data, k_index, batch, goal_batch)
         mirror = jax.random.bernoulli(k_flip, 0.5, (batch,)) if flip else jnp.zeros(batch, bool)
         images, targets, labels = batch_inputs(data, index, mirror, config)
-        (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, images, targets, labels)
+        (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, images, targets, labels,
+                                                                           data.get("label_weights"))
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         state = state.replace(step=state.step + 1, params=optax.apply_updates(state.params, updates),
                               opt_state=opt_state)
@@ -222,7 +226,8 @@ def train_and_evaluate(cfg: ml_collections.ConfigDict, train_frames: dict, eval_
             raise ValueError(f"evaluation set {name!r} has {frames['rgb'].shape[1]}x{frames['rgb'].shape[2]} frames, "
                              f"the training set {hw[0]}x{hw[1]}")
     config = detector_config(cfg, hw)
-    data = device_frames(train_frames, config.rgbd, goal_frames=goal_batch_size(cfg) > 0)
+    data = device_frames(train_frames, config.rgbd, goal_frames=goal_batch_size(cfg) > 0,
+                         label_power=cfg.loss.semantic_balance)
     if "goal_frames" in data and data["goal_frames"].shape[0] == 0:
         raise ValueError(f"train.goal_fraction={cfg.train.goal_fraction}: no training frame holds a goal-category "
                          "instance to draw (set it to 0)")
@@ -280,6 +285,8 @@ def train_and_evaluate(cfg: ml_collections.ConfigDict, train_frames: dict, eval_
                "frames": {"train": frame_stats(train_frames),
                           "eval": {name: frame_stats(frames) for name, frames in eval_sets.items()}},
                "final": final, "curves": {"loss": losses, "ap": curve}, "speed": speed, **(extra or {})}
+    if "label_weights" in data:
+        metrics["semantic_label_weights"] = dict(zip(label_names(), np.asarray(data["label_weights"]).tolist()))
     with open(os.path.join(out, "metrics.json"), "w", encoding="utf-8") as f:
         json.dump(metrics, f, indent=1, default=_json_default)
     plot_curves(metrics, os.path.join(out, "curves.png"))
