@@ -60,10 +60,17 @@ def test_profile_reads_op_times_sources_and_large_copies(tmp_path):
                        "  %p = u8[4,100]{1,0} parameter(0)",
                        "  %q = u8[4,10]{1,0} parameter(1)",
                        "  %add.2 = u8[4,100]{1,0} add(%p, %p)",
+                       "  %slice.3 = u8[4,10]{1,0} slice(%add.2), slice={[0:4], [0:10]}",
+                       "  %reduce.4 = u8[4]{0} reduce(%add.2, %c.5), dimensions={1}, to_apply=%max",
                        "  ROOT %fusion.1 = u8[4,100]{1,0} fusion(%add.2, %q), kind=kLoop, calls=%fused_computation.1",
                        "}"])
     written = profile_mapping.op_output_bytes(fused)
     assert written["fusion.1"] == 40 and written["add.2"] == 400
+    traffic = profile_mapping.op_traffic(fused)
+    assert traffic["fusion.1"] == (40, 40)     # the update read; the buffer updated in place is not
+    assert traffic["add.2"] == (800, 400)      # each operand, up to the output's size
+    assert traffic["slice.3"] == (40, 40)      # a slice reads what it makes
+    assert traffic["reduce.4"] == (400, 4)     # a reduction reads all of its input
 
 
 @pytest.mark.parametrize("variant", ["split", "int32", "every_pixel", "every_pixel_split", "every_pixel_int32"])

@@ -13,10 +13,11 @@ Programs (random actions, fresh-episode auto-reset, as ``--suite=mapping``):
 
 Each program's device time is also summed per part, by the source file of each op
 (:data:`PARTS`: segmenter, M2D write, M3D fusion and neighbours, frontiers, geodesic, local
-policy, the agent's other rules, the env), with the bytes its ops write per env step (each op's
-output size times its launches in the trace) and the rate that gives: reads come on top, so a
-part that writes at a large share of the card's bandwidth is bound by memory traffic, one far
-below it by arithmetic or by launches.
+policy, the agent's other rules, the env), with the bytes its ops read and write per env step
+(:func:`op_traffic`: estimated from the optimised HLO's shapes, an in-place update counted by its
+update) and the rate that gives, as a share of the card's peak bandwidth (:data:`PEAK_GBS`): a
+part near the peak is bound by memory traffic, one far below it by arithmetic, launches or
+atomics.
 
 Each is compiled, timed (median call), then traced for ``--trace-calls`` calls with
 ``jax.profiler``; the trace is read back with ``jax.profiler.ProfileData`` (no TensorBoard
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import glob
 import os
 import re
@@ -136,40 +138,93 @@ def _array_bytes(shape_text: str) -> int:
     return n * _DTYPE_BYTES[shape.group(1)]
 
 
-_IN_PLACE = re.compile(r"\b(dynamic-update-slice|scatter)\((%?[\w.\-]+), (%?[\w.\-]+)(?:, (%?[\w.\-]+))?")
+_OPCODE = re.compile(r"^(?:\([^=]*?\)|\S+)\s+([\w\-]+)\((.*?)\)")
+# Ops that read all of each operand, however small their output (reductions, sorts, library calls).
+_READS_WHOLE = ("reduce", "reduce-window", "sort", "custom-call", "convolution", "dot", "select-and-scatter")
 
 
-def op_output_bytes(hlo_text: str) -> dict[str, int]:
-    """HLO op name -> bytes it writes: its output (the first array shape after ``=``; tuples: the
-    first), except where it, or the root of the fusion it calls, updates a buffer in place
-    (``dynamic-update-slice``, ``scatter``): then the update's bytes, as only those are written."""
-    out, shapes, root_update, calls, computation = {}, {}, {}, {}, None
+@dataclasses.dataclass
+class _Op:
+    opcode: str
+    bytes: int                 # of its output (tuples: the first array)
+    operands: list
+    called: "str | None"
+    update: "str | None"       # in place (dynamic-update-slice, scatter): the update operand
+
+
+def _parse_ops(hlo_text: str):
+    """(ops by computation: name -> :class:`_Op`, the root name of each computation)."""
+    comps, roots, computation = {}, {}, None
     for line in hlo_text.splitlines():
         header = _COMPUTATION.match(line)
         if header:
             computation = header.group(1)
+            comps[computation] = {}
             continue
         m = _INSTRUCTION.match(line)
-        if not m:
+        if not m or computation is None:
             continue
         name, body = m.group(1), m.group(2)
-        shapes[name] = _array_bytes(body)
-        out[name] = shapes[name]
-        update = _IN_PLACE.search(body)
-        if update:  # dynamic-update-slice(operand, update, ...); scatter(operand, indices, updates)
-            arg = update.group(3) if update.group(1) == "dynamic-update-slice" else update.group(4)
-            written = shapes.get((arg or "").lstrip("%"))
-            if written is not None:
-                out[name] = written
-                if line.lstrip().startswith("ROOT") and computation:
-                    root_update[computation] = written
+        op = _OPCODE.match(body)
+        opcode, args = (op.group(1), op.group(2)) if op else ("?", "")
+        operands = re.findall(r"%([\w.\-]+)", args)
+        update = None
+        if opcode == "dynamic-update-slice" and len(operands) > 1:
+            update = operands[1]
+        elif opcode == "scatter" and len(operands) > 2:
+            update = operands[2]
         called = re.search(r"calls=%?([\w.\-]+)", body)
-        if called:
-            calls[name] = called.group(1)
-    for name, comp in calls.items():
-        if comp in root_update:
-            out[name] = root_update[comp]
+        comps[computation][name] = _Op(opcode, _array_bytes(body), operands, called.group(1) if called else None,
+                                       update)
+        if line.lstrip().startswith("ROOT"):
+            roots[computation] = name
+    return comps, roots
+
+
+def op_traffic(hlo_text: str) -> dict[str, tuple[int, int]]:
+    """HLO op name -> (bytes read, bytes written), estimated from the optimised HLO's shapes.
+
+    Written: the op's output, except where it, or the root of the fusion it calls, updates a
+    buffer in place (``dynamic-update-slice``, ``scatter``): then the update's bytes. Read: each
+    operand's bytes, capped at the output's (a slice, gather or elementwise op reads no more than
+    it makes), whole for reductions, sorts and library calls; the buffer updated in place is not
+    counted. An estimate: a fusion's inner slices and broadcasts are not followed."""
+    comps, roots = _parse_ops(hlo_text)
+    ops = {name: op for ops in comps.values() for name, op in ops.items()}
+
+    def root_of(op):
+        if op.called and op.called in roots:
+            return comps[op.called][roots[op.called]]
+        return op
+
+    out = {}
+    for ops_of in comps.values():
+        for name, op in ops_of.items():
+            root = root_of(op)
+            written = op.bytes
+            aliased = None
+            if root.update is not None:
+                inner = comps.get(op.called, ops_of)
+                written = inner[root.update].bytes if root.update in inner else ops.get(root.update, op).bytes
+                aliased = op.bytes
+            read = 0
+            for arg in op.operands:
+                size = ops[arg].bytes if arg in ops else 0
+                if aliased is not None and size == aliased:
+                    aliased = None  # the updated buffer: aliased with the output, not read whole
+                    continue
+                read += size if root.opcode in _READS_WHOLE or op.opcode in _READS_WHOLE else min(size, op.bytes)
+            out[name] = (read, written)
     return out
+
+
+def op_output_bytes(hlo_text: str) -> dict[str, int]:
+    """HLO op name -> bytes it writes (:func:`op_traffic`)."""
+    return {name: written for name, (_, written) in op_traffic(hlo_text).items()}
+
+
+# Peak memory bandwidth (GB/s) of the cards we measure on, by ``device_kind``.
+PEAK_GBS = {"NVIDIA H100 80GB HBM3": 3350.0, "NVIDIA H200": 4800.0}
 
 
 def part_of(source: str) -> str:
@@ -233,17 +288,23 @@ def profile(name: str, jitted, args, *, steps: int, thread: bool, trace_calls: i
         print(f"{ns / 1e3 / trace_calls / steps:9.3f} {100 * ns / total_ns:5.1f}%  {op[:48]}  ({sources.get(op, '?')})")
     for line in large_copies(hlo, 64e6):
         print(f"  large copy: {line}")
-    out_bytes = op_output_bytes(hlo)
-    parts_ns, parts_bytes = collections.Counter(), collections.Counter()
+    traffic = op_traffic(hlo)
+    parts_ns, parts_read, parts_written = collections.Counter(), collections.Counter(), collections.Counter()
     for op, ns in times.items():
         part = part_of(sources.get(op, "?"))
+        read, written = traffic.get(op, (0, 0))
         parts_ns[part] += ns
-        parts_bytes[part] += out_bytes.get(op, 0) * launches[op]
-    print(f"# {name} by part: {'us/step':>9} {'share':>6} {'written/step':>13} {'written GB/s':>12}")
+        parts_read[part] += read * launches[op]
+        parts_written[part] += written * launches[op]
+    peak = PEAK_GBS.get(jax.devices()[0].device_kind)
+    print(f"# {name} by part: {'us/step':>9} {'share':>6} {'read/step':>13} {'written/step':>13} {'GB/s':>8}"
+          + (f" {'of peak':>7}" if peak else ""))
     for part, ns in sorted(parts_ns.items(), key=lambda kv: -kv[1]):
-        written = parts_bytes[part] / trace_calls / steps
+        read, written = parts_read[part] / trace_calls / steps, parts_written[part] / trace_calls / steps
+        rate = (parts_read[part] + parts_written[part]) / max(ns, 1)
         print(f"#   {part:28s} {ns / 1e3 / trace_calls / steps:9.3f} {100 * ns / total_ns:5.1f}% "
-              f"{written:11,.0f} B {parts_bytes[part] / max(ns, 1):10.1f}", flush=True)
+              f"{read:11,.0f} B {written:11,.0f} B {rate:8.1f}" + (f" {100 * rate / peak:6.1f}%" if peak else ""),
+              flush=True)
     return per_step_us
 
 
