@@ -293,7 +293,8 @@ def _agent_flags(p: argparse.ArgumentParser) -> None:
                    "(e.g. verify_goal_pixels=0: without the check before STOP); repeatable")
     g.add_argument("--agent-variant", action="append", default=[], metavar="NAME:KEY=VALUE[,KEY=VALUE]",
                    help="also time the agent with these settings under NAME, in the same run; keys map.FIELD "
-                   "set MapConfig fields (e.g. map.packed_window=False, the byte-layout M2D); repeatable")
+                   "set MapConfig fields (e.g. map.packed_window=False, the byte-layout M2D), wrapper.cloud=True "
+                   "plays it on the wrapper with M3D (for an agent that reads none); repeatable")
     g.add_argument("--agent-preset", default="easy", help="house preset (HouseConfig.preset): easy or hard")
     g.add_argument("--agent-rounds", type=cli.positive_int, default=1,
                    help="time the agent, its reference and variants this many times in turn, each figure the median "

@@ -188,6 +188,7 @@ def main(argv=None) -> int:
         agent = get_agent(args.agent, env, **agent_options)
     except TypeError as err:                      # an option the agent does not take
         parser.error(f"--agent-option for --agent={args.agent}: {err}")
+    env = env.with_cloud(agent.reads_cloud)       # M3D's work skipped for an agent that reads no 3-D map
     start, timings = time.perf_counter(), {}
     per_episode, frames = evaluate(env, agent, indices, jax.random.PRNGKey(args.seed),
                                    batch_size=min(args.batch, indices.size),

@@ -90,6 +90,29 @@ def test_wrapper_updates_both_maps_every_step(rollout):
     np.testing.assert_allclose(np.asarray(again.xyz), np.asarray(one.xyz))
 
 
+def test_without_the_cloud_the_2d_map_and_labels_are_the_same_and_m3d_is_skipped(rollout, env):
+    from ecl_jax.agents import get_agent
+    from ecl_jax.agents.modular import ModularConfig
+    from ecl_jax.discriminator.agent import make_ecl_agent
+    from ecl_jax.discriminator.config import DiscriminatorConfig
+
+    mapper, states = rollout
+    flat = mapper.with_cloud(False)
+    assert (flat.cloud, mapper.cloud) == (False, True) and flat.map_cfg == mapper.map_cfg
+    assert set(flat.init_maps()) == {"map2d"}
+    # The rollout's step 3 -> 4 (no episode starts there) redone for env 0 by the wrapper without M3D.
+    before, after = (jax.tree.map(lambda x: x[0], st) for st in (states[3], states[4]))
+    out = jax.jit(flat.update_maps)({"map2d": before.info["map2d"]}, after.obs, jax.random.PRNGKey(0))
+    assert set(out) == {"map2d", "labels"}
+    np.testing.assert_array_equal(np.asarray(out["map2d"].grid), np.asarray(after.info["map2d"].grid))
+    np.testing.assert_array_equal(np.asarray(out["labels"]), np.asarray(after.info["labels"]))
+    assert get_agent("fbe", flat).reads_cloud is False and get_agent("random", flat).reads_cloud is False
+    with pytest.raises(ValueError, match="cloud=True"):
+        make_ecl_agent(flat, DiscriminatorConfig(), ModularConfig())
+    with pytest.raises(ValueError, match="cloud="):
+        MappingWrapper(env, oracle, MAP, CLOUD, cloud=1)
+
+
 def test_maps_restart_with_each_auto_reset_episode(rollout, env):
     mapper, states = rollout
     s = states[5]  # everyone called STOP at the previous step: fresh episodes

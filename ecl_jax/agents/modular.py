@@ -748,7 +748,7 @@ def make_modular_agent(env, mode: str, config: "ModularConfig | None" = None, *,
                                  plan_age=plan[3], plan_sources=plan_inputs[0], plan_cell=plan_inputs[1])
         return new_carry, action
 
-    return Agent(mode, init, act, dataclasses.asdict(cfg))
+    return Agent(mode, init, act, dataclasses.asdict(cfg), reads_cloud=False)  # M2D and labels only
 
 
 def set_goal(carry: ModularState, map_cell: jax.Array, pool: int) -> ModularState:

@@ -8,6 +8,9 @@ every ``plan_every``-th step of the episode (the whole batch at once: the branch
 traced per environment, so the planning costs nothing on the other steps).
 Learned agents close over their parameters in the factory. ``settings`` holds every option
 the factory resolved, defaults included, so that a saved evaluation says which rule ran.
+``reads_cloud``: whether the agent reads the 3-D map (``map3d``, ``cloud``, ``neighbours``);
+one that does not is played on a mapping wrapper without it
+(:meth:`~ecl_jax.mapping.wrapper.MappingWrapper.with_cloud`), which then skips M3D's work.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ class Agent:
     settings: Mapping[str, Any] = dataclasses.field(default_factory=dict, compare=False)
     plan: "Callable[[Any, dict, jax.Array], Any] | None" = None
     plan_every: int = 0
+    reads_cloud: bool = True
 
 
 _REGISTRY: dict[str, Callable[..., Agent]] = {}
@@ -72,4 +76,4 @@ def random_actions(env, stop_prob: float = 0.01, forward_prob: float = 0.6) -> A
     def act(carry, obs, key):
         return carry, jax.random.categorical(key, logits).astype(jnp.int32)
 
-    return Agent("random", init, act, {"stop_prob": stop_prob, "forward_prob": forward_prob})
+    return Agent("random", init, act, {"stop_prob": stop_prob, "forward_prob": forward_prob}, reads_cloud=False)

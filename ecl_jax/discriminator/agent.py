@@ -77,8 +77,9 @@ def make_ecl_agent(env, cfg: DiscriminatorConfig, modular, explorer=None, discri
 
     if not isinstance(level, int) or not 0 <= level < cfg.num_levels:
         raise ValueError(f"level={level!r}: must be an integer in [0, num_levels={cfg.num_levels})")
-    if not env.cloud_cfg.fuse_every_step:
-        raise ValueError("the ecl agent reads info['cloud']: needs CloudConfig.fuse_every_step=True")
+    if not env.cloud_cfg.fuse_every_step or not getattr(env, "cloud", True):
+        raise ValueError("the ecl agent reads info['cloud']: needs a MappingWrapper with cloud=True and "
+                         "CloudConfig.fuse_every_step=True")
     map_cfg, pool = env.map_cfg, modular.pool
     cell = map_cfg.cell_size * pool
     local = make_modular_agent(env, "goal" if explorer else "fbe", modular, keep_rejected=True,

@@ -46,6 +46,9 @@ def make_explorer_agent(env, network, params, cfg, explorer, modular, greedy: bo
     its :class:`ExplorerConfig`; ``modular`` the local policy's ModularConfig. ``greedy``: the
     most probable candidate, else a sample. ``local``: the 'goal'-mode modular agent to use
     (default: ``make_modular_agent(env, 'goal', modular)``)."""
+    if not getattr(env, "cloud", True):
+        raise ValueError("the explorer reads info['cloud'] (its point-cloud input): needs a MappingWrapper "
+                         "with cloud=True")
     local = local or make_modular_agent(env, "goal", modular)
     map_cfg = env.map_cfg
     explorer.check_map(map_cfg.size)

@@ -152,7 +152,7 @@ def export_maps(info: dict, map_cfg: MapConfig, out_dir: str, prefix: str = "", 
     """Writes one environment's maps from a :class:`MappingWrapper` state's ``info``:
     ``<prefix>m2d.png`` (whole map), ``<prefix>m2d_crop.png`` (egocentric crop, heading
     up), ``<prefix>m3d.ply`` (the fused cloud, or the window's raw points) and
-    ``<prefix>m3d_window.ply`` (raw window points). Returns the paths by name."""
+    ``<prefix>m3d_window.ply`` (raw window points; neither without M3D). Returns the paths by name."""
     from PIL import Image
 
     from ecl_jax.mapping.cloud import fused_cloud
@@ -165,6 +165,8 @@ def export_maps(info: dict, map_cfg: MapConfig, out_dir: str, prefix: str = "", 
     centre = (crop_size // 2, crop_size // 2)
     Image.fromarray(layers_image(crop[..., :-1], crop[..., -1], centre, agent_radius=2)).save(path)
     out["m2d_crop"] = path
+    if "map3d" not in info:  # a wrapper without M3D (MappingWrapper.with_cloud(False))
+        return out
     cloud = info.get("cloud")
     if cloud is None:
         from ecl_jax.mapping.config import CloudConfig

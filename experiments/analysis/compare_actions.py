@@ -125,6 +125,7 @@ def main(argv=None) -> int:
         fields = {k[4:]: v for k, v in options.items() if k.startswith("map.")}
         env_v = MappingWrapper(env.env, env.segmenter, dataclasses.replace(map_config, **fields)) if fields else env
         agent = get_agent(args.agent, env_v, **{k: v for k, v in options.items() if not k.startswith("map.")})
+        env_v = env_v.with_cloud(agent.reads_cloud)  # as eval_objectnav.py
         plays[name] = play_episodes(env_v, agent, indices, jax.random.PRNGKey(args.seed), min(args.batch, indices.size))
         np.savez(os.path.join(args.out, f"{name}.npz"), **plays[name])
         print(f"{name} ({options}): SR {100 * plays[name]['success'].mean():.1f}, SPL {100 * plays[name]['spl'].mean():.1f}, "

@@ -166,6 +166,7 @@ def main(argv=None) -> int:
         frames = dict(np.load(args.out))
     else:
         agent = get_agent(args.agent, env, **dict(args.agent_option))
+        env = env.with_cloud(agent.reads_cloud)  # as eval_objectnav.py
         indices = np.arange(args.first, args.first + args.episodes, dtype=np.int32)
         frames = collect(env, agent, indices, jax.random.PRNGKey(args.seed), min(args.batch, indices.size))
         np.savez_compressed(args.out, **frames)

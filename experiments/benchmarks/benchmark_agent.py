@@ -55,7 +55,9 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
     geodesic solve. ``options``: the agent's settings (``get_agent`` keywords). ``min_time``:
     seconds of timed calls per figure (at least 3 calls). ``segmenter_checkpoint``: the
     detector of ``segmenter="learned"``. ``variants``: name -> settings of more agents timed after
-    it the same way (row key ``variant_<name>_steps_per_s``); settings ``map.FIELD`` change the
+    it the same way (row key ``variant_<name>_steps_per_s``); ``wrapper.cloud=True`` plays it on
+    the wrapper with M3D (the agent's own plays on the maps it reads: ``Agent.reads_cloud``);
+    settings ``map.FIELD`` change the
     agent's MapConfig instead (its own mapped env, e.g. ``map.packed_window=False``), and that env
     with its maps is timed under random moves too (``variant_<name>_env_mapping_steps_per_s``, as
     ``env_mapping_steps_per_s``). ``preset``: the houses
@@ -80,6 +82,7 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
         map_cfg = MapConfig(size=max(map_size_for(HouseConfig.preset(preset), MapConfig().cell_size), MapConfig().size))
         mapped = MappingWrapper(base, make_segmenter(segmenter, checkpoint=segmenter_checkpoint), map_cfg)
         agent = get_agent(agent_name, mapped, **options)
+        played = mapped.with_cloud(agent.reads_cloud)  # the maps the agent reads; env + maps below keeps both
         reference = None if reference_options is None else get_agent(agent_name, mapped,
                                                                       **{**options, **reference_options})
         for batch in batches:
@@ -100,27 +103,29 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
             print(f"# {label} env alone {env_t.steps_per_s:,.0f} steps/s (compile {env_t.compile_s:.1f} s)", flush=True)
             del env_state
             map_state = jax.jit(VmapWrapper(mapped).reset)(keys)
-            agent_t = bench_common.time_steps(rollout(mapped, agent), (map_state, carry), jax.random.PRNGKey(1),
+            play_state = map_state if played.cloud == mapped.cloud else jax.jit(VmapWrapper(played).reset)(keys)
+            agent_t = bench_common.time_steps(rollout(played, agent), (play_state, carry), jax.random.PRNGKey(1),
                                               steps=n, min_time=min_time)
-            timed = {"agent": (agent_t, ((map_state, carry), jax.random.PRNGKey(1)))}  # re-timed with ``rounds``
+            timed = {"agent": (agent_t, ((play_state, carry), jax.random.PRNGKey(1)))}  # re-timed with ``rounds``
             print(f"# {label} {agent_t.steps_per_s:,.0f} steps/s (compile {agent_t.compile_s:.1f} s) beside env alone "
                   f"{env_t.steps_per_s:,.0f} steps/s", flush=True)
             ref_t = None
             if reference is not None:
-                ref_args = ((map_state, jax.vmap(reference.init)(keys)), jax.random.PRNGKey(1))
-                ref_t = bench_common.time_steps(rollout(mapped, reference), *ref_args, steps=n, min_time=min_time)
+                ref_args = ((play_state, jax.vmap(reference.init)(keys)), jax.random.PRNGKey(1))
+                ref_t = bench_common.time_steps(rollout(played, reference), *ref_args, steps=n, min_time=min_time)
                 timed["reference"] = (ref_t, ref_args)
                 print(f"# {label} with {reference_options}: {ref_t.steps_per_s:,.0f} steps/s "
                       f"(compile {ref_t.compile_s:.1f} s)", flush=True)
             variant_rows = {}
             for name, settings in (variants or {}).items():
                 fields = {k[4:]: v for k, v in settings.items() if k.startswith("map.")}
-                env_v, state_v = mapped, map_state
-                if fields:
-                    env_v = MappingWrapper(base, mapped.segmenter, dataclasses.replace(map_cfg, **fields))
+                cloud = settings.get("wrapper.cloud", played.cloud)
+                env_v, state_v = played, play_state
+                if fields or cloud != played.cloud:
+                    env_v = MappingWrapper(base, mapped.segmenter, dataclasses.replace(map_cfg, **fields), cloud=cloud)
                     state_v = jax.jit(VmapWrapper(env_v).reset)(keys)
                 other = get_agent(agent_name, env_v, **{**options, **{k: v for k, v in settings.items()
-                                                                      if not k.startswith("map.")}})
+                                                                      if not k.startswith(("map.", "wrapper."))}})
                 var_args = ((state_v, jax.vmap(other.init)(keys)), jax.random.PRNGKey(1))
                 var_t = bench_common.time_steps(rollout(env_v, other), *var_args, steps=n, min_time=min_time)
                 if rounds > 1:
@@ -130,7 +135,9 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
                 print(f"# {label} variant {name} ({format_options(settings)}): {var_t.steps_per_s:,.0f} steps/s "
                       f"(compile {var_t.compile_s:.1f} s)", flush=True)
                 if fields:  # the env with this variant's maps under random moves, as env + maps below
-                    maps_v = bench_common.time_steps(rollout(env_v), state_v, jax.random.PRNGKey(1), steps=n,
+                    env_m = env_v.with_cloud(True)
+                    state_m = state_v if env_m.cloud == env_v.cloud else jax.jit(VmapWrapper(env_m).reset)(keys)
+                    maps_v = bench_common.time_steps(rollout(env_m), state_m, jax.random.PRNGKey(1), steps=n,
                                                      min_time=min_time)
                     variant_rows[f"variant_{name}_env_mapping_steps_per_s"] = maps_v.steps_per_s
                     print(f"# {label} variant {name}: env + its maps {maps_v.steps_per_s:,.0f} steps/s "
@@ -138,7 +145,7 @@ def run(batches, resolutions, steps: int = 16, num_scenes: int = 25, agent_name:
                 del state_v, var_args
             if rounds > 1:
                 agent_t, ref_t, variant_rows = retime(timed, rounds, n, min_time, label, agent_t, ref_t, variant_rows)
-            del timed
+            del timed, play_state
             map_t = bench_common.time_steps(rollout(mapped), map_state, jax.random.PRNGKey(1), steps=n,
                                             min_time=min_time)
             plan_ms = 1e3 * bench_common.time_call(planner_call(agent_cfg_window(), batch), min_time=min_time)

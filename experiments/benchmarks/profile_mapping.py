@@ -9,7 +9,7 @@ Programs (random actions, fresh-episode auto-reset, as ``--suite=mapping``):
 * ``mapped``: the same rollout through :class:`MappingWrapper` (segmenter, M2D, M3D);
 * ``map2d``: M2D updates alone on the first frames, threaded through a scan;
 * ``fbe``: the mapped rollout with the FBE agent acting (``--agent-option KEY=VALUE``, e.g.
-  ``replan_every=4``).
+  ``replan_every=4``), on the maps it reads (M2D and labels: ``Agent.reads_cloud``).
 
 Each program's device time is also summed per part, by the source file of each op
 (:data:`PARTS`: segmenter, M2D write, M3D fusion and neighbours, frontiers, geodesic, local
@@ -374,12 +374,13 @@ def main(argv=None) -> int:
 
         options = {k: ast.literal_eval(v) for k, _, v in (o.partition("=") for o in args.agent_option)}
         agent = get_agent("fbe", mapper, **options)
+        played = VmapWrapper(mapper.with_cloud(agent.reads_cloud))  # the maps FBE reads: M2D and labels
 
         def policy(carry, state, key):
             return jax.vmap(agent.act)(carry, agent_view(state), jax.random.split(key, batch))
 
-        fstate = (jax.jit(mapped.reset)(keys), jax.vmap(agent.init)(keys))
-        us["fbe"] = profile("fbe", bench_common.make_rollout(mapped.step, batch, steps, first_action=1, policy=policy,
+        fstate = (jax.jit(played.reset)(keys), jax.vmap(agent.init)(keys))
+        us["fbe"] = profile("fbe", bench_common.make_rollout(played.step, batch, steps, first_action=1, policy=policy,
                                                              donate=True),
                             (fstate, jax.random.PRNGKey(1)), thread=True, **common)
         del fstate
