@@ -15,6 +15,7 @@ import jax
 import pytest
 
 import benchmark  # experiments/benchmark.py (tests/conftest.py puts experiments/ on the path)
+from conftest import most_optimizations_off
 
 TOY = {"batch": "4", "res": "16x16", "steps": "1", "scenes": "1"}
 
@@ -149,14 +150,18 @@ def test_scatter_suite(tmp_path):
         benchmark.main(["--suite=scatter", "--scatter-cells=300", "--scatter-distinct=400"])
 
 
-def test_scaling_suite(tmp_path, capsys, optimized_compiles):
+def test_scaling_suite(tmp_path, capsys):
     """The scaling suite's row on this process's one device, at the tiny preset with 8 envs:
-    the trainer of tests/test_pretrain_learning.py (XLA's optimisations on as there), loaded
-    from the run's compilation cache rather than compiled again. Several devices are the
-    trainers' tests' (test_ppo.py, test_pretrain.py and test_distributed.py train on two);
-    here the suite's row is tested, whose efficiency is 1 by definition on one device."""
-    result = run_suite(tmp_path, "scaling", "--scaling-devices=1", "--scaling-tiny", "--scaling-envs-per-device=8",
-                       "--scaling-updates=1")
+    the pretrain suite's config, so after that test the suite times the same env and trainer
+    (bench_common.pretrain_trainer), traced and compiled once in this process; alone, the
+    trainer of tests/test_pretrain_learning.py (XLA's optimisations on as there and in the
+    pretrain suite; JAX's in-memory caches kept, unlike ``optimized_compiles``), loaded from the
+    run's compilation cache. Several devices are the trainers' tests' (test_ppo.py,
+    test_pretrain.py and test_distributed.py train on two); here the suite's row is tested,
+    whose efficiency is 1 by definition on one device."""
+    with most_optimizations_off(False):
+        result = run_suite(tmp_path, "scaling", "--scaling-devices=1", "--scaling-tiny",
+                           "--scaling-envs-per-device=8", "--scaling-updates=1")
     (row,) = result["rows"]
     assert list(row) == ["devices", "envs", "frames_per_s", "efficiency", "params_identical"]
     assert (row["devices"], row["envs"], row["efficiency"], row["params_identical"]) == (1, 8, 1.0, True)

@@ -1,10 +1,12 @@
-"""What the benchmark scripts beside this file share: the scene pool and env they time, a
-jitted random-action rollout, and the timing of it in steps (frames) per second.
+"""What the benchmark scripts beside this file share: the scene pool and env they time, the
+pretraining trainer, a jitted random-action rollout, and the timing of it in steps (frames) per
+second.
 
 Used by ``benchmark.py`` (``time_call``) and the ``benchmark_env`` / ``_mapping`` / ``_agent`` /
-``_ppo`` / ``_pretrain`` suites; imported as a sibling module (``experiments/benchmarks/`` on ``sys.path``,
-as when a script there is run). Every timing is wall-clock seconds after a compiling call, with
-the device work waited for (``jax.block_until_ready``).
+``_ppo`` / ``_pretrain`` / ``_scaling`` suites; imported as a sibling module
+(``experiments/benchmarks/`` on ``sys.path``, as when a script there is run). Every timing is
+wall-clock seconds after a compiling call, with the device work waited for
+(``jax.block_until_ready``).
 """
 
 from __future__ import annotations
@@ -89,6 +91,27 @@ def make_env(num_scenes: int, res: tuple[int, int], split: str = "train", preset
 def batch_keys(batch: int, seed: int = 0) -> jax.Array:
     """``batch`` PRNG keys, uint32[batch, 2], split from ``PRNGKey(seed)``: one per env."""
     return jax.random.split(jax.random.PRNGKey(seed), batch)
+
+
+_latest_pretrain_trainer: dict = {}   # {(config JSON, mesh): (env, trainer)}: the latest one built
+
+
+def pretrain_trainer(cfg, mesh=None):
+    """``(env, trainer)``: the exploration env of the pretraining config ``cfg`` and its
+    ``Trainer`` on ``mesh`` (all devices by default). The latest pair built is kept, so a suite
+    that asks for the config and mesh the previous one timed (the scaling suite's one-device row
+    at the pretrain suite's size, as in the tests) reuses its traced and compiled programs
+    instead of tracing, lowering and compiling (or loading) them again."""
+    from ecl_jax.pretrain import build_env, make_trainer
+    from ecl_jax.rl.distributed import make_mesh
+
+    mesh = make_mesh() if mesh is None else mesh
+    key = (cfg.to_json_best_effort(sort_keys=True), mesh)
+    if key not in _latest_pretrain_trainer:
+        _latest_pretrain_trainer.clear()
+        env = build_env(cfg)
+        _latest_pretrain_trainer[key] = (env, make_trainer(cfg, env, mesh=mesh))
+    return _latest_pretrain_trainer[key]
 
 
 # --------------------------------------------------------------------------------------

@@ -62,7 +62,7 @@ def run(num_envs: int, res=(128, 128), rollout_length: int = 32, resnet: str = "
         num_scenes: int = 25, segmenter: str = "noisy", overrides=(), preset: str = "paper") -> dict:
     """Times one configuration (the ``preset``'s config, the paper's by default, with these
     fields and ``overrides``)."""
-    from ecl_jax.pretrain import E2CLNetwork, build_env, get_preset, make_trainer
+    from ecl_jax.pretrain import E2CLNetwork, get_preset
     from ecl_jax.rl.configs import override_config
 
     h, w = res
@@ -73,8 +73,7 @@ def run(num_envs: int, res=(128, 128), rollout_length: int = 32, resnet: str = "
         "env.segmenter": segmenter, "model.resnet": resnet, "model.width": width,
         "run.progress_bar": False, "run.tensorboard": False})
     cfg = override_config(cfg, list(overrides))
-    env = build_env(cfg)
-    trainer = make_trainer(cfg, env)
+    env, trainer = bench_common.pretrain_trainer(cfg)
     state = trainer.init(jax.random.key(0))
     enc_flops = _flops(jax.jit(lambda p, x: trainer.network.apply(p, x, method=E2CLNetwork.encode))
                        .lower(state.params, jnp.zeros((1, h, w, 3), jnp.float32)).compile())

@@ -32,7 +32,7 @@ def _replicas_identical(params) -> bool:
 
 def run(device_counts, envs_per_device: int = 256, res=(128, 128), width: int = 32, updates: int = 3,
         tiny: bool = False, overrides=()) -> list[dict]:
-    from ecl_jax.pretrain import build_env, default_config, make_trainer, tiny_config
+    from ecl_jax.pretrain import default_config, make_trainer, tiny_config
     from ecl_jax.rl.configs import override_config
     from ecl_jax.rl.distributed import make_mesh
 
@@ -49,8 +49,9 @@ def run(device_counts, envs_per_device: int = 256, res=(128, 128), width: int = 
         cfg = override_config(cfg, list(overrides))
         mesh = make_mesh(jax.devices()[:n])
         if env is None:                      # the env depends on cfg.env alone: build it once
-            env = build_env(cfg)
-        trainer = make_trainer(cfg, env, mesh=mesh)
+            env, trainer = bench_common.pretrain_trainer(cfg, mesh)   # the pretrain suite's if it timed cfg
+        else:
+            trainer = make_trainer(cfg, env, mesh=mesh)
         state = trainer.init(jax.random.key(0))
         timing = bench_common.time_steps(trainer.epoch, state, steps=cfg.ppo.num_envs * cfg.ppo.rollout_length,
                                          min_reps=updates, thread=lambda out: out[0])
