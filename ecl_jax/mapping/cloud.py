@@ -157,12 +157,15 @@ def fuse(points: FramePoints, voxel_size: float) -> PointCloud:
     ok = ks != SENTINEL
     first = jnp.concatenate([jnp.ones((1,), bool), ks[1:] != ks[:-1]]) & ok
     seg = jnp.where(ok, jnp.cumsum(first) - 1, q)  # invalid points go to segment q: dropped
-    count = jax.ops.segment_sum(ok.astype(jnp.int32), seg, q, indices_are_sorted=True)
-    total = jax.ops.segment_sum(xs, seg, q, indices_are_sorted=True)
+    # The members' count and position sums in one scatter (a scatter's cost on the GPU is its
+    # indices' atomics, hardly its width); counts up to Q are exact in float32.
+    sums = jax.ops.segment_sum(jnp.concatenate([ok.astype(jnp.float32)[:, None], xs], axis=1), seg, q,
+                               indices_are_sorted=True)
+    count = sums[:, 0].astype(jnp.int32)
     pmax = jax.ops.segment_max(ps, seg, q, indices_are_sorted=True)
     valid = count > 0
     probs = jnp.where(valid[:, None], pmax, 0.0)  # per-class maxima, not renormalised
-    xyz = total / jnp.maximum(count, 1)[:, None].astype(jnp.float32)
+    xyz = sums[:, 1:] / jnp.maximum(count, 1)[:, None].astype(jnp.float32)
     return PointCloud(xyz=xyz, probs=probs, valid=valid, count=count)
 
 
