@@ -9,9 +9,9 @@
 #      (variant bytes: map.packed_window=False) in the same process, and compare_actions.py on the 500
 #      easy val episodes: FBE on words against FBE on bytes, step for step;
 #   1. agent_easy: experiments/benchmark.py --suite=agent at RES=128x128, BATCH=1024 on easy houses, in
-#      one process: the env alone, env + both maps (words), FBE with today's planner, and the variants
-#      previous (the planner's settings before the reused and cropped solves: stages that quarter the
-#      batch, every solve swept whole), reference (the first planner: checks every 16 sweeps, no
+#      one process: the env alone, env + both maps (words), FBE with today's planner on the maps it reads
+#      (M2D and labels), and the variants cloud (the same FBE on the full wrapper, M3D sampled and fused
+#      every step, as every FBE row before it), reference (the first planner: checks every 16 sweeps, no
 #      compact solves, every solve swept whole) and bytes (today's FBE on M2D's byte layout, and the
 #      env + maps with it);
 #   2. actions: experiments/analysis/compare_actions.py on the 500 easy val episodes
@@ -21,7 +21,7 @@
 #   3. profile: experiments/benchmarks/profile_mapping.py (PROFILE_PROGRAMS, default env, mapped, map2d,
 #      fbe), the per-part shares and the bytes each part writes (not in the default PARTS);
 #   4. agent_hard: step 1 on HARD_SCENES=10 hard houses (48 m maps; a hard house takes seconds to
-#      generate on the host), without the previous planner.
+#      generate on the host).
 # Every step's JSON and log land in $OUT/speed53.tar.gz (re-packed after each step); the table goes
 # to stdout and $OUT/speed53.md.
 # Usage, from the project root on that machine:  bash experiments/device/speed53.sh
@@ -42,7 +42,7 @@ BATCH=${BATCH:-1024}
 STEPS=${STEPS:-16}
 SCENES=${SCENES:-25}
 REFERENCE="reference:plan_check_every=16,compact_planning=False,replan_every=1,reuse_unchanged_plan=False,crop_planning=False"
-PREVIOUS="previous:plan_stage_shrink=4,reuse_unchanged_plan=False,crop_planning=False"
+CLOUD="cloud:wrapper.cloud=True"
 export PARTS=${PARTS:-agent_easy agent_hard actions}
 agent_suite() {  # NAME TIMEOUT PRESET SCENES [--agent-variant=... first]
   local name=$1 limit=$2 preset=$3 scenes=$4; shift 4
@@ -73,8 +73,8 @@ if has maps; then
     --res="$RES" --batch="${EVAL_BATCH:-500}" ${MAX_STEPS:+--max-steps=$MAX_STEPS} --variant=bytes:map.packed_window=False \
     --variant=words --out="$work/maps_actions"
 fi
-has agent_easy && agent_suite agent_easy "${EASY_TIMEOUT:-200}" easy "$SCENES" --agent-variant="$PREVIOUS"
-has agent_hard && agent_suite agent_hard "${HARD_TIMEOUT:-200}" hard "${HARD_SCENES:-10}"
+has agent_easy && agent_suite agent_easy "${EASY_TIMEOUT:-200}" easy "$SCENES" --agent-variant="$CLOUD"
+has agent_hard && agent_suite agent_hard "${HARD_TIMEOUT:-220}" hard "${HARD_SCENES:-10}" --agent-variant="$CLOUD"
 if has actions; then
 val_episodes
 step actions "${ACTIONS_TIMEOUT:-120}" $PY experiments/analysis/compare_actions.py --agent=fbe --segmenter=noisy \
@@ -107,7 +107,7 @@ if "maps" in parts and os.path.exists(path):
               f"env alone {r['env_steps_per_s']:,.0f}\n")
 if "agent_easy" in parts or "agent_hard" in parts:
     print("| houses | batch, res | env alone | env + maps, words (mapping adds) | env + maps, bytes | FBE today "
-          "| FBE previous | FBE reference | FBE today on bytes | one full solve |")
+          "| FBE with M3D kept | FBE reference | FBE today on bytes | one full solve |")
     print("|---|---|---|---|---|---|---|---|---|---|")
 for name in ("agent_easy", "agent_hard"):
     path = os.path.join(work, f"{name}.json")
@@ -121,7 +121,7 @@ for name in ("agent_easy", "agent_hard"):
         ratio = lambda k: f" ({r['agent_steps_per_s'] / r[k]:.2f}x)" if k in r else ""
         print(f"| {r.get('preset', name[6:])} ({r.get('map_size', '?')} cells) | {r['batch']}, {r['res']} | {v('env_steps_per_s')} | "
               f"{v('env_mapping_steps_per_s')} ({100 * r['mapping_overhead']:.0f}%) | {v('variant_bytes_env_mapping_steps_per_s')} | "
-              f"{v('agent_steps_per_s')} | {v('variant_previous_steps_per_s')}{ratio('variant_previous_steps_per_s')} | "
+              f"{v('agent_steps_per_s')} | {v('variant_cloud_steps_per_s')}{ratio('variant_cloud_steps_per_s')} | "
               f"{v('variant_reference_steps_per_s')}{ratio('variant_reference_steps_per_s')} | "
               f"{v('variant_bytes_steps_per_s')} | {r['geodesic_ms_per_batch_call']:.1f} ms |")
 if "agent_easy" in parts or "agent_hard" in parts:
