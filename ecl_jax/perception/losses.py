@@ -28,13 +28,16 @@ from ecl_jax.perception.detector import DetectorConfig, dynamic_masks, gather_ce
 
 @dataclasses.dataclass(frozen=True)
 class LossWeights:
-    """Weights of :func:`detector_loss`'s terms (CenterNet's for the box terms)."""
+    """Weights of :func:`detector_loss`'s terms (CenterNet's for the box terms), and
+    ``semantic_balance``, the power of :func:`label_weights` that weights the semantic term's
+    pixels (0: every pixel alike; the weights themselves come from the training frames)."""
 
     heatmap: float = 1.0
     size: float = 0.1
     offset: float = 1.0
     mask: float = 1.0
     semantic: float = 1.0
+    semantic_balance: float = 0.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

@@ -13,9 +13,8 @@ is refused, naming the fields that differ (set ``backbone.*`` to the checkpoint'
 * ``train``: AdamW with a linear warm-up and cosine decay, ``steps`` minibatches of
   ``batch_size`` frames drawn uniformly from the training frames (with replacement), a random
   horizontal flip (``flip``), ``chunk`` steps per compiled call (one ``lax.scan``);
-* ``loss``: :class:`~ecl_jax.perception.losses.LossWeights`, and ``semantic_balance``, the power of
-  the inverse label frequencies that weight the semantic term's pixels
-  (:func:`~ecl_jax.perception.losses.label_weights`; 0: every pixel alike);
+* ``loss``: :class:`~ecl_jax.perception.losses.LossWeights` (with ``semantic_balance``, the power of
+  the inverse label frequencies that weight the semantic term's pixels; 0: every pixel alike);
 * ``eval``: every ``every`` steps the AP curve on the first ``curve_frames`` frames of each
   evaluation set; at the end all of them, detections scored at least ``min_score``.
 

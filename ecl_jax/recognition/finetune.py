@@ -116,7 +116,7 @@ def make_train_chunk(config: DetectorConfig, cfg: ml_collections.ConfigDict,
     """``chunk(state, data) -> (state, metrics)``: ``train.chunk`` steps (jitted, the state
     donated); ``metrics`` maps ``loss`` and ``loss/<term>`` to ``[chunk]`` arrays."""
     model = Detector(config)
-    weights = LossWeights(**{k: v for k, v in cfg.loss.to_dict().items() if k != "semantic_balance"})
+    weights = LossWeights(**cfg.loss.to_dict())
     batch, steps, flip = cfg.train.batch_size, cfg.train.chunk, cfg.train.flip
     goal_batch = goal_batch_size(cfg)
 

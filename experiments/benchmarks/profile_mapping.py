@@ -47,7 +47,6 @@ import bench_common  # sibling module (experiments/benchmarks/ is on sys.path)
 _INSTRUCTION = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = (.*)$")
 _CONTAINERS = ("while", "conditional", "call")  # ops whose events span the ops inside them
 _COMPUTATION = re.compile(r"^(?:ENTRY )?%?([\w.\-]+) [^=]*\{\s*$")
-_SHAPE = re.compile(r"= (\w+)\[([\d,]*)\]")
 
 
 def op_sources(hlo_text: str) -> dict[str, str]:
@@ -103,19 +102,8 @@ def op_sources(hlo_text: str) -> dict[str, str]:
 
 def large_copies(hlo_text: str, min_bytes: float) -> list[str]:
     """The ``copy`` instructions of an optimised HLO text that move at least ``min_bytes``."""
-    sizes = {"u8": 1, "s8": 1, "pred": 1, "bf16": 2, "f16": 2, "u16": 2, "s16": 2, "f32": 4, "s32": 4, "u32": 4}
-    found = []
-    for line in hlo_text.splitlines():
-        if not re.search(r"\b(copy|copy-start)\(", line):
-            continue
-        m = _SHAPE.search(line)
-        if m and m.group(2):
-            n = 1
-            for d in m.group(2).split(","):
-                n *= int(d)
-            if n * sizes.get(m.group(1), 4) >= min_bytes:
-                found.append(line.strip()[:200])
-    return found
+    return [line.strip()[:200] for line in hlo_text.splitlines()
+            if re.search(r"\b(copy|copy-start)\(", line) and _array_bytes(line.partition("=")[2]) >= min_bytes]
 
 
 _DTYPE_BYTES = {"u8": 1, "s8": 1, "pred": 1, "bf16": 2, "f16": 2, "u16": 2, "s16": 2, "f32": 4, "s32": 4, "u32": 4,
