@@ -42,7 +42,10 @@ def load_run(run_dir: str) -> dict:
         results = json.load(f)
     with np.load(paths[1]) as data:
         episodes = {k: np.asarray(data[k]) for k in data.files}
-    return {"name": os.path.basename(os.path.normpath(run_dir)), "results": results, "episodes": episodes}
+    name = os.path.basename(os.path.normpath(run_dir))
+    if results.get("partial"):  # cut off before its last batch: eval_objectnav.py saved what it played
+        name += f" (partial: {results.get('episodes')} of {results.get('episodes_asked')} episodes)"
+    return {"name": name, "results": results, "episodes": episodes}
 
 
 def same_values(key: str, a: np.ndarray, b: np.ndarray) -> bool:

@@ -21,6 +21,9 @@ STOP outside it), episodes.npz (per-episode metrics), episode_0.gif
 (RGB | depth | semantic of the first episode) and trajectories.png (top-down paths
 of the first episodes). --episode-ids=50,85 plays only those episodes of the set (to
 look again at the failures of a run: its episodes.npz holds each row's episode).
+With more than one batch, both files are also written after every batch but the last, with
+"partial": true in results.json, so a run killed before its end keeps the episodes it played
+(compare.py --common pairs them).
 """
 
 from __future__ import annotations
@@ -190,28 +193,40 @@ def main(argv=None) -> int:
         parser.error(f"--agent-option for --agent={args.agent}: {err}")
     env = env.with_cloud(agent.reads_cloud)       # M3D's work skipped for an agent that reads no 3-D map
     start, timings = time.perf_counter(), {}
-    per_episode, frames = evaluate(env, agent, indices, jax.random.PRNGKey(args.seed),
-                                   batch_size=min(args.batch, indices.size),
-                                   record_first=not args.no_video or args.plots > 0,
-                                   progress=lambda chunks: tqdm(chunks, desc=f"{args.agent} on {args.split}", unit="batch"),
-                                   timings=timings)
-    seconds, device = time.perf_counter() - start, jax.devices()[0].device_kind
-    goals = np.asarray(episodes.goal)[indices]
-    results = aggregate(per_episode, goals)
-    failures = failure_breakdown(per_episode, goals, args.max_steps, env.unwrapped.region_tolerance)
+    batch_size = min(args.batch, indices.size)
     title = (f"{args.agent} agent, {args.segmenter} segmenter, {args.split} split, {indices.size} episodes, "
              f"{args.res[0]}x{args.res[1]}, {pool.num_scenes} scenes ({preset} preset)")
-    print(format_table(results, title, failures))
-    to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, segmenter=args.segmenter,
-            segmenter_checkpoint=args.segmenter_checkpoint, split=args.split, preset=preset,
-            episodes=int(indices.size), episode_ids=args.episode_ids, resolution=list(args.res), seconds=seconds, pool=pool.fingerprint,
-            texture_cell=texture_cell, texture_contrast=args.texture_contrast, max_steps=args.max_steps,
-            min_start_distance=min_start, max_start_distance=max_start, map_size=map_config.size,
-            agent_options=agent_options, agent_settings=dict(agent.settings), failures=failures, timings=timings,
-            segmenter_config=json.loads(args.segmenter_config) if args.segmenter_config else None,
-            device=device)
-    with atomic_path(os.path.join(args.out, "episodes.npz")) as tmp:
-        np.savez(tmp, episode=indices, goal=goals, **per_episode)
+
+    def write_run(played: np.ndarray, per_episode: dict, partial: bool) -> dict:
+        """results.json and episodes.npz of the episodes ``played`` so far (``partial``: more were asked for)."""
+        goals = np.asarray(episodes.goal)[played]
+        results = aggregate(per_episode, goals)
+        failures = failure_breakdown(per_episode, goals, args.max_steps, env.unwrapped.region_tolerance)
+        to_json(results, os.path.join(args.out, "results.json"), agent=args.agent, segmenter=args.segmenter,
+                segmenter_checkpoint=args.segmenter_checkpoint, split=args.split, preset=preset,
+                episodes=int(played.size), partial=partial, episodes_asked=int(indices.size),
+                episode_ids=args.episode_ids, resolution=list(args.res), seconds=time.perf_counter() - start,
+                pool=pool.fingerprint, texture_cell=texture_cell, texture_contrast=args.texture_contrast,
+                max_steps=args.max_steps, min_start_distance=min_start, max_start_distance=max_start,
+                map_size=map_config.size, agent_options=agent_options, agent_settings=dict(agent.settings),
+                failures=failures, timings=timings,
+                segmenter_config=json.loads(args.segmenter_config) if args.segmenter_config else None,
+                device=jax.devices()[0].device_kind)
+        with atomic_path(os.path.join(args.out, "episodes.npz")) as tmp:
+            np.savez(tmp, episode=played, goal=goals, **per_episode)
+        return {"results": results, "failures": failures}
+
+    def save_so_far(played, per_episode):  # every batch but the last: a run cut off keeps what it played
+        if played.size < indices.size:
+            write_run(played, per_episode, partial=True)
+
+    per_episode, frames = evaluate(env, agent, indices, jax.random.PRNGKey(args.seed), batch_size=batch_size,
+                                   record_first=not args.no_video or args.plots > 0,
+                                   progress=lambda chunks: tqdm(chunks, desc=f"{args.agent} on {args.split}", unit="batch"),
+                                   timings=timings, on_batch=save_so_far)
+    seconds, device = time.perf_counter() - start, jax.devices()[0].device_kind
+    written = write_run(indices, per_episode, partial=False)
+    print(format_table(written["results"], title, written["failures"]))
     if frames is not None and not args.no_video:
         done0 = frames["done"][:, 0]
         steps = int(np.argmax(done0)) + 1 if done0.any() else len(done0)

@@ -228,9 +228,13 @@ def test_full_episodes_in_every_val_scene_have_no_nans():
     assert set(np.asarray(episodes.scene).tolist()) == set(range(len(houses)))
     env = ObjectNavEnv(pool, episodes, EnvConfig(height=12, width=12, max_steps=30))
     agent = get_agent("random", env, stop_prob=0.0)
-    timings = {}
+    timings, batches = {}, []
     per_episode, frames = evaluate(env, agent, np.arange(10), jax.random.PRNGKey(0), batch_size=10, record_first=True,
-                                   timings=timings)
+                                   timings=timings, on_batch=lambda played, so_far: batches.append((played, so_far)))
+    # After the one batch: the episodes played so far and their metrics, as returned.
+    (played, so_far), = batches
+    np.testing.assert_array_equal(played, np.arange(10))
+    assert so_far.keys() == per_episode.keys() and all(np.array_equal(so_far[k], per_episode[k]) for k in so_far)
     for key, values in per_episode.items():
         assert np.all(np.isfinite(values)), key
     assert np.all(per_episode["steps"] == 30)  # no STOP: every episode runs to the limit

@@ -130,3 +130,33 @@ def test_the_script_itself_answers_in_one_line(tmp_path):
     assert proc.returncode == 2 and lines == [
         "eval_objectnav.py: error: argument --episodes: '0': must be an integer >= 1 (--help lists the flags)"]
     assert not (tmp_path / "out").exists()
+
+
+def test_an_evaluation_cut_off_keeps_the_episodes_it_played(tmp_path, monkeypatch):
+    """eval_objectnav.py saves results.json and episodes.npz after every batch but the last
+    (``partial``: true, the episodes played and asked for), so a run killed by a call's time
+    limit leaves what it played for compare.py --common. Here evaluate plays one batch of two of
+    the four episodes and is then cut off; nothing is compiled."""
+    import numpy as np
+
+    import eval_objectnav
+
+    def cut_after_one_batch(env, agent, indices, key, batch_size, on_batch=None, **_):
+        played = np.asarray(indices[:batch_size])
+        metrics = {k: np.full(played.size, v, np.float32) for k, v in
+                   (("success", 1.0), ("spl", 0.5), ("dts", 0.0), ("path_length", 2.0), ("steps", 7.0),
+                    ("collisions", 0.0), ("optimal_length", 1.0))}
+        on_batch(played, metrics)
+        raise KeyboardInterrupt("the call's time limit")
+
+    monkeypatch.setattr(eval_objectnav, "evaluate", cut_after_one_batch)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        eval_objectnav.main(["--agent=random", "--episodes=4", "--batch=2", "--res=16x16", "--max-steps=8",
+                             "--no-video", "--plots=0", f"--out={out}"])
+    saved = json.loads((out / "results.json").read_text())
+    assert (saved["partial"], saved["episodes"], saved["episodes_asked"]) == (True, 2, 4)
+    assert saved["overall"]["episodes"] == 2 and saved["overall"]["SR"] == 1.0
+    with np.load(out / "episodes.npz") as data:
+        np.testing.assert_array_equal(data["episode"], [0, 1])
+        assert data["success"].tolist() == [1.0, 1.0]

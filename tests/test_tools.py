@@ -7,7 +7,9 @@ intervals."""
 
 from __future__ import annotations
 
+import json
 import os
+import pathlib
 import subprocess
 import sys
 
@@ -195,7 +197,6 @@ def test_bootstrap_intervals_cover_a_known_proportion_at_the_nominal_rate():
 
 def _fake_run(directory, agent, success, spl, goal=None, pool="abc", total=None, length_shift=0.0):
     """An eval run of the first len(success) episodes of a set of ``total`` (default: as many)."""
-    import json
 
     os.makedirs(directory)
     n = len(success)
@@ -231,5 +232,12 @@ def test_compare_pairs_runs_on_the_same_episodes_and_refuses_others(tmp_path, ca
     assert compare.main([a, first, "--common", "--resamples=500"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("5 episodes") and "| first5 | fbe_paper | +60.0 (" in out    # 2 of 5 against 5 of 5
+    # A run cut off before its last batch (eval_objectnav.py's partial save) pairs the same way,
+    # and its rows say so.
+    cut = _fake_run(tmp_path / "cut", "ecl", [1, 1, 1, 1, 1], [1] * 5, total=8)
+    (pathlib.Path(cut) / "results.json").write_text(json.dumps(
+        {"agent": "ecl", "segmenter": "persistent", "pool": "abc", "partial": True, "episodes": 5, "episodes_asked": 8}))
+    assert compare.main([a, cut, "--common", "--resamples=500"]) == 0
+    assert "| cut (partial: 5 of 8 episodes) | fbe_paper | +60.0 (" in capsys.readouterr().out
     with pytest.raises(ValueError, match="not an eval_objectnav.py run directory"):
         compare.load_run(str(tmp_path))

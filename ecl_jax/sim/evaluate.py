@@ -112,8 +112,12 @@ def make_rollout(env, agent, num_steps: int, record: bool = False, record_action
 
 
 def evaluate(env, agent, episode_indices, key, batch_size: int = 64, record_first: bool = False, progress=None,
-             timings: "dict | None" = None):
+             timings: "dict | None" = None, on_batch=None):
     """Plays the given episodes in batches; returns (per-episode metrics as numpy, frames of episode 0).
+
+    ``on_batch(played, per_episode)``, if given, is called after every batch with the indices
+    of the episodes played so far and their metrics (numpy, in that order), so that a caller
+    can save them before the last batch ends (a run cut off then keeps what it played).
 
     ``timings``, a dict if given, receives ``compile_s`` (seconds compiling the programs
     that play a batch, before any episode is played),
@@ -149,6 +153,8 @@ def evaluate(env, agent, episode_indices, key, batch_size: int = 64, record_firs
                              f"{chunk[np.asarray(invalid)[: chunk.size]].tolist()}")
         for k in results:
             results[k].append(np.asarray(final[k])[: chunk.size])
+        if on_batch is not None:
+            on_batch(np.concatenate(chunks[:n + 1]), {k: np.concatenate(v) for k, v in results.items()})
     play_s = time.perf_counter() - start
     if timings is not None:
         steps = float(np.sum(np.concatenate(results["steps"])))

@@ -33,7 +33,8 @@ scenes_once() {  # DIR TIMEOUT FLAGS...: make_scenes.py into DIR as one step, un
     --out="$dir" --no-previews --overwrite
 }
 compare_finished() {  # NAME JSON [--FLAG...] RUN_DIR...: compare.py (with the flags, e.g. --common) over
-  # the runs that finished (an episodes.npz), as one step
+  # the runs that wrote an episodes.npz, as one step (a run cut off by its step's limit after a batch keeps
+  # the batches it played: eval_objectnav.py saves them, and compare.py marks the run partial)
   local name=$1 json=$2; shift 2
   local done_runs=() flags=() run
   for run in "$@"; do
