@@ -34,7 +34,10 @@
 # with OPTIONS the agent options joined by commas; a learned segmenter reads SEGMENTER_CHECKPOINT, a
 # fine-tuning run's folder or learned_segmenter.sh's detector_<split>.tar.gz (carried); at
 # most PARALLEL=1 play at once, each cut at RUN_TIMEOUT: two side by side on one card each compiled and
-# played about half as fast (docs/notes/learned_segmenter.md); compare_runs.json). On a fresh machine
+# played about half as fast (docs/notes/learned_segmenter.md); compare_runs.json). Every eval step is cut
+# at RUN_TIMEOUT=400 s: ecl on 2,000 episodes at BATCH=1000 takes about 200 s on an H100 (57 s compiling,
+# 126 s playing, the rest starting up), so give it at least 260; a run cut off keeps its finished batches
+# (eval_objectnav.py's partial save). On a fresh machine
 # eval, ablate and runs unpack the runs from $IN/<run>_ckpt.tar.gz or its .part-* (carried). Env
 # frames/s of training: decisions/s x env steps per decision, median over the updates after the first,
 # in $work/train_speed.json. Everything lands in $OUT/objectnav.tar.gz (re-packed after each step);
