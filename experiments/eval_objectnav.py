@@ -192,13 +192,14 @@ def main(argv=None) -> int:
     except TypeError as err:                      # an option the agent does not take
         parser.error(f"--agent-option for --agent={args.agent}: {err}")
     env = env.with_cloud(agent.reads_cloud)       # M3D's work skipped for an agent that reads no 3-D map
-    start, timings = time.perf_counter(), {}
+    start, timings, device = time.perf_counter(), {}, jax.devices()[0].device_kind
     batch_size = min(args.batch, indices.size)
     title = (f"{args.agent} agent, {args.segmenter} segmenter, {args.split} split, {indices.size} episodes, "
              f"{args.res[0]}x{args.res[1]}, {pool.num_scenes} scenes ({preset} preset)")
 
-    def write_run(played: np.ndarray, per_episode: dict, partial: bool) -> dict:
-        """results.json and episodes.npz of the episodes ``played`` so far (``partial``: more were asked for)."""
+    def write_run(played: np.ndarray, per_episode: dict, partial: bool):
+        """results.json and episodes.npz of the episodes ``played`` so far (``partial``: more were asked
+        for); returns their (results, failures)."""
         goals = np.asarray(episodes.goal)[played]
         results = aggregate(per_episode, goals)
         failures = failure_breakdown(per_episode, goals, args.max_steps, env.unwrapped.region_tolerance)
@@ -211,10 +212,10 @@ def main(argv=None) -> int:
                 map_size=map_config.size, agent_options=agent_options, agent_settings=dict(agent.settings),
                 failures=failures, timings=timings,
                 segmenter_config=json.loads(args.segmenter_config) if args.segmenter_config else None,
-                device=jax.devices()[0].device_kind)
+                device=device)
         with atomic_path(os.path.join(args.out, "episodes.npz")) as tmp:
             np.savez(tmp, episode=played, goal=goals, **per_episode)
-        return {"results": results, "failures": failures}
+        return results, failures
 
     def save_so_far(played, per_episode):  # every batch but the last: a run cut off keeps what it played
         if played.size < indices.size:
@@ -224,9 +225,9 @@ def main(argv=None) -> int:
                                    record_first=not args.no_video or args.plots > 0,
                                    progress=lambda chunks: tqdm(chunks, desc=f"{args.agent} on {args.split}", unit="batch"),
                                    timings=timings, on_batch=save_so_far)
-    seconds, device = time.perf_counter() - start, jax.devices()[0].device_kind
-    written = write_run(indices, per_episode, partial=False)
-    print(format_table(written["results"], title, written["failures"]))
+    seconds = time.perf_counter() - start
+    results, failures = write_run(indices, per_episode, partial=False)
+    print(format_table(results, title, failures))
     if frames is not None and not args.no_video:
         done0 = frames["done"][:, 0]
         steps = int(np.argmax(done0)) + 1 if done0.any() else len(done0)
