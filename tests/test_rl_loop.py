@@ -180,11 +180,11 @@ def test_workdir_stale_log_corrupt_checkpoint_finished_run_and_extension(tmp_pat
     rows = _rows(work)
     assert [r["update"] for r in rows] == [1, 2, 3, 4] and all(r["loss/total"] != -1.0 for r in rows)
     assert "dropped 8 rows logged past update 0" in capsys.readouterr().out
-    # Truncate the largest array file of the latest checkpoint (tensorstore: OUT_OF_RANGE).
-    biggest = max(glob.glob(str(work / "checkpoints" / "4" / "state" / "**" / "d" / "*"), recursive=True),
-                  key=os.path.getsize)
-    data = open(biggest, "rb").read()
-    open(biggest, "wb").write(data[: len(data) // 2])
+    # Truncate every OCDBT data file of the latest checkpoint (tensorstore: OUT_OF_RANGE). Reads
+    # go through the merged root files (state/d/), so a per-process copy alone may be cut unseen.
+    for path in glob.glob(str(work / "checkpoints" / "4" / "state" / "**" / "d" / "*"), recursive=True):
+        data = open(path, "rb").read()
+        open(path, "wb").write(data[: len(data) // 2])
     with pytest.warns(UserWarning, match=r"checkpoints/4: its state.* cannot be read.*4\.corrupt; falling back to update 2"):
         again = run(cfg, work, env, net)
     assert again.update == 4 and sorted(os.listdir(work / "checkpoints")) == ["2", "4", "4.corrupt"]
