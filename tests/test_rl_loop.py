@@ -160,6 +160,8 @@ def _rows(workdir):
     return [json.loads(line) for line in open(workdir / "metrics.jsonl")]
 
 
+# orbax's failed read of the cut files can leave a callback for its closed event loop.
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_workdir_stale_log_corrupt_checkpoint_finished_run_and_extension(tmp_path, capsys):
     """A new run cuts another run's stale log instead of appending to it; an unreadable latest
     checkpoint is set aside and the run goes on from the one before it; a finished run says
