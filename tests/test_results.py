@@ -1,0 +1,124 @@
+"""The ObjectNav figures in RESULTS.md are what the saved runs give: every comparison saved under
+docs/results/hard (``compare.py --json``) is recomputed from its runs' per-episode files, and the
+SR cells that RESULTS.md quotes are those comparisons' numbers, formatted as compare.py prints
+them."""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+
+import numpy as np
+import pytest
+
+import compare  # experiments/compare.py (tests/conftest.py puts experiments/ on the path)
+from conftest import REPO
+
+HARD = os.path.join(REPO, "docs", "results", "hard")
+# Runs that later comparisons pair with: the saved fbe_paper and fbe runs of hard val, and ecl's.
+SHARED = (os.path.join(HARD, "h100_128x128_2000"), os.path.join(HARD, "h100_ecl_2000"))
+# Runs that the device calls named otherwise in their comparison than their folder here.
+RENAMED = {"fbe_paper_detector1": "h200_learned_2000/runs/fbe_paper_learned",
+           "fbe_paper_detector2": "h200_learned2_2000/runs/fbe_paper_learned",
+           "hard_fbe_paper_learned": "h200_learned2_2000/runs/fbe_paper_learned"}
+# The SR cells RESULTS.md quotes, by comparison: a run's "SR (lo-hi)", or "RUN vs AGAINST"'s
+# paired difference "+d (+lo to +hi)".
+QUOTED = {
+    "h100_128x128_2000/compare.json": ["fbe_paper_persistent", "fbe_paper_oracle", "random_sample_paper_persistent",
+                                       "random_sample_paper_oracle", "fbe_persistent", "fbe_oracle",
+                                       "random_sample_oracle", "fbe_persistent vs fbe_paper_persistent"],
+    "h100_easy_persistent/compare.json": ["fbe_paper_persistent", "random_sample_paper_persistent",
+                                          "fbe_persistent", "random_sample_persistent"],
+    "h100_ecl_2000/compare_eval.json": ["ecl", "ecl vs fbe_paper_persistent"],
+    "h100_ecl_2000/compare_vs_fbe.json": ["ecl vs fbe_persistent"],
+    "h100_ecl_2000/compare_ablate_vs_ecl.json": ["ecl", "ecl_no_recog3d", "ecl_no_proposal2d", "ecl_no_guid_f",
+                                                 "ecl_no_guid_g", "ecl_no_proposal2d vs ecl", "ecl_no_guid_f vs ecl",
+                                                 "ecl_no_guid_g vs ecl"],
+    "h200_explorer_1000/compare.json": ["explorer_persistent", "explorer_persistent vs fbe_paper_persistent"],
+    "h200_learned_2000/compare_learned.json": ["fbe_paper_learned", "ecl_learned", "ecl_learned_no_recog3d",
+                                               "ecl_learned vs fbe_paper_learned"],
+    "h200_learned_2000/compare_recog3d.json": ["ecl_learned_no_recog3d vs ecl_learned"],
+    "h200_learned2_2000/compare_detectors.json": ["fbe_paper_detector2"],
+    "h200_paper_rules_2000/compare_runs.json": ["ecl_paper_rules", "ecl_paper_rules_no_recog3d",
+                                                "ecl_paper_rules vs fbe_paper_persistent"],
+    "h200_paper_rules_2000/compare_recog3d.json": ["ecl_paper_rules_no_recog3d vs ecl_paper_rules"],
+}
+SAVED = sorted(os.path.relpath(p, HARD) for p in glob.glob(os.path.join(HARD, "**", "compare*.json"), recursive=True))
+
+
+def run_dir(comparison: str, name: str) -> str:
+    """The folder of run ``name`` of a saved comparison: beside it, else one of :data:`SHARED`."""
+    if name in RENAMED:
+        return os.path.join(HARD, RENAMED[name])
+    here = os.path.join(HARD, os.path.dirname(comparison))
+    for folder in (here, os.path.join(here, "runs"), *SHARED):
+        if os.path.isfile(os.path.join(folder, name, "results.json")):
+            return os.path.join(folder, name)
+    raise AssertionError(f"{comparison}: no saved run {name!r}")
+
+
+def saved_runs(comparison: str) -> tuple[dict, list[dict]]:
+    """The saved comparison and its runs, cut to the episodes it paired (``--common``)."""
+    with open(os.path.join(HARD, comparison)) as f:
+        saved = json.load(f)
+    runs = [compare.load_run(run_dir(comparison, r["run"])) for r in saved["runs"]]
+    if any(r["episodes"]["episode"].size != saved["episodes"] for r in runs):
+        runs = compare.restrict_to_common(runs)
+    for run, row in zip(runs, saved["runs"]):
+        run["name"] = row["run"]
+    return saved, runs
+
+
+def test_the_saved_comparisons_are_the_ones_listed():
+    assert set(QUOTED) <= set(SAVED), sorted(set(QUOTED) - set(SAVED))
+    assert len(SAVED) >= 15, SAVED
+
+
+@pytest.mark.parametrize("comparison", SAVED)
+def test_each_saved_comparison_holds_its_runs_figures(comparison):
+    """SR, SPL and the episodes won and lost, from each run's episodes.npz (the intervals are
+    bootstrap draws: recomputed whole for the headline comparison below)."""
+    saved, runs = saved_runs(comparison)
+    compare.check_same_episodes(runs)
+    base = runs[0]["episodes"]
+    for run, row in zip(runs, saved["runs"]):
+        e = run["episodes"]
+        assert e["episode"].size == saved["episodes"], (comparison, row["run"])
+        for metric, key in (("SR", "success"), ("SPL", "spl")):
+            np.testing.assert_allclose(100 * float(np.mean(e[key])), row[metric][0], rtol=0, atol=1e-6,
+                                       err_msg=f"{comparison}: {row['run']} {metric}")
+            assert row[metric][1] <= row[metric][0] <= row[metric][2], (comparison, row)
+    for run, row in zip(runs[1:], saved["differences"]):
+        e = run["episodes"]
+        assert row["run"] == run["name"] and row["against"] == runs[0]["name"], (comparison, row)
+        assert row["won"] == int(np.sum((e["success"] > 0.5) & (base["success"] < 0.5))), (comparison, row)
+        assert row["lost"] == int(np.sum((e["success"] < 0.5) & (base["success"] > 0.5))), (comparison, row)
+        np.testing.assert_allclose(100 * float(np.mean(e["success"] - base["success"])), row["SR"][0], rtol=0,
+                                   atol=1e-6, err_msg=f"{comparison}: {row['run']} SR points")
+
+
+def test_the_headline_comparison_recomputes_bit_for_bit():
+    """Table VI's row: ecl against fbe_paper and fbe on 2,000 hard val episodes, intervals too."""
+    saved, runs = saved_runs("h100_ecl_2000/compare_eval.json")
+    assert compare.compare(runs) == saved
+
+
+def test_results_md_quotes_the_saved_comparisons():
+    text = open(os.path.join(REPO, "RESULTS.md")).read()
+    missing = []
+    for comparison, cells in QUOTED.items():
+        with open(os.path.join(HARD, comparison)) as f:
+            saved = json.load(f)
+        runs = {r["run"]: r["SR"] for r in saved["runs"]}
+        differences = {f"{d['run']} vs {d['against']}": d["SR"] for d in saved["differences"]}
+        for cell in cells:
+            if " vs " in cell:
+                d, lo, hi = differences[cell]
+                quoted = f"{d:+.1f} ({lo:+.1f} to {hi:+.1f})"
+            else:
+                sr, lo, hi = runs[cell]
+                quoted = f"{sr:.1f} ({lo:.1f}-{hi:.1f})"
+            if quoted not in text:
+                missing.append(f"{comparison} {cell}: {quoted}")
+    assert not missing, "RESULTS.md does not quote:\n  " + "\n  ".join(missing)
