@@ -1,7 +1,7 @@
-"""The ObjectNav figures in RESULTS.md are what the saved runs give: every comparison saved under
+"""The figures in RESULTS.md are what the saved runs give: every ObjectNav comparison saved under
 docs/results/hard (``compare.py --json``) is recomputed from its runs' per-episode files, and the
 SR cells that RESULTS.md quotes are those comparisons' numbers, formatted as compare.py prints
-them."""
+them; Table I's AP cells are the saved fine-tunes' metrics.json."""
 
 from __future__ import annotations
 
@@ -122,3 +122,27 @@ def test_results_md_quotes_the_saved_comparisons():
             if quoted not in text:
                 missing.append(f"{comparison} {cell}: {quoted}")
     assert not missing, "RESULTS.md does not quote:\n  " + "\n  ".join(missing)
+
+
+TABLE_I = os.path.join(REPO, "docs", "results", "recognition", "h100_s0")
+# Table I's rows in RESULTS.md by recognition.sh's row names.
+TABLE_I_ROWS = {"scratch": "from scratch", "simclr": "SimCLR, offline, on the same frames",
+                "ecl": "ECL (E2-CL + BA + GC)", "walk": "random walk + BA + GC"}
+
+
+def test_table_i_is_the_saved_fine_tunes():
+    """table.md is what recognition_table.py makes of the saved metrics.json files, and RESULTS.md's
+    Table I rows quote their box / mask AP on each frame set."""
+    import recognition_table
+
+    found = recognition_table.collect([TABLE_I])
+    assert sorted(found) == sorted(TABLE_I_ROWS) and all(list(seeds) == [0] for seeds in found.values()), found
+    text, _ = recognition_table.table(found)
+    assert open(os.path.join(TABLE_I, "table.md")).read().startswith(text + "\n")
+    lines = [line.replace("**", "") for line in open(os.path.join(REPO, "RESULTS.md")).read().splitlines()]
+    for row, label in TABLE_I_ROWS.items():
+        (line,) = [line for line in lines if line.startswith(f"| {label} |")]
+        final = found[row][0]["final"]
+        cells = [f"{100 * final[s]['bbox']['AP']:.1f} / {100 * final[s]['segm']['AP']:.1f}"
+                 for s in ("train_test", "val", "ood")]
+        assert line.split(" | ")[1:4] == cells, (line, cells)
