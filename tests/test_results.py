@@ -22,8 +22,8 @@ SHARED = (os.path.join(HARD, "h100_128x128_2000"), os.path.join(HARD, "h100_ecl_
 RENAMED = {"fbe_paper_detector1": "h200_learned_2000/runs/fbe_paper_learned",
            "fbe_paper_detector2": "h200_learned2_2000/runs/fbe_paper_learned",
            "hard_fbe_paper_learned": "h200_learned2_2000/runs/fbe_paper_learned"}
-# The SR cells RESULTS.md quotes, by comparison: a run's "SR (lo-hi)", or "RUN vs AGAINST"'s
-# paired difference "+d (+lo to +hi)".
+# The cells RESULTS.md quotes, by comparison: a run's "SR (lo-hi) | SPL (lo-hi)" ("RUN/SR": its SR
+# cell alone), or "RUN vs AGAINST"'s paired SR difference "+d (+lo to +hi)".
 QUOTED = {
     "h100_128x128_2000/compare.json": ["fbe_paper_persistent", "fbe_paper_oracle", "random_sample_paper_persistent",
                                        "random_sample_paper_oracle", "fbe_persistent", "fbe_oracle",
@@ -32,8 +32,8 @@ QUOTED = {
                                           "fbe_persistent", "random_sample_persistent"],
     "h100_ecl_2000/compare_eval.json": ["ecl", "ecl vs fbe_paper_persistent"],
     "h100_ecl_2000/compare_vs_fbe.json": ["ecl vs fbe_persistent"],
-    "h100_ecl_2000/compare_ablate_vs_ecl.json": ["ecl", "ecl_no_recog3d", "ecl_no_proposal2d", "ecl_no_guid_f",
-                                                 "ecl_no_guid_g", "ecl_no_proposal2d vs ecl", "ecl_no_guid_f vs ecl",
+    "h100_ecl_2000/compare_ablate_vs_ecl.json": ["ecl_no_recog3d/SR", "ecl_no_proposal2d/SR", "ecl_no_guid_f/SR",
+                                                 "ecl_no_guid_g/SR", "ecl_no_proposal2d vs ecl", "ecl_no_guid_f vs ecl",
                                                  "ecl_no_guid_g vs ecl"],
     "h200_explorer_1000/compare.json": ["explorer_persistent", "explorer_persistent vs fbe_paper_persistent"],
     "h200_learned_2000/compare_learned.json": ["fbe_paper_learned", "ecl_learned", "ecl_learned_no_recog3d",
@@ -110,16 +110,17 @@ def test_results_md_quotes_the_saved_comparisons():
     for comparison, cells in QUOTED.items():
         with open(os.path.join(HARD, comparison)) as f:
             saved = json.load(f)
-        runs = {r["run"]: r["SR"] for r in saved["runs"]}
+        runs = {r["run"]: r for r in saved["runs"]}
         differences = {f"{d['run']} vs {d['against']}": d["SR"] for d in saved["differences"]}
         for cell in cells:
             if " vs " in cell:
                 d, lo, hi = differences[cell]
                 quoted = f"{d:+.1f} ({lo:+.1f} to {hi:+.1f})"
             else:
-                sr, lo, hi = runs[cell]
-                quoted = f"{sr:.1f} ({lo:.1f}-{hi:.1f})"
-            if quoted not in text:
+                name, _, only = cell.partition("/")
+                metrics = [only] if only else ["SR", "SPL"]
+                quoted = " | ".join(f"{v:.1f} ({lo:.1f}-{hi:.1f})" for v, lo, hi in (runs[name][m] for m in metrics))
+            if quoted not in text.replace("**", ""):
                 missing.append(f"{comparison} {cell}: {quoted}")
     assert not missing, "RESULTS.md does not quote:\n  " + "\n  ".join(missing)
 
