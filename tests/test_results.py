@@ -1,7 +1,8 @@
 """The figures in RESULTS.md are what the saved runs give: every ObjectNav comparison saved under
 docs/results/hard (``compare.py --json``) is recomputed from its runs' per-episode files, and the
 SR cells that RESULTS.md quotes are those comparisons' numbers, formatted as compare.py prints
-them; Table I's AP cells are the saved fine-tunes' metrics.json."""
+them; Table I's AP cells are the saved fine-tunes' metrics.json, and Table V's probe cells the
+saved probes'."""
 
 from __future__ import annotations
 
@@ -147,3 +148,28 @@ def test_table_i_is_the_saved_fine_tunes():
         cells = [f"{100 * final[s]['bbox']['AP']:.1f} / {100 * final[s]['segm']['AP']:.1f}"
                  for s in ("train_test", "val", "ood")]
         assert line.split(" | ")[1:4] == cells, (line, cells)
+
+
+PROBES = os.path.join(REPO, "docs", "results")
+# Table V's rows in RESULTS.md: the encoders behind their small-preset probe cell (seeds in
+# order) and their paper-budget cell (walk_frames of pretrain_paper_probe/probe.json).
+TABLE_V_PROBES = {"full E2-CL + ECL": (["e2cl_default_s0", "e2cl_default_s1"], "e2cl"),
+                  "no BA": (["no_ce"], None), "no GC": (["no_ecl"], None), "no R_V": (["no_rv"], None),
+                  "no R_A": (["no_ra"], None), "random wandering (BA + GC)": (["walk_s0", "walk_s1"], "walk"),
+                  "(a randomly initialised F_theta)": (["random init"], "random init")}
+
+
+def test_table_v_probe_cells_are_the_saved_probes():
+    def maps(path, part=None):
+        with open(os.path.join(PROBES, path)) as f:
+            saved = json.load(f)
+        return {r["encoder"]: r["map"] for r in (saved[part] if part else saved)["results"]}
+
+    small = maps("probe_small/probe_table_v.json")
+    paper = maps("pretrain_paper_probe/probe.json", "walk_frames")
+    lines = [line.replace("**", "") for line in open(os.path.join(REPO, "RESULTS.md")).read().splitlines()]
+    for label, (small_names, paper_name) in TABLE_V_PROBES.items():
+        (line,) = [line for line in lines if line.startswith(f"| {label} |")]
+        cells = [cell.strip() for cell in line.split("|")[1:-1]]
+        assert cells[6].startswith(", ".join(f"{small[n]:.3f}" for n in small_names)), (line, small_names)
+        assert cells[7] == (f"{paper[paper_name]:.3f}" if paper_name else "not measured"), (line, paper_name)
