@@ -48,6 +48,18 @@ QUOTED = {
 SAVED = sorted(os.path.relpath(p, HARD) for p in glob.glob(os.path.join(HARD, "**", "compare*.json"), recursive=True))
 
 
+def results_md() -> str:
+    """RESULTS.md without its bold marks."""
+    with open(os.path.join(REPO, "RESULTS.md")) as f:
+        return f.read().replace("**", "")
+
+
+def results_row(label: str) -> list[str]:
+    """The cells of RESULTS.md's one table row whose first cell is ``label``."""
+    (line,) = [line for line in results_md().splitlines() if line.startswith(f"| {label} |")]
+    return [cell.strip() for cell in line.split("|")[1:-1]]
+
+
 def run_dir(comparison: str, name: str) -> str:
     """The folder of run ``name`` of a saved comparison: beside it, else one of :data:`SHARED`."""
     if name in RENAMED:
@@ -106,7 +118,7 @@ def test_the_headline_comparison_recomputes_bit_for_bit():
 
 
 def test_results_md_quotes_the_saved_comparisons():
-    text = open(os.path.join(REPO, "RESULTS.md")).read()
+    text = results_md()
     missing = []
     for comparison, cells in QUOTED.items():
         with open(os.path.join(HARD, comparison)) as f:
@@ -121,7 +133,7 @@ def test_results_md_quotes_the_saved_comparisons():
                 name, _, only = cell.partition("/")
                 metrics = [only] if only else ["SR", "SPL"]
                 quoted = " | ".join(f"{v:.1f} ({lo:.1f}-{hi:.1f})" for v, lo, hi in (runs[name][m] for m in metrics))
-            if quoted not in text.replace("**", ""):
+            if quoted not in text:
                 missing.append(f"{comparison} {cell}: {quoted}")
     assert not missing, "RESULTS.md does not quote:\n  " + "\n  ".join(missing)
 
@@ -141,13 +153,11 @@ def test_table_i_is_the_saved_fine_tunes():
     assert sorted(found) == sorted(TABLE_I_ROWS) and all(list(seeds) == [0] for seeds in found.values()), found
     text, _ = recognition_table.table(found)
     assert open(os.path.join(TABLE_I, "table.md")).read().startswith(text + "\n")
-    lines = [line.replace("**", "") for line in open(os.path.join(REPO, "RESULTS.md")).read().splitlines()]
     for row, label in TABLE_I_ROWS.items():
-        (line,) = [line for line in lines if line.startswith(f"| {label} |")]
         final = found[row][0]["final"]
         cells = [f"{100 * final[s]['bbox']['AP']:.1f} / {100 * final[s]['segm']['AP']:.1f}"
                  for s in ("train_test", "val", "ood")]
-        assert line.split(" | ")[1:4] == cells, (line, cells)
+        assert results_row(label)[1:4] == cells, (label, cells)
 
 
 PROBES = os.path.join(REPO, "docs", "results")
@@ -167,9 +177,7 @@ def test_table_v_probe_cells_are_the_saved_probes():
 
     small = maps("probe_small/probe_table_v.json")
     paper = maps("pretrain_paper_probe/probe.json", "walk_frames")
-    lines = [line.replace("**", "") for line in open(os.path.join(REPO, "RESULTS.md")).read().splitlines()]
     for label, (small_names, paper_name) in TABLE_V_PROBES.items():
-        (line,) = [line for line in lines if line.startswith(f"| {label} |")]
-        cells = [cell.strip() for cell in line.split("|")[1:-1]]
-        assert cells[6].startswith(", ".join(f"{small[n]:.3f}" for n in small_names)), (line, small_names)
-        assert cells[7] == (f"{paper[paper_name]:.3f}" if paper_name else "not measured"), (line, paper_name)
+        cells = results_row(label)
+        assert cells[6].startswith(", ".join(f"{small[n]:.3f}" for n in small_names)), (cells, small_names)
+        assert cells[7] == (f"{paper[paper_name]:.3f}" if paper_name else "not measured"), (cells, paper_name)
